@@ -1,0 +1,417 @@
+"""The recording: what a robot's UWB tag, wheel encoders and motion capture logged in one session.
+
+On disk a recording is a directory (the format is documented in the README)::
+
+    meta.json          format version, source, frame, units (and scenario + seed when simulated)
+    anchors.csv        anchor_id,x,y,z
+    ranges.csv         t,anchor_id,range[,rx_power,fp_power,cir_row,fp_index,true_range,bias,los,...]
+    cir.npy            float32 CIR magnitudes, shape (n, L)       (optional)
+    grid.csv           point_id,x,y                               (optional, fingerprint campaigns)
+    odometry.csv       t,v_right,v_left,wheel_base  or  t,v,omega (optional)
+    ground_truth.csv   t,x,y[,z,yaw]                              (optional, motion capture)
+
+Every table is a :class:`Table`: named 1-D numpy columns of one length. Loading validates
+everything and raises :class:`~data.errors.RecordingError` naming file, line and column.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from data.atomic import atomic_dir
+from data.errors import RecordingError
+
+FORMAT_VERSION = 1
+
+
+@dataclass(frozen=True)
+class Column:
+    name: str
+    dtype: type = float  # float or int
+    required: bool = True
+
+
+@dataclass(frozen=True)
+class Schema:
+    """Columns of one CSV file; ``alternatives`` lists further required sets (odometry's two forms)."""
+
+    file: str
+    columns: tuple[Column, ...]
+    alternatives: tuple[tuple[str, ...], ...] = ()
+    time_column: str | None = "t"
+
+    def column(self, name: str) -> Column | None:
+        return next((c for c in self.columns if c.name == name), None)
+
+
+ANCHORS = Schema(
+    "anchors.csv",
+    (Column("anchor_id", int), Column("x"), Column("y"), Column("z")),
+    time_column=None,
+)
+RANGES = Schema(
+    "ranges.csv",
+    (
+        Column("t"),
+        Column("anchor_id", int),
+        Column("range"),
+        Column("rx_power", required=False),  # received level [dBm]
+        Column("fp_power", required=False),  # first-path level [dBm]
+        Column("cir_row", int, required=False),  # row of cir.npy, -1 = no CIR for this range
+        Column("fp_index", required=False),  # first-path index within that CIR row [samples]
+        Column("true_range", required=False),  # truth: geometric distance [m]
+        Column("bias", required=False),  # truth: range - true_range [m]
+        Column("los", int, required=False),  # truth: 1 = line of sight, 0 = not
+        Column("dp_detected", int, required=False),  # truth: 1 = the direct path was the detected one
+        Column("channel", int, required=False),  # label: 0 LOS, 1 NLOS (attenuated), 2 NDP (no direct path)
+        Column("point_id", int, required=False),  # fingerprint campaign: grid point the robot stood at
+        Column("link_id", int, required=False),  # static links: which recorded link (log file) a row is from
+    ),
+)
+ODOMETRY = Schema(
+    "odometry.csv",
+    (
+        Column("t"),
+        Column("v_right", required=False),
+        Column("v_left", required=False),
+        Column("wheel_base", required=False),
+        Column("v", required=False),
+        Column("omega", required=False),
+        Column("var_right", required=False),
+        Column("var_left", required=False),
+        Column("var_v", required=False),
+        Column("var_omega", required=False),
+    ),
+    alternatives=(("v_right", "v_left", "wheel_base"), ("v", "omega")),
+)
+GROUND_TRUTH = Schema(
+    "ground_truth.csv",
+    (Column("t"), Column("x"), Column("y"), Column("z", required=False), Column("yaw", required=False)),
+)
+GRID = Schema("grid.csv", (Column("point_id", int), Column("x"), Column("y")), time_column=None)
+
+CHANNEL_NAMES = {0: "LOS", 1: "NLOS", 2: "NDP NLOS"}
+
+
+class Table:
+    """Named 1-D numpy columns of equal length, in schema order. ``table.t``, ``table["t"]``."""
+
+    def __init__(self, schema: Schema, columns: dict[str, np.ndarray]):
+        n = {len(v) for v in columns.values()}
+        if len(n) > 1:
+            raise RecordingError(f"{schema.file}: columns have different lengths {sorted(n)}")
+        unknown = set(columns) - {c.name for c in schema.columns}
+        if unknown:
+            raise RecordingError(f"{schema.file}: unknown column(s) {sorted(unknown)}")
+        self.schema = schema
+        self.columns = {
+            c.name: np.asarray(columns[c.name], dtype=np.int64 if c.dtype is int else np.float64)
+            for c in schema.columns
+            if c.name in columns
+        }
+
+    def __getattr__(self, name: str) -> np.ndarray:
+        try:
+            return self.__dict__["columns"][name]
+        except KeyError:
+            raise AttributeError(name) from None
+
+    def __getitem__(self, name: str) -> np.ndarray:
+        return self.columns[name]
+
+    def __contains__(self, name: str) -> bool:
+        return name in self.columns
+
+    def __len__(self) -> int:
+        return len(next(iter(self.columns.values()))) if self.columns else 0
+
+    def get(self, name: str) -> np.ndarray | None:
+        return self.columns.get(name)
+
+    def select(self, mask: np.ndarray) -> Table:
+        """Rows where ``mask`` holds (a boolean mask or an index array)."""
+        return Table(self.schema, {k: v[mask] for k, v in self.columns.items()})
+
+    def with_columns(self, **columns: np.ndarray) -> Table:
+        return Table(self.schema, {**self.columns, **columns})
+
+    def __eq__(self, other: object) -> bool:
+        if not isinstance(other, Table) or other.schema != self.schema or other.columns.keys() != self.columns.keys():
+            return False
+        return all(np.array_equal(v, other.columns[k]) for k, v in self.columns.items())
+
+    def __repr__(self) -> str:
+        return f"Table({self.schema.file}, {len(self)} rows, columns={list(self.columns)})"
+
+
+@dataclass
+class Recording:
+    """One session: anchors, ranges (with optional CIRs), odometry, ground truth, grid, metadata."""
+
+    anchors: Table
+    ranges: Table
+    odometry: Table | None = None
+    ground_truth: Table | None = None
+    grid: Table | None = None
+    cir: np.ndarray | None = None
+    meta: dict = field(default_factory=dict)
+
+    # Construction does not validate, so code (and fault-injection tests) can build any recording;
+    # ``save`` and ``load_recording`` always do, and ``validate(rec)`` is public.
+
+    # -- convenience -------------------------------------------------------------------------------
+    @property
+    def anchor_ids(self) -> np.ndarray:
+        return self.anchors.anchor_id
+
+    @property
+    def anchor_positions(self) -> np.ndarray:
+        """(n_anchors, 3) positions [m], in ``anchor_ids`` order."""
+        return np.column_stack([self.anchors.x, self.anchors.y, self.anchors.z])
+
+    def anchor_index(self, anchor_id: np.ndarray) -> np.ndarray:
+        """Position of each id in ``anchor_ids`` (ids are validated to be known)."""
+        order = np.argsort(self.anchor_ids)
+        return order[np.searchsorted(self.anchor_ids[order], anchor_id)]
+
+    @property
+    def tag_height(self) -> float:
+        """The tag's height above the floor [m] when ground truth has no z (meta ``tag_height``)."""
+        return float(self.meta.get("tag_height", 0.0))
+
+    @property
+    def duration(self) -> float:
+        t = [tab.t for tab in (self.ranges, self.odometry, self.ground_truth) if tab is not None and len(tab)]
+        if not t:
+            return 0.0
+        return float(max(x[-1] for x in t) - min(x[0] for x in t))
+
+    def save(self, path: str | os.PathLike) -> Path:
+        """Write the recording atomically: into a temporary sibling directory, then renamed."""
+        validate(self)
+        with atomic_dir(path) as tmp:
+            meta = {"format_version": FORMAT_VERSION, **self.meta}
+            (tmp / "meta.json").write_text(json.dumps(meta, indent=2, sort_keys=True) + "\n")
+            for table in (self.anchors, self.ranges, self.odometry, self.ground_truth, self.grid):
+                if table is not None:
+                    write_table(tmp / table.schema.file, table)
+            if self.cir is not None:
+                np.save(tmp / "cir.npy", np.ascontiguousarray(self.cir, dtype=np.float32))
+        return Path(path)
+
+
+# -- CSV -----------------------------------------------------------------------------------------------
+
+
+def _format_column(values: np.ndarray) -> np.ndarray:
+    # numpy's str() of a float64 is the shortest repr that round-trips, so saving is lossless.
+    return values.astype(str)
+
+
+def write_table(path: Path, table: Table) -> None:
+    names = list(table.columns)
+    cols = [_format_column(table.columns[n]) for n in names]
+    with open(path, "w", newline="") as f:
+        f.write(",".join(names) + "\n")
+        if cols and len(cols[0]):
+            rows = np.column_stack(cols)
+            f.write("\n".join(",".join(r) for r in rows) + "\n")
+
+
+def read_table(path: Path, schema: Schema) -> Table:
+    """Parse a CSV with a header, check columns and numbers, name the line and column of any error."""
+    name = path.name
+    try:
+        with open(path, newline="") as f:
+            rows = list(csv.reader(f))
+    except UnicodeDecodeError as e:
+        raise RecordingError(f"{name}: not a text CSV file ({e.reason})") from None
+    if not rows or not rows[0]:
+        raise RecordingError(f"{name}: empty file, expected a header line")
+    header = [h.strip() for h in rows[0]]
+    known = {c.name for c in schema.columns}
+    for h in header:
+        if h not in known:
+            raise RecordingError(f"{name} line 1: unknown column '{h}' (known: {', '.join(sorted(known))})")
+    if len(set(header)) != len(header):
+        raise RecordingError(f"{name} line 1: a column appears twice")
+    missing = [c.name for c in schema.columns if c.required and c.name not in header]
+    if missing:
+        raise RecordingError(f"{name} line 1: required column '{missing[0]}' is missing")
+    if schema.alternatives and not any(all(a in header for a in alt) for alt in schema.alternatives):
+        forms = " or ".join("(" + ",".join(a) + ")" for a in schema.alternatives)
+        raise RecordingError(f"{name} line 1: needs the columns {forms}")
+    body = rows[1:]
+    while body and not any(cell.strip() for cell in body[-1]):
+        body.pop()  # a trailing blank line is not a row
+    for i, row in enumerate(body):
+        if len(row) != len(header):
+            raise RecordingError(
+                f"{name} line {i + 2}: expected {len(header)} fields, found {len(row)} (truncated row?)"
+            )
+    columns: dict[str, np.ndarray] = {}
+    for j, h in enumerate(header):
+        col = schema.column(h)
+        cells = [r[j].strip() for r in body]
+        try:
+            values = np.array(cells, dtype=np.float64) if cells else np.zeros(0)
+        except ValueError:
+            for i, c in enumerate(cells):
+                try:
+                    float(c)
+                except ValueError:
+                    raise RecordingError(f"{name} line {i + 2}, column '{h}': '{c}' is not a number") from None
+            raise
+        if col.dtype is int:
+            bad = np.flatnonzero(~np.isfinite(values) | (values != np.round(values)))
+            if len(bad):
+                i = bad[0]
+                raise RecordingError(f"{name} line {i + 2}, column '{h}': '{cells[i]}' is not an integer")
+            values = values.astype(np.int64)
+        columns[h] = values
+    return Table(schema, columns)
+
+
+# -- validation ------------------------------------------------------------------------------------
+
+
+def _fail_at(file: str, column: str, index: int, what: str) -> RecordingError:
+    # Data row i sits on line i + 2 (line 1 is the header).
+    return RecordingError(f"{file} line {index + 2}, column '{column}': {what}")
+
+
+def validate(rec: Recording) -> None:
+    """Check a recording as a whole; raise :class:`RecordingError` at the first violation."""
+    tables = [t for t in (rec.anchors, rec.ranges, rec.odometry, rec.ground_truth, rec.grid) if t is not None]
+    for table in tables:
+        f = table.schema.file
+        for name, values in table.columns.items():
+            if values.dtype.kind == "f":
+                bad = np.flatnonzero(~np.isfinite(values))
+                if len(bad):
+                    raise _fail_at(f, name, bad[0], f"{values[bad[0]]} is not a finite number")
+        tc = table.schema.time_column
+        if tc and tc in table and len(table) > 1:
+            back = np.flatnonzero(np.diff(table[tc]) < 0)
+            if len(back):
+                i = back[0] + 1
+                raise _fail_at(f, tc, i, f"time goes backwards ({table[tc][i]} after {table[tc][i - 1]})")
+    if len(rec.anchors) == 0:
+        raise RecordingError("anchors.csv: no anchors")
+    ids = rec.anchors.anchor_id
+    if len(np.unique(ids)) != len(ids):
+        dup = ids[np.flatnonzero(np.diff(np.sort(ids)) == 0)[0]]
+        raise RecordingError(f"anchors.csv, column 'anchor_id': anchor {dup} appears twice")
+    r = rec.ranges
+    unknown = np.flatnonzero(~np.isin(r.anchor_id, ids))
+    if len(unknown):
+        i = unknown[0]
+        raise _fail_at("ranges.csv", "anchor_id", i, f"unknown anchor {r.anchor_id[i]} (not in anchors.csv)")
+    negative = np.flatnonzero(r.range < 0)
+    if len(negative):
+        i = negative[0]
+        raise _fail_at("ranges.csv", "range", i, f"{r.range[i]} is negative")
+    for flag in ("los", "dp_detected"):
+        if flag in r:
+            bad = np.flatnonzero(~np.isin(r[flag], (0, 1)))
+            if len(bad):
+                raise _fail_at("ranges.csv", flag, bad[0], f"{r[flag][bad[0]]} is not 0 or 1")
+    if "channel" in r:
+        bad = np.flatnonzero(~np.isin(r.channel, list(CHANNEL_NAMES)))
+        if len(bad):
+            raise _fail_at("ranges.csv", "channel", bad[0], f"{r.channel[bad[0]]} is not 0, 1 or 2")
+    _validate_cir(rec)
+    if "point_id" in r:
+        if rec.grid is None:
+            raise RecordingError("ranges.csv has a 'point_id' column but grid.csv is missing")
+        bad = np.flatnonzero(~np.isin(r.point_id, rec.grid.point_id))
+        if len(bad):
+            raise _fail_at("ranges.csv", "point_id", bad[0], f"grid point {r.point_id[bad[0]]} is not in grid.csv")
+
+
+def _validate_cir(rec: Recording) -> None:
+    r = rec.ranges
+    if rec.cir is None:
+        if "cir_row" in r and np.any(r.cir_row >= 0):
+            raise RecordingError("ranges.csv has a 'cir_row' column but cir.npy is missing")
+        return
+    cir = rec.cir
+    if cir.ndim != 2:
+        raise RecordingError(f"cir.npy: expected a 2-D array (n, L) of CIR magnitudes, found shape {cir.shape}")
+    if cir.dtype.kind != "f":
+        raise RecordingError(f"cir.npy: expected float magnitudes, found dtype {cir.dtype}")
+    expected_len = rec.meta.get("cir_length")
+    if expected_len is not None and cir.shape[1] != int(expected_len):
+        raise RecordingError(f"cir.npy: CIR rows have length {cir.shape[1]}, meta.json says cir_length {expected_len}")
+    if not np.all(np.isfinite(cir)):
+        row = int(np.flatnonzero(~np.all(np.isfinite(cir), axis=1))[0])
+        raise RecordingError(f"cir.npy: row {row} holds a non-finite value")
+    if "cir_row" not in r:
+        raise RecordingError("cir.npy is present but ranges.csv has no 'cir_row' column")
+    bad = np.flatnonzero((r.cir_row < -1) | (r.cir_row >= len(cir)))
+    if len(bad):
+        i = bad[0]
+        raise _fail_at("ranges.csv", "cir_row", i, f"{r.cir_row[i]} is outside cir.npy's {len(cir)} rows")
+    if "fp_index" in r:
+        bad = np.flatnonzero((r.cir_row >= 0) & ((r.fp_index < 0) | (r.fp_index >= cir.shape[1])))
+        if len(bad):
+            i = bad[0]
+            raise _fail_at("ranges.csv", "fp_index", i, f"{r.fp_index[i]} is outside the CIR length {cir.shape[1]}")
+
+
+# -- loading -----------------------------------------------------------------------------------------
+
+
+def load_recording(path: str | os.PathLike) -> Recording:
+    """Read and validate a recording directory."""
+    root = Path(path)
+    if not root.is_dir():
+        raise RecordingError(f"{root}: not a directory (a recording is a directory holding meta.json, ...)")
+    meta_path = root / "meta.json"
+    if not meta_path.is_file():
+        raise RecordingError(f"{root}: not a recording (meta.json is missing)")
+    try:
+        meta = json.loads(meta_path.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as e:
+        raise RecordingError(f"meta.json: not valid JSON ({e})") from None
+    if not isinstance(meta, dict):
+        raise RecordingError("meta.json: expected a JSON object")
+    version = meta.pop("format_version", None)
+    if version != FORMAT_VERSION:
+        raise RecordingError(f"meta.json: format_version {version!r} is not supported (expected {FORMAT_VERSION})")
+    for required in (ANCHORS, RANGES):
+        if not (root / required.file).is_file():
+            raise RecordingError(f"{root}: required file {required.file} is missing")
+
+    def optional(schema: Schema) -> Table | None:
+        p = root / schema.file
+        return read_table(p, schema) if p.is_file() else None
+
+    cir = None
+    if (root / "cir.npy").is_file():
+        try:
+            cir = np.load(root / "cir.npy", allow_pickle=False)
+        except (ValueError, OSError) as e:
+            raise RecordingError(f"cir.npy: cannot be read ({e})") from None
+    rec = Recording(
+        anchors=read_table(root / ANCHORS.file, ANCHORS),
+        ranges=read_table(root / RANGES.file, RANGES),
+        odometry=optional(ODOMETRY),
+        ground_truth=optional(GROUND_TRUTH),
+        grid=optional(GRID),
+        cir=cir,
+        meta=meta,
+    )
+    validate(rec)
+    return rec
+
+
+def make_table(schema: Schema, **columns: np.ndarray) -> Table:
+    """Build a table in code, e.g. ``make_table(RANGES, t=t, anchor_id=ids, range=r)``."""
+    return Table(schema, columns)

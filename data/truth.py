@@ -1,0 +1,40 @@
+"""Truth derived from a recording: the geometric distance behind every range."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from data.recording import Recording
+
+
+def tag_positions_at(rec: Recording, t: np.ndarray) -> np.ndarray | None:
+    """Ground-truth tag position (n, 3) at times ``t``, linearly interpolated; NaN outside its span."""
+    gt = rec.ground_truth
+    if gt is None or len(gt) < 2:
+        return None
+    inside = (t >= gt.t[0]) & (t <= gt.t[-1])
+    z = gt.z if "z" in gt else np.full(len(gt), rec.tag_height)
+    pos = np.column_stack([np.interp(t, gt.t, c) for c in (gt.x, gt.y, z)])
+    pos[~inside] = np.nan
+    return pos
+
+
+def true_ranges(rec: Recording) -> np.ndarray | None:
+    """Geometric anchor-tag distance per range row: the ``true_range`` column, else from ground truth.
+
+    Returns ``None`` when the recording holds neither (NaN for rows outside the ground truth's span).
+    """
+    r = rec.ranges
+    if "true_range" in r:
+        return r.true_range
+    pos = tag_positions_at(rec, r.t)
+    if pos is None:
+        return None
+    anchors = rec.anchor_positions[rec.anchor_index(r.anchor_id)]
+    return np.linalg.norm(pos - anchors, axis=1)
+
+
+def range_errors(rec: Recording) -> np.ndarray | None:
+    """range - true distance per row (NaN where unknown), or None without any truth."""
+    d = true_ranges(rec)
+    return None if d is None else rec.ranges.range - d

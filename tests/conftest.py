@@ -1,0 +1,36 @@
+"""Shared fixtures. Real-data tests skip with a reason when ../shared/data is absent (a user's clone)."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+SHARED_DATA = Path(os.environ.get("EPSNODE_SHARED_DATA", ROOT.parent / "shared" / "data"))
+LABYRINTH = SHARED_DATA / "labyrinth"
+KOLAKOWSKI = SHARED_DATA / "kolakowski-cirs-2018"
+
+
+def require(path: Path) -> Path:
+    if not path.is_dir():
+        pytest.skip(f"real dataset not present at {path} (it is beside the repository in CI)")
+    return path
+
+
+@pytest.fixture(scope="session")
+def labyrinth_dir() -> Path:
+    return require(LABYRINTH)
+
+
+@pytest.fixture(scope="session")
+def kolakowski_dir() -> Path:
+    return require(KOLAKOWSKI)
+
+
+@pytest.fixture(scope="session")
+def kolakowski_recording(kolakowski_dir):
+    from data.importers import import_kolakowski
+
+    return import_kolakowski(kolakowski_dir, progress=False)

@@ -1,0 +1,233 @@
+"""The recording format: lossless save/load (property test) and clear errors on malformed input."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+from hypothesis.extra import numpy as hnp
+
+from data import ANCHORS, GRID, GROUND_TRUTH, ODOMETRY, RANGES, Recording, RecordingError, load_recording, make_table
+from tests.helpers import run_cli, tiny_recording
+
+finite = st.floats(-1e6, 1e6, allow_nan=False, allow_infinity=False, width=64)
+positive = st.floats(0, 1e4, allow_nan=False, allow_infinity=False, width=64)
+
+
+def sorted_times(n: int):
+    return hnp.arrays(np.float64, n, elements=st.floats(0, 1e5, allow_nan=False, width=64)).map(np.sort)
+
+
+@st.composite
+def recordings(draw) -> Recording:
+    n_anchors = draw(st.integers(1, 6))
+    ids = np.array(draw(st.lists(st.integers(-1000, 10**6), min_size=n_anchors, max_size=n_anchors, unique=True)))
+    anchors = make_table(
+        ANCHORS, anchor_id=ids, **{c: draw(hnp.arrays(np.float64, n_anchors, elements=finite)) for c in "xyz"}
+    )
+    n = draw(st.integers(0, 40))
+    cols = {
+        "t": draw(sorted_times(n)),
+        "anchor_id": draw(hnp.arrays(np.int64, n, elements=st.sampled_from(list(ids)))),
+        "range": draw(hnp.arrays(np.float64, n, elements=positive)),
+    }
+    for opt in ("rx_power", "fp_power", "true_range", "bias"):
+        if draw(st.booleans()):
+            cols[opt] = draw(hnp.arrays(np.float64, n, elements=finite))
+    if draw(st.booleans()):
+        cols["los"] = draw(hnp.arrays(np.int64, n, elements=st.integers(0, 1)))
+    cir = None
+    if draw(st.booleans()):
+        length = draw(st.integers(1, 16))
+        m = draw(st.integers(1, 10))
+        cir = draw(hnp.arrays(np.float32, (m, length), elements=st.floats(0, 1e4, width=32)))
+        cols["cir_row"] = draw(hnp.arrays(np.int64, n, elements=st.integers(-1, m - 1)))
+        cols["fp_index"] = draw(hnp.arrays(np.float64, n, elements=st.floats(0, length - 1, width=64)))
+    grid = None
+    if draw(st.booleans()):
+        pids = np.arange(draw(st.integers(1, 5)))
+        grid = make_table(
+            GRID,
+            point_id=pids,
+            x=draw(hnp.arrays(np.float64, len(pids), elements=finite)),
+            y=draw(hnp.arrays(np.float64, len(pids), elements=finite)),
+        )
+        cols["point_id"] = draw(hnp.arrays(np.int64, n, elements=st.sampled_from(list(pids))))
+    odometry = None
+    if draw(st.booleans()):
+        k = draw(st.integers(0, 20))
+        form = ("v_right", "v_left", "wheel_base") if draw(st.booleans()) else ("v", "omega")
+        odometry = make_table(
+            ODOMETRY, t=draw(sorted_times(k)), **{c: draw(hnp.arrays(np.float64, k, elements=finite)) for c in form}
+        )
+    ground_truth = None
+    if draw(st.booleans()):
+        k = draw(st.integers(0, 20))
+        extra = draw(st.sampled_from([(), ("z",), ("z", "yaw"), ("yaw",)]))
+        ground_truth = make_table(
+            GROUND_TRUTH,
+            t=draw(sorted_times(k)),
+            **{c: draw(hnp.arrays(np.float64, k, elements=finite)) for c in ("x", "y", *extra)},
+        )
+    meta = {"source": draw(st.text(max_size=20)), "seed": draw(st.integers(0, 2**31))}
+    return Recording(
+        anchors=anchors,
+        ranges=make_table(RANGES, **cols),
+        odometry=odometry,
+        ground_truth=ground_truth,
+        grid=grid,
+        cir=cir,
+        meta=meta,
+    )
+
+
+def assert_same(a: Recording, b: Recording) -> None:
+    assert a.anchors == b.anchors
+    assert a.ranges == b.ranges
+    assert a.odometry == b.odometry
+    assert a.ground_truth == b.ground_truth
+    assert a.grid == b.grid
+    assert a.meta == b.meta
+    if a.cir is None:
+        assert b.cir is None
+    else:
+        assert b.cir.dtype == np.float32 and np.array_equal(a.cir, b.cir)
+
+
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(rec=recordings())
+def test_save_then_load_is_lossless(rec: Recording, tmp_path_factory) -> None:
+    path = tmp_path_factory.mktemp("rec") / "r"
+    rec.save(path)
+    assert_same(rec, load_recording(path))
+    # Saving the loaded recording again gives the same bytes: the format is canonical.
+    again = path.parent / "again"
+    load_recording(path).save(again)
+    for f in path.iterdir():
+        assert f.read_bytes() == (again / f.name).read_bytes()
+
+
+def test_save_replaces_atomically_and_failed_save_leaves_nothing(tmp_path: Path) -> None:
+    rec = tiny_recording()
+    rec.save(tmp_path / "r")
+    rec.ranges.columns["range"][0] = -1.0  # now invalid: save must refuse before touching disk
+    with pytest.raises(RecordingError, match="negative"):
+        rec.save(tmp_path / "r2")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["r"]
+    assert load_recording(tmp_path / "r").ranges.range[0] == 2.5
+
+
+# -- malformed inputs -----------------------------------------------------------------------------
+
+
+def _edit(path: Path, file: str, fn) -> None:
+    p = path / file
+    p.write_text(fn(p.read_text()))
+
+
+def _replace_line(n: int, new: str):
+    def fn(text: str) -> str:
+        lines = text.splitlines()
+        lines[n] = new
+        return "\n".join(lines) + "\n"
+
+    return fn
+
+
+MALFORMED = {
+    "truncated csv": (
+        lambda p: _edit(p, "ranges.csv", lambda s: s[: s.rindex(",")]),
+        r"ranges.csv line 13: expected 6 fields, found 5 \(truncated row\?\)",
+    ),
+    "nan range": (
+        lambda p: _edit(p, "ranges.csv", _replace_line(3, "0.2,3,nan,2.4,0.1,1")),
+        r"ranges.csv line 4, column 'range': nan is not a finite number",
+    ),
+    "unknown anchor": (
+        lambda p: _edit(p, "ranges.csv", _replace_line(2, "0.1,9,2.5,2.4,0.1,1")),
+        r"ranges.csv line 3, column 'anchor_id': unknown anchor 9",
+    ),
+    "negative range": (
+        lambda p: _edit(p, "ranges.csv", _replace_line(5, "0.4,3,-0.5,2.4,0.1,1")),
+        r"ranges.csv line 6, column 'range': -0.5 is negative",
+    ),
+    "time backwards": (
+        lambda p: _edit(p, "odometry.csv", _replace_line(4, "0.05,0.2,0.0")),
+        r"odometry.csv line 5, column 't': time goes backwards",
+    ),
+    "missing required file": (lambda p: (p / "anchors.csv").unlink(), r"required file anchors.csv is missing"),
+    "missing column": (
+        lambda p: _edit(p, "ground_truth.csv", lambda s: s.replace("t,x,y", "t,x,z", 1)),
+        r"ground_truth.csv line 1: required column 'y' is missing",
+    ),
+    "not a number": (
+        lambda p: _edit(p, "anchors.csv", _replace_line(1, "1,zero,0.0,2.0")),
+        r"anchors.csv line 2, column 'x': 'zero' is not a number",
+    ),
+    "not a recording": (lambda p: (p / "meta.json").unlink(), r"not a recording \(meta.json is missing\)"),
+}
+
+
+def _with_cir(path: Path, length: int) -> None:
+    rec = load_recording(path)
+    n = len(rec.ranges)
+    rec.cir = np.ones((n, 8), dtype=np.float32)
+    rec.ranges = rec.ranges.with_columns(cir_row=np.arange(n), fp_index=np.full(n, 2.0))
+    rec.meta["cir_length"] = 8
+    rec.save(path)
+    np.save(path / "cir.npy", np.ones((n, length), dtype=np.float32))
+
+
+MALFORMED["wrong cir length"] = (
+    lambda p: _with_cir(p, 5),
+    r"cir.npy: CIR rows have length 5, meta.json says cir_length 8",
+)
+
+
+@pytest.mark.parametrize("case", sorted(MALFORMED))
+def test_malformed_recording_gives_one_line_and_status_2(case: str, tmp_path: Path, capsys) -> None:
+    damage, message = MALFORMED[case]
+    rec_dir = tmp_path / "rec"
+    tiny_recording().save(rec_dir)
+    damage(rec_dir)
+    before = sorted(p.name for p in tmp_path.rglob("*"))
+    with pytest.raises(RecordingError, match=message):
+        load_recording(rec_dir)
+    rc, out, err = run_cli(capsys, "info", rec_dir)
+    assert rc == 2
+    assert out == ""
+    assert err.count("\n") == 1 and err.startswith("epsnode: error: ")
+    assert sorted(p.name for p in tmp_path.rglob("*")) == before  # nothing written
+
+
+def test_directory_that_is_not_a_recording(tmp_path: Path, capsys) -> None:
+    (tmp_path / "notes.txt").write_text("hello")
+    rc, _, err = run_cli(capsys, "info", tmp_path)
+    assert rc == 2 and "meta.json is missing" in err
+    rc, _, err = run_cli(capsys, "info", tmp_path / "nope")
+    assert rc == 2 and "not a directory" in err
+
+
+def test_console_script_prints_no_traceback(tmp_path: Path) -> None:
+    bad = tmp_path / "rec"
+    tiny_recording().save(bad)
+    _edit(bad, "ranges.csv", _replace_line(3, "0.2,3,nan,2.4,0.1,1"))
+    p = subprocess.run([sys.executable, "-m", "eval.cli", "info", str(bad)], capture_output=True, text=True)
+    assert p.returncode == 2
+    assert "Traceback" not in p.stderr and p.stderr.strip().count("\n") == 0
+    p = subprocess.run([sys.executable, "-m", "eval.cli", "--debug", "info", str(bad)], capture_output=True, text=True)
+    assert p.returncode == 1 and "Traceback" in p.stderr
+
+
+def test_info_reports_range_errors_from_truth(tmp_path: Path, capsys) -> None:
+    tiny_recording().save(tmp_path / "r")
+    rc, out, _ = run_cli(capsys, "info", tmp_path / "r")
+    assert rc == 0
+    assert "from the true_range column" in out
+    # every range is 2.5 with true distance 2.4: mean 0.100, std 0.000
+    assert "   0.100   0.000   0.100" in out
