@@ -38,3 +38,22 @@ def range_errors(rec: Recording) -> np.ndarray | None:
     """range - true distance per row (NaN where unknown), or None without any truth."""
     d = true_ranges(rec)
     return None if d is None else rec.ranges.range - d
+
+
+def grid_means(rec: Recording, values: np.ndarray) -> np.ndarray:
+    """Mean of per-range ``values`` for each (grid point, anchor) of a campaign: (n_points, n_anchors).
+
+    Points follow ``rec.grid`` order, anchors ``rec.anchor_ids`` order; NaN where a pair has no range.
+    """
+    r = rec.ranges
+    if rec.grid is None or "point_id" not in r:
+        raise ValueError("grid_means needs a fingerprint campaign (grid.csv and a point_id column)")
+    order = np.argsort(rec.grid.point_id)
+    p = order[np.searchsorted(rec.grid.point_id[order], r.point_id)]
+    a = rec.anchor_index(r.anchor_id)
+    shape = (len(rec.grid), len(rec.anchor_ids))
+    flat = np.ravel_multi_index((p, a), shape)
+    sums = np.bincount(flat, weights=values, minlength=shape[0] * shape[1])
+    counts = np.bincount(flat, minlength=shape[0] * shape[1])
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return (sums / counts).reshape(shape)

@@ -1,0 +1,361 @@
+"""Simulated recordings: fingerprint campaigns and robot trajectories in a scenario.
+
+Everything random flows from one seed through :class:`numpy.random.SeedSequence`, so the same seed
+gives byte-identical recordings. One campaign recording is one dataset (one "day"): the seed picks
+that day's antenna-delay drift, noise level, whether a person stands in the room, and the noise.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import zlib
+from dataclasses import dataclass
+
+import numpy as np
+
+from data.recording import ANCHORS, GRID, GROUND_TRUTH, ODOMETRY, RANGES, Recording, make_table
+from data.sim.channel import WAVELENGTH, BoxSet, diffuse_taps, specular_paths
+from data.sim.geometry import Box, segment_box_lengths
+from data.sim.materials import MATERIALS
+from data.sim.receiver import CIR_PRE, CIR_WINDOW, FULL_LENGTH, FULL_OFFSET, LEAD, WINDOW, Receiver
+from data.sim.scenario import Scenario, load_scenario
+
+SIMULATOR_VERSION = 1
+PATHS = ("lawnmower", "loop", "random")
+
+
+@dataclass(frozen=True)
+class Day:
+    """The day-to-day state of one dataset."""
+
+    seed: int
+    antenna_delay: np.ndarray  # (n_anchors,) [m]
+    snr_offset_db: float
+    person: Box | None
+
+
+def _stable_seed(*parts: object) -> int:
+    return zlib.crc32(repr(parts).encode())
+
+
+def make_day(scenario: Scenario, seed: int) -> Day:
+    var = scenario.variation
+    rng = np.random.default_rng(np.random.SeedSequence([seed, 101]))
+    delay = rng.normal(0.0, var.antenna_delay_std, len(scenario.anchors))
+    snr = float(rng.normal(0.0, var.snr_std_db))
+    person = None
+    if rng.random() < var.person_probability:
+        person = _place_person(scenario, rng)
+    return Day(seed, delay, snr, person)
+
+
+def _place_person(scenario: Scenario, rng: np.random.Generator) -> Box | None:
+    """A person somewhere in the room that blocks no anchor's view of the grid area."""
+    g = scenario.grid
+    xs = g.origin[0] + g.spacing * np.arange(0, g.shape[0] - 0.99, 0.5)
+    ys = g.origin[1] + g.spacing * np.arange(0, g.shape[1] - 0.99, 0.5)
+    gx, gy = np.meshgrid(xs, ys)
+    pts = np.column_stack([gx.ravel(), gy.ravel(), np.full(gx.size, scenario.robot.tag_height)])
+    a = np.repeat(scenario.anchors, len(pts), axis=0)
+    b = np.tile(pts, (len(scenario.anchors), 1))
+    size = np.array(scenario.size)
+    for _ in range(200):
+        c = rng.uniform([0.4, 0.4], size[:2] - 0.4)
+        lo = np.array([c[0] - 0.2, c[1] - 0.15, 0.0])
+        hi = np.array([c[0] + 0.2, c[1] + 0.15, 1.75])
+        if segment_box_lengths(a, b, lo[None], hi[None]).max() > 0:
+            continue
+        if any(np.all(lo <= np.array(f.hi)) and np.all(hi >= np.array(f.lo)) for f in scenario.boxes):
+            continue
+        return Box("person", tuple(lo), tuple(hi), MATERIALS["human"])
+    return None
+
+
+class Simulator:
+    """Measurements in one scenario on one day."""
+
+    def __init__(self, scenario: Scenario, day: Day):
+        self.scenario = scenario
+        self.day = day
+        boxes = scenario.boxes + ((day.person,) if day.person else ())
+        self.boxes = BoxSet(boxes)
+        self.faces = scenario.room_faces() + [f for b in boxes for f in b.faces()]
+        self.receiver = Receiver(scenario.radio)
+        # The static diffuse structure belongs to the room, not to the novelties: the same in every case.
+        self.place_seed = _stable_seed(scenario.size, scenario.anchors.round(3).tolist())
+
+    def measure(
+        self, anchor_index: np.ndarray, tags: np.ndarray, rng: np.random.Generator, full_cir: bool = False
+    ) -> dict[str, np.ndarray]:
+        """One TWR measurement per row: anchor ``anchor_index[i]`` ranging to the tag at ``tags[i]``.
+
+        Returns the range columns of the recording format plus ``cir`` (M, 152 or 1016) and
+        ``found`` (False where no first path crossed the threshold: the exchange failed).
+        """
+        sc, radio = self.scenario, self.scenario.radio
+        anchors = sc.anchors[anchor_index]
+        paths = specular_paths(anchors, tags, self.boxes, self.faces, sc.robot.shield_db)
+        taps = diffuse_taps(
+            sc.anchor_ids[anchor_index],
+            tags,
+            paths.distance,
+            paths.obstructed,
+            WINDOW - LEAD,
+            radio,
+            self.place_seed,
+            _stable_seed("day", self.day.seed),
+            sc.variation.diffuse_day_weight,
+            rng,
+        )
+        sigma = np.full(len(tags), self.receiver.noise_amplitude(self.day.snr_offset_db))
+        h, start = self.receiver.synthesise(paths.length, paths.gain, paths.distance, taps, sigma, rng)
+        toa, peak, found = self.receiver.detect(h)
+        mps = self.receiver.metres_per_sample
+        rng_noise = rng.normal(0.0, radio.range_noise_std, len(tags))
+        rng_m = (start + toa) * mps + self.day.antenna_delay[anchor_index] + rng_noise
+        # Powers as a DW1000 reports them: total and first-path (three samples) levels, in dBm.
+        level = 20 * np.log10(sigma / (WAVELENGTH / (4 * np.pi))) + radio.power_ref_dbm  # |h|^2 = 1 in dBm
+        fp = np.clip(np.round(toa).astype(int), 1, WINDOW - 2)
+        rows = np.arange(len(h))
+        fp3 = sum(np.abs(h[rows, fp + k]) ** 2 for k in (-1, 0, 1))
+        fp_power = 10 * np.log10(fp3) + level
+        rx_power = 10 * np.log10(np.maximum(np.sum(np.abs(h) ** 2, axis=1) - WINDOW, 1.0)) + level
+        mag = np.abs(h).astype(np.float32)
+        if full_cir:
+            cir = np.abs(
+                (rng.standard_normal((len(h), FULL_LENGTH)) + 1j * rng.standard_normal((len(h), FULL_LENGTH)))
+                / np.sqrt(2)
+            ).astype(np.float32)
+            cir[:, FULL_OFFSET : FULL_OFFSET + WINDOW] = mag
+            fp_index = FULL_OFFSET + toa
+        else:
+            lo = np.clip(np.floor(toa).astype(int) - CIR_PRE, 0, WINDOW - CIR_WINDOW)
+            cir = mag[rows[:, None], lo[:, None] + np.arange(CIR_WINDOW)]
+            fp_index = toa - lo
+        dp_position = paths.length[:, 0] / mps - start
+        return {
+            "range": rng_m,
+            "rx_power": rx_power,
+            "fp_power": fp_power,
+            "fp_index": fp_index,
+            "true_range": paths.distance,
+            "bias": rng_m - paths.distance,
+            "los": (~paths.obstructed).astype(np.int64),
+            "dp_detected": ((~paths.direct_blocked) & (np.abs(toa - dp_position) < 1.0)).astype(np.int64),
+            "cir": cir,
+            "found": found,
+            "first_path_peak": peak,
+        }
+
+
+# -- recordings ------------------------------------------------------------------------------------
+
+
+def _scenario_meta(scenario: Scenario, seed: int, kind: str, **extra) -> dict:
+    digest = hashlib.sha256(open(scenario.source, "rb").read()).hexdigest()[:16] if scenario.source else ""
+    return {
+        "source": "epsnode-simulator",
+        "simulator_version": SIMULATOR_VERSION,
+        "scenario": scenario.name,
+        "scenario_sha256": digest,
+        "seed": int(seed),
+        "kind": kind,
+        "frame": "room frame: origin at a floor corner, x/y along the walls, z up",
+        "units": {"t": "s", "position": "m", "range": "m", "power": "dBm", "cir": "magnitude / noise std"},
+        "tag_height": scenario.robot.tag_height,
+        "range_variance": scenario.radio.range_noise_std**2,
+        **extra,
+    }
+
+
+def _anchor_table(scenario: Scenario):
+    a = scenario.anchors
+    return make_table(ANCHORS, anchor_id=scenario.anchor_ids, x=a[:, 0], y=a[:, 1], z=a[:, 2])
+
+
+def _range_table(t: np.ndarray, aidx: np.ndarray, scenario: Scenario, m: dict, extra: dict | None = None):
+    keep = m["found"]
+    cols = {
+        k: m[k][keep] for k in ("range", "rx_power", "fp_power", "fp_index", "true_range", "bias", "los", "dp_detected")
+    }
+    n = int(keep.sum())
+    cols.update(t=t[keep], anchor_id=scenario.anchor_ids[aidx[keep]], cir_row=np.arange(n))
+    for k, v in (extra or {}).items():
+        cols[k] = v[keep]
+    return make_table(RANGES, **cols), m["cir"][keep], int((~keep).sum())
+
+
+def simulate_campaign(
+    scenario: Scenario | str, seed: int, samples: int = 20, rate_hz: float = 40.0, full_cir: bool = False
+) -> Recording:
+    """A fingerprint campaign: the robot stands at each grid point and takes ``samples`` ranges per anchor."""
+    sc = load_scenario(scenario) if isinstance(scenario, str) else scenario
+    ss = np.random.SeedSequence(seed)
+    rng = np.random.default_rng(ss.spawn(1)[0])
+    sim = Simulator(sc, make_day(sc, seed))
+    pts = sc.tag_points()
+    n_a = len(sc.anchors)
+    per_point = samples * n_a
+    point = np.repeat(np.arange(len(pts)), per_point)
+    aidx = np.tile(np.arange(n_a), samples * len(pts))
+    dwell = per_point / rate_hz
+    t = point * (dwell + 2.0) + np.tile(np.arange(per_point) / rate_hz, len(pts))
+    m = sim.measure(aidx, pts[point], rng, full_cir)
+    ranges, cir, lost = _range_table(t, aidx, sc, m, {"point_id": point})
+    g = sc.grid.points()
+    rec = Recording(
+        anchors=_anchor_table(sc),
+        ranges=ranges,
+        grid=make_table(GRID, point_id=np.arange(len(g)), x=g[:, 0], y=g[:, 1]),
+        cir=cir,
+        meta=_scenario_meta(
+            sc,
+            seed,
+            "campaign",
+            samples_per_anchor=samples,
+            lost_measurements=lost,
+            person_in_room=sim.day.person is not None,
+            cir_length=int(cir.shape[1]),
+        ),
+    )
+    return rec
+
+
+# -- trajectories ----------------------------------------------------------------------------------
+
+
+def waypoints(scenario: Scenario, path: str, rng: np.random.Generator) -> np.ndarray:
+    g = scenario.grid
+    x0, y0 = g.origin
+    x1, y1 = x0 + g.spacing * (g.shape[0] - 1), y0 + g.spacing * (g.shape[1] - 1)
+    if path == "lawnmower":
+        ys = y0 + g.spacing * np.arange(g.shape[1])
+        pts = []
+        for i, y in enumerate(ys):
+            row = [(x0, y), (x1, y)]
+            pts += row if i % 2 == 0 else row[::-1]
+        pts = np.array(pts)
+        return np.vstack([pts, pts[::-1][1:]])
+    if path == "loop":
+        return np.array([(x0, y0), (x1, y0), (x1, y1), (x0, y1), (x0, y0)])
+    if path == "random":
+        return rng.uniform([x0, y0], [x1, y1], size=(40, 2))
+    raise ValueError(f"unknown path {path!r} (known: {', '.join(PATHS)})")
+
+
+def drive(wps: np.ndarray, speed: float, duration: float, dt: float = 0.01) -> dict[str, np.ndarray]:
+    """A differential-drive robot following waypoints (heading controller): true pose and (v, omega)."""
+    n = int(round(duration / dt)) + 1
+    x = np.empty(n)
+    y = np.empty(n)
+    th = np.empty(n)
+    v = np.zeros(n)
+    w = np.zeros(n)
+    d0 = wps[1] - wps[0]
+    x[0], y[0], th[0] = wps[0, 0], wps[0, 1], np.arctan2(d0[1], d0[0])
+    target = 1
+    for k in range(n - 1):
+        tx, ty = wps[target]
+        if np.hypot(tx - x[k], ty - y[k]) < 0.08:
+            target = (target + 1) % len(wps)
+            tx, ty = wps[target]
+        err = np.arctan2(
+            np.sin(np.arctan2(ty - y[k], tx - x[k]) - th[k]), np.cos(np.arctan2(ty - y[k], tx - x[k]) - th[k])
+        )
+        w[k] = np.clip(3.0 * err, -1.5, 1.5)
+        v[k] = speed * max(0.0, np.cos(err)) ** 4
+        th[k + 1] = th[k] + w[k] * dt
+        x[k + 1] = x[k] + v[k] * np.cos(th[k] + 0.5 * w[k] * dt) * dt
+        y[k + 1] = y[k] + v[k] * np.sin(th[k] + 0.5 * w[k] * dt) * dt
+    return {"t": np.arange(n) * dt, "x": x, "y": y, "theta": th, "v": v, "omega": w}
+
+
+def simulate_trajectory(
+    scenario: Scenario | str,
+    seed: int,
+    path: str = "lawnmower",
+    duration: float = 180.0,
+    twr_rate_hz: float = 40.0,
+    odom_hz: float = 50.0,
+    mocap_hz: float = 100.0,
+    full_cir: bool = False,
+) -> Recording:
+    """A robot drives ``path``; ranges round-robin at ``twr_rate_hz``, odometry, motion capture."""
+    sc = load_scenario(scenario) if isinstance(scenario, str) else scenario
+    if path not in PATHS:
+        raise ValueError(f"unknown path {path!r} (known: {', '.join(PATHS)})")
+    s_day, s_path, s_odo, s_meas, s_mocap = np.random.SeedSequence(seed).spawn(5)
+    truth = drive(waypoints(sc, path, np.random.default_rng(s_path)), sc.robot.speed, duration)
+    dt = truth["t"][1]
+
+    # Wheel odometry: per-wheel radius errors and a wheel-base error make dead reckoning drift.
+    odo_rng = np.random.default_rng(s_odo)
+    b_nominal = sc.robot.wheel_base
+    b_true = b_nominal * (1 + odo_rng.normal(0, 0.02))
+    scale_r, scale_l = 1 + odo_rng.normal(0, 0.01, 2)
+    vr_true = truth["v"] + truth["omega"] * b_true / 2
+    vl_true = truth["v"] - truth["omega"] * b_true / 2
+    step = int(round(1 / (odom_hz * dt)))
+    t_odo = truth["t"][step::step]
+    # Each row reports the mean wheel speeds over the interval that ends at its time.
+    csum_r = np.concatenate([[0], np.cumsum(vr_true[:-1])])
+    csum_l = np.concatenate([[0], np.cumsum(vl_true[:-1])])
+    idx = np.arange(step, len(truth["t"]), step)
+    mean_r = (csum_r[idx] - csum_r[idx - step]) / step
+    mean_l = (csum_l[idx] - csum_l[idx - step]) / step
+    noise = 0.005
+    odometry = make_table(
+        ODOMETRY,
+        t=t_odo,
+        v_right=mean_r * scale_r + odo_rng.normal(0, noise, len(idx)),
+        v_left=mean_l * scale_l + odo_rng.normal(0, noise, len(idx)),
+        wheel_base=np.full(len(idx), b_nominal),
+        var_right=np.full(len(idx), noise**2),
+        var_left=np.full(len(idx), noise**2),
+    )
+
+    # Ranges, round robin over the anchors.
+    n_a = len(sc.anchors)
+    t_twr = np.arange(0.05, duration, 1.0 / twr_rate_hz)
+    aidx = np.arange(len(t_twr)) % n_a
+    tags = np.column_stack(
+        [
+            np.interp(t_twr, truth["t"], truth["x"]),
+            np.interp(t_twr, truth["t"], truth["y"]),
+            np.full(len(t_twr), sc.robot.tag_height),
+        ]
+    )
+    sim = Simulator(sc, make_day(sc, int(np.random.default_rng(s_day).integers(2**31))))
+    m = sim.measure(aidx, tags, np.random.default_rng(s_meas), full_cir)
+    ranges, cir, lost = _range_table(t_twr, aidx, sc, m)
+
+    # Motion capture: millimetre position noise, a fraction of a degree in yaw.
+    mc_rng = np.random.default_rng(s_mocap)
+    step = int(round(1 / (mocap_hz * dt)))
+    sel = np.arange(0, len(truth["t"]), step)
+    gt = make_table(
+        GROUND_TRUTH,
+        t=truth["t"][sel],
+        x=truth["x"][sel] + mc_rng.normal(0, 0.001, len(sel)),
+        y=truth["y"][sel] + mc_rng.normal(0, 0.001, len(sel)),
+        z=np.full(len(sel), sc.robot.tag_height) + mc_rng.normal(0, 0.001, len(sel)),
+        yaw=np.angle(np.exp(1j * (truth["theta"][sel] + mc_rng.normal(0, np.radians(0.2), len(sel))))),
+    )
+    return Recording(
+        anchors=_anchor_table(sc),
+        ranges=ranges,
+        odometry=odometry,
+        ground_truth=gt,
+        cir=cir,
+        meta=_scenario_meta(
+            sc,
+            seed,
+            "trajectory",
+            path=path,
+            duration_s=duration,
+            lost_measurements=lost,
+            person_in_room=sim.day.person is not None,
+            cir_length=int(cir.shape[1]),
+            odometry_truth={"wheel_base": b_true, "scale_right": scale_r, "scale_left": scale_l},
+        ),
+    )

@@ -1,0 +1,122 @@
+"""Figures (matplotlib, Agg): scenes, bias maps, trajectories, heat maps. Pure plotting, no IO but
+the final atomic write of each file."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+from matplotlib.patches import Rectangle  # noqa: E402
+
+from data.atomic import atomic_file  # noqa: E402
+from data.recording import Recording  # noqa: E402
+from data.sim.scenario import Scenario  # noqa: E402
+
+MATERIAL_COLOURS = {
+    "metal": "#555b66",
+    "wood": "#b07a43",
+    "concrete": "#9a9a9a",
+    "glass": "#7fc8e8",
+    "drywall": "#d9d2c5",
+    "human": "#e39b8a",
+}
+
+
+def save(fig, path: str | Path) -> Path:
+    """Write a figure atomically (PNG or any format matplotlib infers from the suffix)."""
+    path = Path(path)
+    with atomic_file(path, "wb") as f:
+        fig.savefig(f, format=path.suffix.lstrip(".") or "png", dpi=110, bbox_inches="tight")
+    plt.close(fig)
+    return path
+
+
+def draw_room(ax, scenario: Scenario, grid: bool = True, fill: bool = True) -> None:
+    """Top view: walls, furniture (thin outline) and obstacles (bold red), anchors and the grid."""
+    sx, sy, _ = scenario.size
+    ax.add_patch(Rectangle((0, 0), sx, sy, fill=False, lw=2, ec="k"))
+    for box, bold in [(b, False) for b in scenario.furniture] + [(b, True) for b in scenario.obstacles]:
+        (x0, y0, _), (x1, y1, _) = box.lo, box.hi
+        ax.add_patch(
+            Rectangle(
+                (x0, y0),
+                x1 - x0,
+                y1 - y0,
+                fc=MATERIAL_COLOURS.get(box.material.name, "#cccccc"),
+                ec="red" if bold else "k",
+                lw=2 if bold else 0.5,
+                alpha=0.8,
+                fill=fill or not bold,
+            )
+        )
+    if grid:
+        p = scenario.grid.points()
+        ax.plot(p[:, 0], p[:, 1], ".", color="0.4", ms=3)
+    a = scenario.anchors
+    ax.plot(a[:, 0], a[:, 1], "^", color="tab:blue", ms=9)
+    for aid, (x, y, _) in zip(scenario.anchor_ids, a, strict=True):
+        ax.annotate(str(aid), (x, y), textcoords="offset points", xytext=(4, 4), fontsize=8)
+    ax.set_aspect("equal")
+    ax.set_xlim(-0.2, sx + 0.2)
+    ax.set_ylim(-0.2, sy + 0.2)
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+
+
+def grid_image(scenario: Scenario, values: np.ndarray) -> np.ndarray:
+    """Per-point values (point_id order) as an (ny, nx) image."""
+    nx, ny = scenario.grid.shape
+    return np.asarray(values, float).reshape(ny, nx)
+
+
+def grid_extent(scenario: Scenario) -> list[float]:
+    g = scenario.grid
+    h = g.spacing / 2
+    return [
+        g.origin[0] - h,
+        g.origin[0] + g.spacing * (g.shape[0] - 1) + h,
+        g.origin[1] - h,
+        g.origin[1] + g.spacing * (g.shape[1] - 1) + h,
+    ]
+
+
+def scenario_figure(scenario: Scenario, rec: Recording | None = None):
+    """The room, and per-anchor maps of mean range bias (campaign) or bias along the path (trajectory)."""
+    n = len(scenario.anchors)
+    fig, axes = plt.subplots(1, 1 + (n if rec is not None else 0), figsize=(4.2 * (1 + (n if rec else 0)), 4))
+    axes = np.atleast_1d(axes)
+    draw_room(axes[0], scenario)
+    axes[0].set_title(f"{scenario.name}")
+    if rec is None or "bias" not in rec.ranges:
+        return fig
+    r = rec.ranges
+    for k, aid in enumerate(scenario.anchor_ids):
+        ax = axes[1 + k]
+        draw_room(ax, scenario, grid=False, fill=False)
+        m = r.anchor_id == aid
+        if "point_id" in r:
+            mean = np.array(
+                [
+                    r.bias[m & (r.point_id == p)].mean() if np.any(m & (r.point_id == p)) else np.nan
+                    for p in range(len(scenario.grid.points()))
+                ]
+            )
+            im = ax.imshow(
+                grid_image(scenario, mean),
+                origin="lower",
+                extent=grid_extent(scenario),
+                cmap="magma",
+                vmin=0,
+                vmax=max(0.3, np.nanmax(mean)),
+            )
+        else:
+            gt = rec.ground_truth
+            x, y = np.interp(r.t[m], gt.t, gt.x), np.interp(r.t[m], gt.t, gt.y)
+            im = ax.scatter(x, y, c=r.bias[m], s=4, cmap="magma", vmin=0, vmax=0.3)
+        fig.colorbar(im, ax=ax, fraction=0.046, label="mean range bias [m]")
+        ax.set_title(f"anchor {aid}")
+    return fig

@@ -1,0 +1,169 @@
+"""The paper's scenarios behave as the paper describes; seeds are reproducible; bad files fail clearly."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from data.sim import load_scenario, simulate_campaign, simulate_trajectory
+from data.sim.channel import BoxSet, specular_paths
+from data.sim.simulate import Day, Simulator
+from data.truth import grid_means
+from tests.helpers import run_cli
+
+ECHO_EXCESS = 0.6  # [m] an echo this little longer than the direct path overlaps its pulse (c T / 2)
+ECHO_GAIN = 0.3  # ... and moves the leading edge when at least this strong
+
+
+@pytest.fixture(scope="module")
+def campaigns() -> dict:
+    out = {"nominal": [simulate_campaign("nominal", seed) for seed in range(5)]}
+    for case in ("case-a", "case-b", "case-c"):
+        out[case] = simulate_campaign(case, 1000)
+    return out
+
+
+def test_nominal_grid_is_clean(campaigns) -> None:
+    mean_bias = np.mean([grid_means(r, r.ranges.bias) for r in campaigns["nominal"]], axis=0)
+    assert np.all(np.abs(mean_bias) <= 0.05), np.abs(mean_bias).max()
+    assert all(np.all(r.ranges.los == 1) for r in campaigns["nominal"])
+
+
+def _obstruction(case: str) -> tuple[np.ndarray, np.ndarray]:
+    """Per (point, anchor): the direct path blocked by a heavy case obstacle (metal, or > 20 dB of
+    concrete); and an obstacle's echo arriving within the pulse (ECHO_EXCESS) at ECHO_GAIN or more."""
+    sc = load_scenario(case)
+    pts = sc.tag_points()
+    sim = Simulator(sc, Day(0, np.zeros(len(sc.anchors)), 0.0, None))
+    heavy = BoxSet(tuple(b for b in sc.obstacles if b.material.name in ("metal", "concrete")))
+    obstacle_faces = [
+        i
+        for i, f in enumerate(["direct"] + [f.name for f in sim.faces])
+        if any(f.startswith(o.name + ".") for o in sc.obstacles)
+    ]
+    blocked = np.zeros((len(pts), len(sc.anchors)), bool)
+    echoed = np.zeros_like(blocked)
+    for k, anchor in enumerate(sc.anchors):
+        a = np.tile(anchor, (len(pts), 1))
+        hard, loss, _, _ = heavy.transmission(a, pts)
+        blocked[:, k] = hard | (loss > 20)
+        paths = specular_paths(a, pts, sim.boxes, sim.faces, sc.robot.shield_db)
+        excess = paths.length[:, obstacle_faces] - paths.length[:, :1]
+        with np.errstate(divide="ignore", invalid="ignore"):  # a blocked direct path has gain 0
+            gain = np.abs(paths.gain[:, obstacle_faces]) / np.abs(paths.gain[:, :1])
+        echoed[:, k] = np.any((excess < ECHO_EXCESS) & (gain >= ECHO_GAIN), axis=1)
+    return blocked, echoed
+
+
+@pytest.mark.parametrize("case", ["case-b", "case-c"])
+def test_obstacles_bias_the_obstructed_anchors_only(campaigns, case: str) -> None:
+    rec = campaigns[case]
+    mean_bias = grid_means(rec, rec.ranges.bias)
+    los = grid_means(rec, rec.ranges.los.astype(float))
+    blocked, echoed = _obstruction(case)
+    assert blocked.sum() >= 8  # "NLoS at several grid points"
+    # Behind the obstacles: the obstructed anchors' ranges are biased. A few pairs only graze an
+    # obstacle's edge, where the CIR's diffuse onset still arrives with the direct path.
+    behind = mean_bias[blocked]
+    assert np.mean(behind >= 0.20) >= 0.85, np.sort(behind)
+    assert np.mean(behind) >= 0.5
+    # Everywhere else the ranges stay as good as in the nominal room - except where a strong echo
+    # from the new obstacle arrives within the pulse and so moves its leading edge (a link passing
+    # beside a metal cabinet): such pairs are changed too, without being obstructed.
+    clear = (los == 1) & ~echoed
+    assert clear.sum() >= 100
+    assert np.all(np.abs(mean_bias[clear]) <= 0.05), np.abs(mean_bias[clear]).max()
+
+
+def test_case_a_changes_the_top_rows_only_mildly(campaigns) -> None:
+    nominal = np.mean([grid_means(r, r.ranges.bias) for r in campaigns["nominal"]], axis=0)
+    rec = campaigns["case-a"]
+    change = np.abs(grid_means(rec, rec.ranges.bias) - nominal)
+    nx, ny = load_scenario("case-a").grid.shape
+    rows = np.repeat(np.arange(ny), nx)
+    assert np.all(rec.ranges.los == 1)  # the plate beside the grid hides no anchor
+    assert change[rows >= ny - 2].max() <= 0.15
+    assert change[rows < ny - 2].max() <= 0.05
+
+
+def test_same_seed_same_bytes_other_seed_other_noise(tmp_path: Path, capsys) -> None:
+    for name in ("a", "b"):
+        rc, _, _ = run_cli(
+            capsys,
+            "simulate",
+            "case-c",
+            "--kind",
+            "trajectory",
+            "--duration",
+            "20",
+            "--seed",
+            "7",
+            "--out",
+            tmp_path / name,
+        )
+        assert rc == 0
+    run_cli(
+        capsys, "simulate", "case-c", "--kind", "trajectory", "--duration", "20", "--seed", "8", "--out", tmp_path / "c"
+    )
+    files = sorted(p.name for p in (tmp_path / "a").iterdir())
+    assert files == ["anchors.csv", "cir.npy", "ground_truth.csv", "meta.json", "odometry.csv", "ranges.csv"]
+    for f in files:
+        assert (tmp_path / "a" / f).read_bytes() == (tmp_path / "b" / f).read_bytes(), f
+    assert (tmp_path / "a" / "ranges.csv").read_bytes() != (tmp_path / "c" / "ranges.csv").read_bytes()
+    assert (tmp_path / "a" / "odometry.csv").read_bytes() != (tmp_path / "c" / "odometry.csv").read_bytes()
+
+
+def test_trajectory_streams_and_drifting_odometry() -> None:
+    rec = simulate_trajectory("nominal", 3, duration=60.0)
+    dur = 60.0
+    assert abs(len(rec.ranges) / dur - 40) < 1.5
+    assert abs(len(rec.odometry) / dur - 50) < 1
+    assert abs(len(rec.ground_truth) / dur - 100) < 1
+    assert np.all(np.diff(rec.ranges.anchor_id[:8]) != 0)  # round robin
+    o, gt = rec.odometry, rec.ground_truth
+    v = 0.5 * (o.v_right + o.v_left)
+    w = (o.v_right - o.v_left) / o.wheel_base
+    dt = np.diff(o.t, prepend=0.0)
+    th = gt.yaw[0] + np.cumsum(w * dt)
+    x = gt.x[0] + np.cumsum(v * np.cos(th) * dt)
+    y = gt.y[0] + np.cumsum(v * np.sin(th) * dt)
+    end = np.hypot(x[-1] - np.interp(o.t[-1], gt.t, gt.x), y[-1] - np.interp(o.t[-1], gt.t, gt.y))
+    assert 0.05 < end < 3.0  # dead reckoning drifts, as on a real robot, but it is odometry
+    # Motion capture has millimetre noise around the tag at the robot's height.
+    assert np.std(gt.z - load_scenario("nominal").robot.tag_height) < 0.002
+
+
+BAD = {
+    "missing key": (
+        '[room]\nsize=[5,5,3]\nwalls="concrete"\nfloor="concrete"\nceiling="drywall"\n'
+        "[[anchors]]\nid=1\nposition=[1,1,2]\n",
+        "missing key 'grid'",
+    ),
+    "unknown material": (
+        'extends = "nominal"\n[[obstacles]]\nname="x"\nmaterial="unobtainium"\nmin=[0.1,0.1,0]\nmax=[0.2,0.2,1]\n',
+        "'obstacles[0].material' is the unknown material 'unobtainium'",
+    ),
+    "anchor outside": (
+        'extends = "nominal"\n[[anchors]]\nid=9\nposition=[1,1,4]\n',
+        "'anchors[0].position' (1, 1, 4) is outside the room",
+    ),
+    "grid in obstacle": (
+        'extends = "nominal"\n[[obstacles]]\nname="box"\nmaterial="wood"\nmin=[2.9,1.9,0]\nmax=[3.1,2.1,1]\n',
+        "grid point (3, 2) lies inside 'box'",
+    ),
+    "typo": ('extends = "nominal"\n[robot]\ntag_hieght = 0.3\n', "unknown key 'robot.tag_hieght'"),
+    "not toml": ("[room\n", "not valid TOML"),
+}
+
+
+@pytest.mark.parametrize("case", sorted(BAD))
+def test_bad_scenario_files(case: str, tmp_path: Path, capsys) -> None:
+    text, message = BAD[case]
+    f = tmp_path / "bad.toml"
+    f.write_text(text)
+    rc, out, err = run_cli(capsys, "simulate", f, "--out", tmp_path / "rec")
+    assert rc == 2 and out == ""
+    assert err.count("\n") == 1 and message in err, err
+    assert not (tmp_path / "rec").exists()
