@@ -192,6 +192,18 @@ class Recording:
             return 0.0
         return float(max(x[-1] for x in t) - min(x[0] for x in t))
 
+    def subset(self, mask: np.ndarray) -> Recording:
+        """The same recording with only the range rows where ``mask`` holds (CIRs stay addressable)."""
+        return Recording(
+            self.anchors,
+            self.ranges.select(mask),
+            self.odometry,
+            self.ground_truth,
+            self.grid,
+            self.cir,
+            dict(self.meta),
+        )
+
     def save(self, path: str | os.PathLike) -> Path:
         """Write the recording atomically: into a temporary sibling directory, then renamed."""
         validate(self)

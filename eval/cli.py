@@ -81,6 +81,135 @@ def _simulate_paper(args: argparse.Namespace) -> None:
     print(f"wrote {args.out}: {len(manifest['recordings'])} recordings (manifest.json)")
 
 
+# -- novelty ---------------------------------------------------------------------------------------------
+
+
+@command("train")
+def _train(args: argparse.Namespace) -> None:
+    from data import load_recording
+    from novelty.detector import EPSNoDe
+
+    recs = [load_recording(p) for p in args.nominal]
+    det = EPSNoDe(
+        args.features,
+        args.e1,
+        args.e2,
+        args.batch_size,
+        args.lr,
+        epochs=args.epochs,
+        patience=args.patience,
+        seed=args.seed,
+        progress=True,
+    ).fit(recs)
+    det.save(args.out)
+    r = det.result_
+    print(
+        f"wrote {args.out}: EPSNoDe_{args.features.upper()} N={det.n_features_in_} E1={det.config_.e1} "
+        f"E2={det.config_.e2}, {r.epochs} epochs, best nominal validation loss {r.best_val_loss:.5f} "
+        f"(epoch {r.best_epoch + 1})"
+    )
+
+
+@command("score")
+def _score(args: argparse.Namespace) -> None:
+    import numpy as np
+
+    from data import load_recording
+    from data.atomic import atomic_dir
+    from novelty.detector import EPSNoDe
+
+    det = EPSNoDe.load(args.model)
+    rec = load_recording(args.recording)
+    s = det.score_recording(rec)
+    with atomic_dir(args.out) as tmp:
+        cols = [rec.ranges.t.astype(str), rec.ranges.anchor_id.astype(str), s.score.astype(str), s.e_total.astype(str)]
+        body = "\n".join(",".join(row) for row in np.column_stack(cols))
+        (tmp / "scores.csv").write_text("t,anchor_id,score,e_total\n" + body + ("\n" if body else ""))
+    scored = np.isfinite(s.score)
+    print(
+        f"wrote {args.out}/scores.csv: {int(scored.sum())} of {len(scored)} ranges scored, "
+        f"median e_i {np.nanmedian(s.score):.4f} m, median e_total {np.nanmedian(s.e_total):.4f} m"
+    )
+
+
+@command("maps")
+def _maps(args: argparse.Namespace) -> None:
+    import numpy as np
+
+    from data import load_recording
+    from data.atomic import atomic_dir
+    from data.sim import load_scenario
+    from eval import figures
+    from novelty.detector import EPSNoDe
+    from novelty.kde import map_kl
+    from novelty.maps import grid_maps
+
+    det = EPSNoDe.load(args.model)
+    rec = load_recording(args.recording)
+    if rec.grid is None:
+        raise UserError(f"{args.recording}: maps need a fingerprint campaign (grid.csv)")
+    m = grid_maps(rec, det.score_recording(rec))
+    names = ["point_id", "x", "y", "e_total"] + [f"e_{a}" for a in m.anchor_ids] + ["truth"]
+    table = np.column_stack([rec.grid.point_id, m.points, m.e_total, m.anchors, m.truth])
+    with atomic_dir(args.out) as tmp:
+        (tmp / "maps.csv").write_text(
+            ",".join(names) + "\n" + "\n".join(",".join(map(str, row)) for row in table) + "\n"
+        )
+        scenario = load_scenario(args.scenario or rec.meta.get("scenario", "nominal"))
+        figures.save(
+            figures.heatmap_grid(
+                scenario,
+                {("e_total", "model"): m.e_total, ("e_total", "truth"): m.truth},
+                ["e_total"],
+                ["model", "truth"],
+            ),
+            tmp / "e_total.png",
+        )
+        figures.save(figures.anchor_maps(scenario, m.anchors, "e_i per anchor"), tmp / "anchors.png")
+        figures.save(figures.bar3d(scenario, m.e_total, "e_total"), tmp / "bar3d.png")
+    kl = map_kl(m.points, m.truth, m.e_total) if np.all(np.isfinite(m.truth)) else float("nan")
+    print(f"wrote {args.out}: maps.csv, e_total.png, anchors.png, bar3d.png; KL(truth || e_total) = {kl:.3f}")
+
+
+@command("search")
+def _search(args: argparse.Namespace) -> None:
+    from tqdm import tqdm
+
+    from eval.executors import make
+    from novelty.search import best_per_variant, run_search, table2, units
+
+    todo = units(args.features, [str(p) for p in args.nominal], args.epochs, args.seed, args.limit)
+    bar = tqdm(total=len(todo), desc="search", unit="config", disable=None)
+
+    def progress(done: int, total: int) -> None:
+        bar.n = done
+        bar.refresh()
+
+    results = run_search(args.out, todo, make(args.executor, args.workers, args.address), progress)
+    bar.close()
+    print(table2(best_per_variant(results)))
+
+
+@command("reproduce")
+def _reproduce(args: argparse.Namespace) -> None:
+    from eval.reproduce import reproduce
+
+    kolakowski = None
+    if args.kolakowski is not None and args.kolakowski.is_dir():
+        from data.importers import import_kolakowski
+
+        kolakowski = import_kolakowski(args.kolakowski)
+    reproduce(
+        args.out,
+        datasets=args.datasets,
+        samples=args.samples,
+        epochs=args.epochs,
+        seed=args.seed,
+        kolakowski=kolakowski,
+    )
+    print((Path(args.out) / "report.md").read_text())
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="epsnode",
@@ -116,6 +245,52 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--trajectories", type=int, default=1, help="trajectories per scenario")
     s.add_argument("--duration", type=float, default=180.0)
 
+    s = sub.add_parser("train", help="train an EPSNoDe detector on nominal recordings")
+    s.add_argument("nominal", nargs="+", type=Path, help="nominal recordings (campaigns or trajectories)")
+    s.add_argument("--features", choices=["rng", "ma", "pca"], default="rng")
+    s.add_argument("--e1", type=int, help="E1 = D1 width (default: the paper's best for the variant)")
+    s.add_argument("--e2", type=int, help="E2 (latent) width")
+    s.add_argument("--batch-size", type=int)
+    s.add_argument("--lr", type=float)
+    s.add_argument("--epochs", type=int, default=300)
+    s.add_argument("--patience", type=int, default=25, help="early stopping on the nominal validation split")
+    s.add_argument("--seed", type=int, default=0)
+    s.add_argument("--out", type=Path, required=True, help="model file to write")
+
+    s = sub.add_parser("score", help="score every range of a recording: scores.csv")
+    s.add_argument("model", type=Path)
+    s.add_argument("recording", type=Path)
+    s.add_argument("--out", type=Path, required=True)
+
+    s = sub.add_parser("maps", help="per-grid-point maps of a campaign: maps.csv and heat maps")
+    s.add_argument("model", type=Path)
+    s.add_argument("recording", type=Path)
+    s.add_argument("--scenario", help="scenario for the figures (default: the recording's)")
+    s.add_argument("--out", type=Path, required=True)
+
+    s = sub.add_parser("search", help="the paper's hyperparameter search (Table 1), resumable")
+    s.add_argument("nominal", nargs="+", type=Path)
+    s.add_argument("--features", nargs="+", choices=["rng", "ma", "pca"], default=["rng", "ma", "pca"])
+    s.add_argument("--epochs", type=int, default=300)
+    s.add_argument("--seed", type=int, default=0)
+    s.add_argument("--limit", type=int, help="only the first N configurations per variant")
+    s.add_argument("--executor", choices=["local", "ray"], default="local")
+    s.add_argument("--workers", type=int, help="local executor: processes (default: all cores)")
+    s.add_argument("--address", help="ray executor: cluster address (default: a local Ray)")
+    s.add_argument("--out", type=Path, required=True, help="directory of results.jsonl (reused to resume)")
+
+    s = sub.add_parser("reproduce", help="the paper's evaluation: Table 3 analogue and AUROC tables")
+    s.add_argument("--out", type=Path, required=True)
+    s.add_argument("--datasets", type=int, default=5)
+    s.add_argument("--samples", type=int, default=20)
+    s.add_argument("--epochs", type=int, default=300)
+    s.add_argument("--seed", type=int, default=0)
+    s.add_argument(
+        "--kolakowski",
+        type=Path,
+        default=Path(__file__).resolve().parents[1].parent / "shared" / "data" / "kolakowski-cirs-2018",
+        help="the Kolakowski dataset folder (skipped when absent)",
+    )
     return p
 
 

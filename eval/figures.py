@@ -120,3 +120,73 @@ def scenario_figure(scenario: Scenario, rec: Recording | None = None):
         fig.colorbar(im, ax=ax, fraction=0.046, label="mean range bias [m]")
         ax.set_title(f"anchor {aid}")
     return fig
+
+
+def heatmap_grid(
+    scenario: Scenario,
+    maps: dict[tuple[str, str], np.ndarray],
+    rows: list[str],
+    cols: list[str],
+    title: str = "e_total per grid point",
+):
+    """The paper's Fig. 4: a rows x cols grid of heat maps (variants x cases), one colour scale per row."""
+    fig, axes = plt.subplots(len(rows), len(cols), figsize=(3.6 * len(cols), 3.0 * len(rows)), squeeze=False)
+    for i, row in enumerate(rows):
+        vmax = np.nanmax([np.nanmax(maps[(row, c)]) for c in cols if (row, c) in maps] + [1e-9])
+        for j, col in enumerate(cols):
+            ax = axes[i, j]
+            if (row, col) in maps:
+                im = ax.imshow(
+                    grid_image(scenario, maps[(row, col)]),
+                    origin="lower",
+                    extent=grid_extent(scenario),
+                    cmap="inferno",
+                    vmin=0,
+                    vmax=vmax,
+                )
+            ax.set_title(f"{row} / {col}", fontsize=9)
+            ax.set_xticks([])
+            ax.set_yticks([])
+        fig.colorbar(im, ax=axes[i, :].tolist(), fraction=0.02)
+    fig.suptitle(title)
+    return fig
+
+
+def bar3d(scenario: Scenario, values: np.ndarray, title: str):
+    """The paper's Fig. 5: e_total per grid point as 3-D bars."""
+    p = scenario.grid.points()
+    fig = plt.figure(figsize=(6, 4.5))
+    ax = fig.add_subplot(projection="3d")
+    w = scenario.grid.spacing * 0.6
+    v = np.nan_to_num(values)
+    colours = plt.cm.inferno(v / max(v.max(), 1e-9))
+    ax.bar3d(p[:, 0] - w / 2, p[:, 1] - w / 2, np.zeros(len(p)), w, w, v, color=colours, shade=True)
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+    ax.set_zlabel("e_total [m]")
+    ax.set_title(title)
+    return fig
+
+
+def anchor_maps(scenario: Scenario, values: np.ndarray, title: str, label: str = "e_i [m]"):
+    """The paper's Fig. 7: one heat map per anchor (values: (points, anchors))."""
+    n = values.shape[1]
+    fig, axes = plt.subplots(1, n, figsize=(3.6 * n, 3.2), squeeze=False)
+    vmax = max(np.nanmax(values), 1e-9)
+    for k in range(n):
+        ax = axes[0, k]
+        im = ax.imshow(
+            grid_image(scenario, values[:, k]),
+            origin="lower",
+            extent=grid_extent(scenario),
+            cmap="inferno",
+            vmin=0,
+            vmax=vmax,
+        )
+        a = scenario.anchors[k]
+        ax.set_title(f"anchor {scenario.anchor_ids[k]} at ({a[0]:.1f}, {a[1]:.1f})", fontsize=9)
+        ax.set_xticks([])
+        ax.set_yticks([])
+    fig.colorbar(im, ax=axes[0, :].tolist(), fraction=0.02, label=label)
+    fig.suptitle(title)
+    return fig

@@ -130,7 +130,7 @@ def import_kolakowski(src: str | Path, progress: bool = True) -> Recording:
 
     cols: dict[str, list[np.ndarray]] = {}
     cirs, t_offset = [], 0.0
-    for log in tqdm(logs, desc="kolakowski logs", disable=not progress, unit="log"):
+    for log in tqdm(logs, desc="kolakowski logs", disable=None if progress else True, unit="log"):
         number = log.stem
         if number not in pairs or number not in labels:
             raise RecordingError(f"{log.name}: not listed in pairs.csv and labels.csv")

@@ -42,7 +42,7 @@ def write_paper_set(
     scenarios = {name: load_scenario(name) for name in BUILTIN}
     manifest: dict = {"datasets": datasets, "samples_per_anchor": samples, "recordings": []}
     with atomic_dir(out) as tmp:
-        for name, kind, seed, rel in tqdm(jobs, desc="paper set", unit="rec", disable=not progress):
+        for name, kind, seed, rel in tqdm(jobs, desc="paper set", unit="rec", disable=None if progress else True):
             if kind == "campaign":
                 rec = simulate_campaign(scenarios[name], seed, samples=samples)
             else:

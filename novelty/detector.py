@@ -1,0 +1,357 @@
+"""EPSNoDe as an estimator: fit on nominal recordings, score anything, save and load one file.
+
+Scores follow the paper: per anchor e_i = |y_hat_i - y_i| on anchor i's range feature (reported in
+metres: the standardised error times that feature's nominal standard deviation), and
+e_total = sqrt(sum_i e_i^2). ``block`` scores use each anchor's whole feature block (the range and,
+for ``ma``, its CIR peaks): the root of the summed squared standardised errors of the block.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import io
+import json
+import os
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from data.atomic import atomic_file
+from data.errors import UserError
+from data.recording import Recording
+from novelty.autoencoder import Autoencoder, TrainResult, train
+from novelty.features import VARIANTS, FeatureError, Features
+from novelty.vectors import Vectors, build_vectors
+
+MODEL_FORMAT = "epsnode-model"
+MODEL_VERSION = 1
+
+# The paper's Table 2: the best (E1 = D1, E2, batch size, learning rate) per variant.
+PAPER_BEST = {"rng": (15, 30, 32, 1e-3), "ma": (70, 90, 64, 1e-3), "pca": (120, 165, 32, 1e-3)}
+
+
+class ModelError(UserError):
+    """A model file that is truncated, tampered with, or inconsistent with its own config."""
+
+
+@dataclass
+class Config:
+    features: str = "rng"
+    e1: int = 15
+    e2: int = 30
+    batch_size: int = 32
+    lr: float = 1e-3
+    epochs: int = 300
+    patience: int = 25
+    val_fraction: float = 0.2
+    window: float = 0.5
+    seed: int = 0
+
+
+@dataclass
+class Scores:
+    """Scores of one recording. Per range row: ``score`` (e_i of the row's anchor in the vector that
+    holds the row) and ``e_total``; NaN for rows in no complete vector."""
+
+    score: np.ndarray
+    e_total: np.ndarray
+    anchor: np.ndarray  # (V, n_anchors) e_i per vector [m], NaN for incomplete vectors
+    block: np.ndarray  # (V, n_anchors)
+    total: np.ndarray  # (V,)
+    vectors: Vectors = field(repr=False)
+
+
+class EPSNoDe:
+    """Semi-supervised novelty detector for UWB fingerprints (Albertin et al.).
+
+    Parameters
+    ----------
+    features : {"rng", "ma", "pca"}
+        Feature variant.
+    e1, e2 : int, optional
+        Widths of the encoder's layers (D1 = E1); N < E1 < E2. Default: the paper's best (Table 2).
+    batch_size, lr : optional
+        Adam mini-batch size and learning rate (default: Table 2).
+    epochs, patience : int
+        Maximum epochs, and epochs without a better validation loss before stopping early.
+    val_fraction : float
+        Share of the nominal vectors held out for early stopping.
+    window : float
+        For trajectories: how old [s] an anchor's latest range may be to enter a vector.
+    seed : int
+        Seeds the split, the initial weights and the batch order.
+    """
+
+    def __init__(
+        self,
+        features: str = "rng",
+        e1: int | None = None,
+        e2: int | None = None,
+        batch_size: int | None = None,
+        lr: float | None = None,
+        epochs: int = 300,
+        patience: int = 25,
+        val_fraction: float = 0.2,
+        window: float = 0.5,
+        seed: int = 0,
+        progress: bool = False,
+    ):
+        self.features = features
+        self.e1 = e1
+        self.e2 = e2
+        self.batch_size = batch_size
+        self.lr = lr
+        self.epochs = epochs
+        self.patience = patience
+        self.val_fraction = val_fraction
+        self.window = window
+        self.seed = seed
+        self.progress = progress
+
+    # -- fitting ---------------------------------------------------------------------------------
+    def _config(self) -> Config:
+        if self.features not in VARIANTS:
+            raise FeatureError(f"unknown feature variant '{self.features}' (known: {', '.join(VARIANTS)})")
+        e1, e2, bs, lr = PAPER_BEST[self.features]
+        return Config(
+            self.features,
+            self.e1 or e1,
+            self.e2 or e2,
+            self.batch_size or bs,
+            self.lr or lr,
+            self.epochs,
+            self.patience,
+            self.val_fraction,
+            self.window,
+            self.seed,
+        )
+
+    def fit(self, nominal: list[Recording] | Recording) -> EPSNoDe:
+        recs = [nominal] if isinstance(nominal, Recording) else list(nominal)
+        if not recs:
+            raise FeatureError("fit needs at least one nominal recording")
+        cfg = self._config()
+        ids = recs[0].anchor_ids
+        for rec in recs[1:]:
+            if not np.array_equal(np.sort(rec.anchor_ids), np.sort(ids)):
+                raise FeatureError("all nominal recordings must share the same anchors")
+        vecs = [build_vectors(rec, window=cfg.window) for rec in recs]
+        feats = Features(cfg.features, vecs[0].rows.shape[1]).fit(recs, vecs, cfg.seed)
+        x = np.vstack([feats.transform(rec, v)[0] for rec, v in zip(recs, vecs, strict=True)])
+        n = x.shape[1]
+        if not n < cfg.e1 < cfg.e2:
+            raise FeatureError(
+                f"the autoencoder must be overcomplete: N < E1 < E2, got N={n}, E1={cfg.e1}, E2={cfg.e2}"
+            )
+        if len(x) < 10:
+            raise FeatureError(f"only {len(x)} nominal vectors: too few to train on")
+        rng = np.random.default_rng(cfg.seed)
+        perm = rng.permutation(len(x))
+        n_val = int(round(cfg.val_fraction * len(x)))
+        train_idx, val_idx = perm[n_val:], perm[:n_val]
+        mean = x[train_idx].mean(axis=0)
+        scale = x[train_idx].std(axis=0)
+        scale[scale < 1e-12] = 1.0  # a constant feature stays constant: do not divide by zero
+        z = (x - mean) / scale
+        torch.manual_seed(cfg.seed)
+        model = Autoencoder(n, cfg.e1, cfg.e2)
+        result = train(
+            model,
+            z[train_idx],
+            z[val_idx],
+            epochs=cfg.epochs,
+            batch_size=cfg.batch_size,
+            lr=cfg.lr,
+            patience=cfg.patience,
+            seed=cfg.seed,
+            progress=self.progress,
+        )
+        self.config_, self.features_, self.model_, self.result_ = cfg, feats, model, result
+        self.mean_, self.scale_ = mean, scale
+        self.anchor_ids_ = np.array(ids)
+        self.n_features_in_ = n
+        self._cache_weights()
+        return self
+
+    def _cache_weights(self) -> None:
+        # Inference in numpy: the same maths as the torch module, without its per-call overhead.
+        layers = [m for m in self.model_.modules() if isinstance(m, torch.nn.Linear)]
+        self._w = [
+            (lay.weight.detach().numpy().T.astype(np.float32), lay.bias.detach().numpy().astype(np.float32))
+            for lay in layers
+        ]
+        self._slope = float(self.model_.decoder[-1].negative_slope)
+
+    # -- scoring ---------------------------------------------------------------------------------
+    def _check_fitted(self) -> None:
+        if not hasattr(self, "model_"):
+            raise FeatureError("this EPSNoDe is not fitted yet: call fit() or load a model")
+
+    def reconstruct_standardised(self, z: np.ndarray) -> np.ndarray:
+        h = np.asarray(z, np.float32)
+        (w1, b1), (w2, b2), (w3, b3), (w4, b4) = self._w
+        h = np.maximum(h @ w1 + b1, 0)
+        h = np.maximum(h @ w2 + b2, 0)
+        h = np.maximum(h @ w3 + b3, 0)
+        h = h @ w4 + b4
+        return np.where(h >= 0, h, self._slope * h)
+
+    def anchor_scores(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Per-anchor e_i [m] and block scores for feature rows ``x`` (V, N)."""
+        self._check_fitted()
+        z = (x - self.mean_) / self.scale_
+        err = np.abs(self.reconstruct_standardised(z) - z)
+        cols = self.features_.range_columns
+        e = err[:, cols] * self.scale_[cols]
+        block = np.column_stack([np.sqrt(np.sum(err[:, b] ** 2, axis=1)) for b in self.features_.blocks()])
+        return e, block
+
+    def score_samples(self, x: np.ndarray) -> np.ndarray:
+        """e_total for feature rows ``x``. Larger means more novel (scikit-learn's outlier detectors
+        use the opposite sign; here the score is the paper's error)."""
+        e, _ = self.anchor_scores(x)
+        return np.sqrt(np.sum(e**2, axis=1))
+
+    def score_recording(self, rec: Recording) -> Scores:
+        """Scores of every vector and of every range row of ``rec``."""
+        self._check_fitted()
+        if not np.array_equal(np.sort(rec.anchor_ids), np.sort(self.anchor_ids_)):
+            raise FeatureError(
+                f"the model knows anchors {self.anchor_ids_.tolist()}, the recording has {rec.anchor_ids.tolist()}"
+            )
+        # Vectors follow the recording's anchor order; the model's slots follow its training order.
+        vec = build_vectors(rec, window=self.config_.window)
+        slot_map = np.array([0]) if vec.mode == "links" else rec.anchor_index(self.anchor_ids_)
+        vec_model = Vectors(vec.rows[:, slot_map], vec.age[:, slot_map], vec.owner, vec.slot_of_row, vec.mode)
+        x, keep = self.features_.transform(rec, vec_model)
+        n_v, n_s = vec.rows.shape
+        anchor = np.full((n_v, n_s), np.nan)
+        block = np.full((n_v, n_s), np.nan)
+        if len(keep):
+            e, b = self.anchor_scores(x)
+            anchor[keep[:, None], slot_map[None, :]] = e
+            block[keep[:, None], slot_map[None, :]] = b
+        total = np.sqrt(np.sum(anchor**2, axis=1))
+        owner = vec.owner
+        ok = owner >= 0
+        score = np.full(len(owner), np.nan)
+        e_total = np.full(len(owner), np.nan)
+        score[ok] = anchor[owner[ok], vec.slot_of_row[ok]]
+        e_total[ok] = total[owner[ok]]
+        return Scores(score, e_total, anchor, block, total, vec)
+
+    # -- persistence -----------------------------------------------------------------------------
+    def _payload(self) -> dict:
+        feats = {k: (torch.as_tensor(v) if isinstance(v, np.ndarray) else v) for k, v in self.features_.state().items()}
+        return {
+            "config": asdict(self.config_),
+            "state_dict": {k: v.detach().clone() for k, v in self.model_.state_dict().items()},
+            "features": feats,
+            "scaler": {"mean": torch.as_tensor(self.mean_), "scale": torch.as_tensor(self.scale_)},
+            "anchor_ids": torch.as_tensor(self.anchor_ids_),
+            "n_features": int(self.n_features_in_),
+            "training": {
+                "epochs": self.result_.epochs,
+                "best_epoch": self.result_.best_epoch,
+                "val_loss": [float(v) for v in self.result_.val_loss],
+            },
+        }
+
+    def save(self, path: str | os.PathLike) -> Path:
+        """One file: weights, feature transform, scaler, config, format version and a checksum."""
+        self._check_fitted()
+        payload = self._payload()
+        blob = {"format": MODEL_FORMAT, "version": MODEL_VERSION, "sha256": _digest(payload), **payload}
+        with atomic_file(path, "wb") as f:
+            torch.save(blob, f)
+        return Path(path)
+
+    @classmethod
+    def load(cls, path: str | os.PathLike) -> EPSNoDe:
+        """Load a model saved by :meth:`save`; refuse anything truncated, tampered or inconsistent."""
+        path = Path(path)
+        if not path.is_file():
+            raise ModelError(f"{path}: no such model file")
+        raw = path.read_bytes()
+        try:
+            blob = torch.load(io.BytesIO(raw), map_location="cpu", weights_only=True)
+        except Exception as e:  # torch raises many kinds for damaged files; all mean the same to a user
+            raise ModelError(
+                f"{path.name}: not a readable epsnode model ({type(e).__name__}: {str(e).splitlines()[0][:120]})"
+            ) from None
+        if not isinstance(blob, dict) or blob.get("format") != MODEL_FORMAT:
+            raise ModelError(f"{path.name}: not an epsnode model file")
+        if blob.get("version") != MODEL_VERSION:
+            raise ModelError(
+                f"{path.name}: model format version {blob.get('version')!r}, this epsnode reads {MODEL_VERSION}"
+            )
+        payload = {k: v for k, v in blob.items() if k not in ("format", "version", "sha256")}
+        try:
+            digest = _digest(payload)
+        except Exception:
+            raise ModelError(f"{path.name}: the model's contents are malformed") from None
+        if digest != blob.get("sha256"):
+            raise ModelError(f"{path.name}: checksum mismatch: the file was modified after it was saved")
+        try:
+            cfg = Config(**payload["config"])
+            feats = Features.from_state(
+                {k: (v.numpy() if isinstance(v, torch.Tensor) else v) for k, v in payload["features"].items()}
+            )
+            n = int(payload["n_features"])
+            if feats.n_features != n:
+                raise ModelError(
+                    f"{path.name}: the feature transform gives {feats.n_features} features, config says {n}"
+                )
+            model = Autoencoder(n, cfg.e1, cfg.e2)
+            model.load_state_dict(payload["state_dict"])
+        except ModelError:
+            raise
+        except (TypeError, KeyError, RuntimeError, ValueError) as e:
+            raise ModelError(
+                f"{path.name}: config does not match the weights ({str(e).splitlines()[0][:160]})"
+            ) from None
+        det = cls(
+            cfg.features,
+            cfg.e1,
+            cfg.e2,
+            cfg.batch_size,
+            cfg.lr,
+            cfg.epochs,
+            cfg.patience,
+            cfg.val_fraction,
+            cfg.window,
+            cfg.seed,
+        )
+        det.config_, det.features_, det.model_ = cfg, feats, model.eval()
+        det.mean_ = payload["scaler"]["mean"].numpy()
+        det.scale_ = payload["scaler"]["scale"].numpy()
+        if len(det.mean_) != n or len(det.scale_) != n:
+            raise ModelError(f"{path.name}: scaler has {len(det.mean_)} features, the model {n}")
+        det.anchor_ids_ = payload["anchor_ids"].numpy()
+        det.n_features_in_ = n
+        t = payload["training"]
+        det.result_ = TrainResult(t["epochs"], t["best_epoch"], [], list(t["val_loss"]))
+        det._cache_weights()
+        return det
+
+
+def _digest(payload: dict) -> str:
+    """SHA-256 over the config (as canonical JSON) and every tensor's bytes, in key order."""
+    h = hashlib.sha256()
+
+    def walk(obj, prefix: str) -> None:
+        if isinstance(obj, dict):
+            for k in sorted(obj):
+                walk(obj[k], f"{prefix}/{k}")
+        elif isinstance(obj, torch.Tensor):
+            h.update(prefix.encode())
+            h.update(str(obj.dtype).encode() + str(tuple(obj.shape)).encode())
+            h.update(obj.detach().contiguous().numpy().tobytes())
+        else:
+            h.update(prefix.encode())
+            h.update(json.dumps(obj, sort_keys=True).encode())
+
+    walk(payload, "")
+    return h.hexdigest()
