@@ -210,6 +210,117 @@ def _reproduce(args: argparse.Namespace) -> None:
     print((Path(args.out) / "report.md").read_text())
 
 
+# -- localisation and evaluation ---------------------------------------------------------------------------
+
+
+def _rerun_args(s: argparse.ArgumentParser) -> None:
+    s.add_argument(
+        "--rerun",
+        nargs="+",
+        metavar=("MODE", "TARGET"),
+        help="log to Rerun: 'spawn' (live viewer), 'save FILE.rrd', 'connect [URL]'",
+    )
+
+
+def _rerun_mode(args: argparse.Namespace) -> tuple[str | None, str | None]:
+    if not args.rerun:
+        return None, None
+    mode, *rest = args.rerun
+    if mode not in ("spawn", "save", "connect") or len(rest) > 1 or (mode == "save" and not rest):
+        raise UserError("--rerun takes 'spawn', 'save FILE.rrd' or 'connect [URL]'")
+    return mode, (rest[0] if rest else None)
+
+
+@command("localize")
+def _localize(args: argparse.Namespace) -> None:
+    import numpy as np
+
+    from data import load_recording
+    from data.atomic import atomic_dir
+    from eval.pipeline import run
+    from eval.trajectory_io import write_run
+    from localization.ekf import Config, choose_motion
+    from localization.policies import make_policy
+    from novelty.detector import EPSNoDe
+
+    chain = make_policy(args.policy)  # a bad policy fails before the recording is read
+    det = EPSNoDe.load(args.model) if args.model else None
+    if chain.score_source == "novelty" and det is None:
+        raise UserError(f"policy '{args.policy}' needs a novelty model: --model MODEL")
+    rec = load_recording(args.recording)
+    choose_motion(rec, args.motion)
+    res = run(rec, args.policy, det, Config(sigma=args.sigma, motion=args.motion))
+    with atomic_dir(args.out) as tmp:
+        write_run(tmp, res)
+    mode, target = _rerun_mode(args)
+    if mode:
+        from data.sim import load_scenario
+        from eval.rerun_log import blueprint, log_run, log_scene, open_stream
+
+        stream = open_stream(mode, target)
+        scenario = load_scenario(rec.meta["scenario"]) if rec.meta.get("scenario") else None
+        log_scene(stream, scenario, rec)
+        log_run(stream, args.policy, rec, res)
+        stream.send_blueprint(blueprint([args.policy], rec.anchor_ids.tolist(), False))
+        stream.flush()
+    ev = res.events
+    used = res.diagnostics["used"]
+    msg = (
+        f"wrote {args.out}: {len(res.t)} states ({res.motion} model), {int(np.sum(used))} of {len(used)} ranges "
+        f"used; initialised at t={ev['initialised_at']:.2f} s, {len(ev['reinitialisations'])} re-initialisations"
+    )
+    skipped = {k: v for k, v in ev.items() if isinstance(v, int) and v}
+    print(msg + (f"; skipped {skipped}" if skipped else ""))
+    if rec.ground_truth is not None:
+        from eval.evaluate import run_metrics
+        from eval.trajectory_io import Trajectory
+
+        m = run_metrics(
+            rec,
+            Trajectory(res.t, res.position[:, :2], res.heading, res.position_cov),
+            res.diagnostics["nis"][used == 1],
+        )
+        print(f"ATE RMSE {m['ate']['rmse']:.3f} m (p95 {m['ate']['p95']:.3f} m) against the recording's ground truth")
+
+
+@command("evaluate")
+def _evaluate(args: argparse.Namespace) -> None:
+    from eval.evaluate import evaluate
+
+    m = evaluate(args.estimate, args.ground_truth, args.out, args.align, args.max_gap, args.offset)
+    a = m["ate"]
+    print(f"wrote {args.out}: metrics.json, trajectory.png, error.png, error_map.png")
+    print(
+        f"ATE RMSE {a['rmse']:.3f} m, mean {a['mean']:.3f}, median {a['median']:.3f}, p95 {a['p95']:.3f}, "
+        f"max {a['max']:.3f} ({m['pairs']} pairs, alignment {m['alignment']}); RPE(1 m) RMSE "
+        f"{m['rpe_1m']['rmse']:.3f} m"
+    )
+    if "consistency" in m:
+        c = m["consistency"]
+        print(f"NEES in its 95 % band {c['nees_in_band']:.0%}, NIS {c['nis_in_band']:.0%}")
+
+
+@command("ablate")
+def _ablate(args: argparse.Namespace) -> None:
+    from eval.ablation import ablate, summarize
+
+    mode, target = _rerun_mode(args)
+    rows = ablate(
+        args.config, args.out, args.executor, args.workers, args.address, rerun_mode=mode or "save", rerun_target=target
+    )
+    print(summarize(rows))
+    print(f"wrote {args.out}: results.csv, summary.md, ate_boxplots.png" + (", ablation.rrd" if not mode else ""))
+
+
+@command("demo")
+def _demo(args: argparse.Namespace) -> None:
+    from eval.demo import run_demo
+
+    mode, target = _rerun_mode(args)
+    print(run_demo(args.out, args.seeds, args.duration, args.workers, rerun_mode=mode or "save", rerun_target=target))
+    print(f"wrote {args.out}: report.md, ate_boxplots.png, results.csv" + (", demo.rrd" if not mode else ""))
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="epsnode",
@@ -217,6 +328,13 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--debug", action="store_true", help="show tracebacks instead of one-line errors")
     sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    s = sub.add_parser("demo", help="the embedded default: simulate, train, ablate, report (about 2 minutes)")
+    s.add_argument("--out", type=Path, default=Path("demo-output"))
+    s.add_argument("--seeds", type=int, default=2, help="simulated trajectories per scenario")
+    s.add_argument("--duration", type=float, default=60.0, help="length of each trajectory [s]")
+    s.add_argument("--workers", type=int, help="processes (default: all cores)")
+    _rerun_args(s)
 
     s = sub.add_parser("import", help="convert a public dataset into a recording")
     s.add_argument("dataset", choices=["labyrinth", "kolakowski"])
@@ -244,6 +362,35 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--samples", type=int, default=20)
     s.add_argument("--trajectories", type=int, default=1, help="trajectories per scenario")
     s.add_argument("--duration", type=float, default=180.0)
+
+    s = sub.add_parser("localize", help="run the EKF over a recording with a covariance policy")
+    s.add_argument("recording", type=Path)
+    s.add_argument(
+        "--policy",
+        default="fixed",
+        help="fixed, gating, robust, residual, novelty, novelty+bias, oracle; compose with '+'",
+    )
+    s.add_argument("--model", type=Path, help="EPSNoDe model for the novelty policies")
+    s.add_argument("--motion", default="auto", choices=["auto", "odometry", "cv2d", "cv3d"])
+    s.add_argument("--sigma", type=float, help="range std [m] (default: the recording's range_variance)")
+    s.add_argument("--out", type=Path, required=True)
+    _rerun_args(s)
+
+    s = sub.add_parser("evaluate", help="an estimate against ground truth: metrics.json and figures")
+    s.add_argument("estimate", type=Path, help="a localize output directory, trajectory.csv or a TUM file")
+    s.add_argument("ground_truth", type=Path, help="a recording (its ground_truth.csv) or a ground_truth.csv")
+    s.add_argument("--out", type=Path, required=True)
+    s.add_argument("--align", default="none", choices=["none", "se2", "umeyama", "umeyama-scale"])
+    s.add_argument("--max-gap", type=float, default=0.1, help="no pair across a ground-truth gap longer than this [s]")
+    s.add_argument("--offset", type=float, default=0.0, help="added to the estimate's stamps [s]")
+
+    s = sub.add_parser("ablate", help="every scenario x policy x variant x seed: results.csv, summary, plots, .rrd")
+    s.add_argument("config", type=Path, help="an ablation TOML (see the README)")
+    s.add_argument("--out", type=Path, required=True)
+    s.add_argument("--executor", choices=["local", "ray"], default="local")
+    s.add_argument("--workers", type=int)
+    s.add_argument("--address", help="ray: cluster address (default: a local Ray)")
+    _rerun_args(s)
 
     s = sub.add_parser("train", help="train an EPSNoDe detector on nominal recordings")
     s.add_argument("nominal", nargs="+", type=Path, help="nominal recordings (campaigns or trajectories)")

@@ -190,3 +190,64 @@ def anchor_maps(scenario: Scenario, values: np.ndarray, title: str, label: str =
     fig.colorbar(im, ax=axes[0, :].tolist(), fraction=0.02, label=label)
     fig.suptitle(title)
     return fig
+
+
+def trajectory_figure(arrays: dict, gt, extra: dict[str, np.ndarray] | None = None):
+    """Estimate over ground truth (top view)."""
+    fig, ax = plt.subplots(figsize=(6, 5))
+    ax.plot(gt.x, gt.y, color="0.3", lw=1.5, label="ground truth")
+    ax.plot(arrays["estimate"][:, 0], arrays["estimate"][:, 1], color="tab:orange", lw=1, label="estimate")
+    for name, p in (extra or {}).items():
+        ax.plot(p[:, 0], p[:, 1], lw=0.8, ls="--", label=name)
+    ax.set_aspect("equal")
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+    ax.legend(fontsize=8)
+    return fig
+
+
+def error_over_time(arrays: dict):
+    fig, ax = plt.subplots(figsize=(7, 2.8))
+    ax.plot(arrays["t"], arrays["error"], lw=0.8)
+    ax.set_xlabel("t [s]")
+    ax.set_ylabel("position error [m]")
+    ax.grid(alpha=0.3)
+    return fig
+
+
+def error_map_figure(emap: np.ndarray, origin: np.ndarray, cell: float):
+    fig, ax = plt.subplots(figsize=(5, 4))
+    ny, nx = emap.shape
+    im = ax.imshow(
+        emap,
+        origin="lower",
+        cmap="magma",
+        extent=[
+            origin[0] - cell / 2,
+            origin[0] + (nx - 0.5) * cell,
+            origin[1] - cell / 2,
+            origin[1] + (ny - 0.5) * cell,
+        ],
+    )
+    fig.colorbar(im, ax=ax, label="mean position error [m]")
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+    return fig
+
+
+def box_plots(results: list[dict], metric: str = "ate_rmse"):
+    """One panel per scenario, one box per policy (and variant)."""
+    scenarios = sorted({r["scenario"] for r in results})
+    fig, axes = plt.subplots(1, len(scenarios), figsize=(4.5 * len(scenarios), 3.8), squeeze=False)
+    for ax, sc in zip(axes[0], scenarios, strict=True):
+        rows = [r for r in results if r["scenario"] == sc]
+        labels = sorted({(r["policy"], r["variant"]) for r in rows}, key=lambda k: (k[0] != "fixed", k))
+        data = [[r[metric] for r in rows if (r["policy"], r["variant"]) == k] for k in labels]
+        ax.boxplot(data, tick_labels=[p if v in ("", "-") else f"{p}\n{v}" for p, v in labels])
+        ax.set_title(sc)
+        ax.set_ylabel(metric.replace("_", " ") + " [m]")
+        ax.tick_params(axis="x", labelrotation=60, labelsize=7)
+        ax.set_yscale("log")
+        ax.grid(alpha=0.3, axis="y")
+    fig.tight_layout()
+    return fig

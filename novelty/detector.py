@@ -57,6 +57,7 @@ class Scores:
 
     score: np.ndarray
     e_total: np.ndarray
+    residual: np.ndarray  # per range row: signed range - reconstruction [m] (novelty+bias)
     anchor: np.ndarray  # (V, n_anchors) e_i per vector [m], NaN for incomplete vectors
     block: np.ndarray  # (V, n_anchors)
     total: np.ndarray  # (V,)
@@ -173,6 +174,11 @@ class EPSNoDe:
         self.anchor_ids_ = np.array(ids)
         self.n_features_in_ = n
         self._cache_weights()
+        # How large e_i gets on nominal vectors the weights never trained on: the scale that the
+        # localiser's novelty policy is calibrated with (R = sigma^2 + (alpha e_i)^2, alpha = sigma / p95).
+        held_out = x[val_idx] if len(val_idx) else x
+        e, _ = self.anchor_scores(held_out)
+        self.nominal_p95_ = float(np.percentile(e, 95))
         return self
 
     def _cache_weights(self) -> None:
@@ -200,13 +206,17 @@ class EPSNoDe:
 
     def anchor_scores(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Per-anchor e_i [m] and block scores for feature rows ``x`` (V, N)."""
+        signed, block = self._errors(x)
+        return np.abs(signed), block
+
+    def _errors(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Signed range errors y_i - y_hat_i [m] per anchor, and block scores."""
         self._check_fitted()
         z = (x - self.mean_) / self.scale_
-        err = np.abs(self.reconstruct_standardised(z) - z)
+        diff = z - self.reconstruct_standardised(z)
         cols = self.features_.range_columns
-        e = err[:, cols] * self.scale_[cols]
-        block = np.column_stack([np.sqrt(np.sum(err[:, b] ** 2, axis=1)) for b in self.features_.blocks()])
-        return e, block
+        block = np.column_stack([np.sqrt(np.sum(diff[:, b] ** 2, axis=1)) for b in self.features_.blocks()])
+        return diff[:, cols] * self.scale_[cols], block
 
     def score_samples(self, x: np.ndarray) -> np.ndarray:
         """e_total for feature rows ``x``. Larger means more novel (scikit-learn's outlier detectors
@@ -227,20 +237,23 @@ class EPSNoDe:
         vec_model = Vectors(vec.rows[:, slot_map], vec.age[:, slot_map], vec.owner, vec.slot_of_row, vec.mode)
         x, keep = self.features_.transform(rec, vec_model)
         n_v, n_s = vec.rows.shape
-        anchor = np.full((n_v, n_s), np.nan)
+        signed = np.full((n_v, n_s), np.nan)
         block = np.full((n_v, n_s), np.nan)
         if len(keep):
-            e, b = self.anchor_scores(x)
-            anchor[keep[:, None], slot_map[None, :]] = e
+            e, b = self._errors(x)
+            signed[keep[:, None], slot_map[None, :]] = e
             block[keep[:, None], slot_map[None, :]] = b
+        anchor = np.abs(signed)
         total = np.sqrt(np.sum(anchor**2, axis=1))
         owner = vec.owner
         ok = owner >= 0
         score = np.full(len(owner), np.nan)
         e_total = np.full(len(owner), np.nan)
+        residual = np.full(len(owner), np.nan)
         score[ok] = anchor[owner[ok], vec.slot_of_row[ok]]
+        residual[ok] = signed[owner[ok], vec.slot_of_row[ok]]
         e_total[ok] = total[owner[ok]]
-        return Scores(score, e_total, anchor, block, total, vec)
+        return Scores(score, e_total, residual, anchor, block, total, vec)
 
     # -- persistence -----------------------------------------------------------------------------
     def _payload(self) -> dict:
@@ -252,6 +265,7 @@ class EPSNoDe:
             "scaler": {"mean": torch.as_tensor(self.mean_), "scale": torch.as_tensor(self.scale_)},
             "anchor_ids": torch.as_tensor(self.anchor_ids_),
             "n_features": int(self.n_features_in_),
+            "nominal_p95": float(self.nominal_p95_),
             "training": {
                 "epochs": self.result_.epochs,
                 "best_epoch": self.result_.best_epoch,
@@ -331,6 +345,7 @@ class EPSNoDe:
             raise ModelError(f"{path.name}: scaler has {len(det.mean_)} features, the model {n}")
         det.anchor_ids_ = payload["anchor_ids"].numpy()
         det.n_features_in_ = n
+        det.nominal_p95_ = float(payload["nominal_p95"])
         t = payload["training"]
         det.result_ = TrainResult(t["epochs"], t["best_epoch"], [], list(t["val_loss"]))
         det._cache_weights()

@@ -21,6 +21,7 @@ from data.sim.receiver import CIR_PRE, CIR_WINDOW, FULL_LENGTH, FULL_OFFSET, LEA
 from data.sim.scenario import Scenario, load_scenario
 
 SIMULATOR_VERSION = 1
+NOMINAL_RANGE_STD = 0.05  # [m]
 PATHS = ("lawnmower", "loop", "random")
 
 
@@ -163,7 +164,9 @@ def _scenario_meta(scenario: Scenario, seed: int, kind: str, **extra) -> dict:
         "frame": "room frame: origin at a floor corner, x/y along the walls, z up",
         "units": {"t": "s", "position": "m", "range": "m", "power": "dBm", "cir": "magnitude / noise std"},
         "tag_height": scenario.robot.tag_height,
-        "range_variance": scenario.radio.range_noise_std**2,
+        # What a filter should assume for a nominal range: timestamp jitter plus the few centimetres
+        # of multipath that every place in a furnished room has.
+        "range_variance": NOMINAL_RANGE_STD**2,
         **extra,
     }
 

@@ -1,0 +1,91 @@
+"""``epsnode demo``: the embedded default, end to end, in about two minutes.
+
+Simulates the paper's room (small and seeded), trains the ``rng`` and ``ma`` detectors on nominal
+trajectories, runs the ablation on ``case-b`` and ``case-c`` trajectories (and ``nominal``, to show
+what novelty weighting costs when nothing changed), adds the real Labyrinth recording when
+``../shared/data`` is present, prints the table and writes ``report.md``, its figures and
+``demo.rrd`` into OUT.
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+from eval.ablation import ablate, summarize
+
+SHARED = Path(__file__).resolve().parents[1].parent / "shared" / "data"
+
+POLICIES = [
+    "fixed",
+    "gating",
+    "robust",
+    "residual",
+    "novelty",
+    "novelty+bias",
+    "novelty+gating",
+    "oracle",
+    "odometry-only",
+    "multilateration",
+]
+
+
+def demo_config(labyrinth: Path | None, seeds: int = 2, duration: float = 60.0) -> str:
+    lines = [
+        "# Written by `epsnode demo`; run it again with `epsnode ablate demo.toml --out DIR`.",
+        f"seeds = {list(range(seeds))}",
+        f"policies = {POLICIES!r}".replace("'", '"'),
+        'variants = ["rng", "ma"]',
+        f"duration = {duration}",
+        'path = "lawnmower"',
+        "",
+        '[[scenarios]]\nname = "nominal"',
+        '[[scenarios]]\nname = "case-b"',
+        '[[scenarios]]\nname = "case-c"',
+        "",
+        "[training]",
+        'scenario = "nominal"',
+        "trajectories = 3",
+        f"duration = {duration}",
+        "epochs = 100",
+    ]
+    if labyrinth is not None:
+        lines += ["", "[[recordings]]", 'name = "labyrinth"', f'path = "{labyrinth}"', 'import = "labyrinth"']
+    return "\n".join(lines) + "\n"
+
+
+def run_demo(
+    out: str | Path,
+    seeds: int = 2,
+    duration: float = 60.0,
+    workers: int | None = None,
+    rerun_mode: str = "save",
+    rerun_target: str | None = None,
+    progress: bool = True,
+) -> str:
+    t0 = time.perf_counter()
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    labyrinth = SHARED / "labyrinth"
+    cfg = out / "demo.toml"
+    cfg.write_text(demo_config(labyrinth if labyrinth.is_dir() else None, seeds, duration))
+    target = rerun_target or (str(out / "demo.rrd") if rerun_mode == "save" else None)
+    rows = ablate(cfg, out, workers=workers, rerun_mode=rerun_mode, rerun_target=target, progress=progress)
+    table = summarize(rows)
+    elapsed = time.perf_counter() - t0
+    report = [
+        "# epsnode demo",
+        "",
+        "Simulated office (the paper's protocol): detectors trained on nominal trajectories only, "
+        f"{seeds} seeds x {duration:g} s per scenario"
+        + ("; plus the real Labyrinth recording (Pfeifer, TU Chemnitz, CC BY-SA 4.0)." if labyrinth.is_dir() else "."),
+        "",
+        table,
+        "",
+        "![ATE per policy](ate_boxplots.png)",
+        "",
+        f"Open the recording: `rerun {Path(target).name if target else 'demo.rrd'}`. Ran in {elapsed:.0f} s.",
+        "",
+    ]
+    (out / "report.md").write_text("\n".join(report))
+    return table

@@ -1,0 +1,82 @@
+"""Trajectory metrics as pure functions: ATE, RPE, per-cell error maps, NEES/NIS consistency."""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.stats import chi2
+
+
+def ate(estimate: np.ndarray, truth: np.ndarray) -> dict:
+    """Absolute trajectory error statistics of the position error norms [m]."""
+    e = np.linalg.norm(np.asarray(estimate) - np.asarray(truth), axis=1)
+    if len(e) == 0:
+        return {k: float("nan") for k in ("rmse", "mean", "median", "p95", "max", "n")}
+    return {
+        "rmse": float(np.sqrt(np.mean(e**2))),
+        "mean": float(np.mean(e)),
+        "median": float(np.median(e)),
+        "p95": float(np.percentile(e, 95)),
+        "max": float(np.max(e)),
+        "n": int(len(e)),
+    }
+
+
+def rpe(estimate: np.ndarray, truth: np.ndarray, delta: float = 1.0) -> dict:
+    """Relative position error over travelled distances of ``delta`` metres (of the ground truth).
+
+    For each pair i, j with the truth having travelled delta between them: || (p_j - p_i)_est -
+    (p_j - p_i)_true ||. Statistics as for :func:`ate`.
+    """
+    truth = np.asarray(truth)
+    estimate = np.asarray(estimate)
+    travelled = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(truth, axis=0), axis=1))])
+    j = np.searchsorted(travelled, travelled + delta)
+    ok = j < len(truth)
+    i = np.flatnonzero(ok)
+    j = j[ok]
+    err = (estimate[j] - estimate[i]) - (truth[j] - truth[i])
+    out = ate(err, np.zeros_like(err))
+    out["delta_m"] = delta
+    return out
+
+
+def error_map(
+    truth: np.ndarray, errors: np.ndarray, origin: tuple[float, float], spacing: float, shape: tuple[int, int]
+) -> np.ndarray:
+    """Mean error per grid cell (cells centred on grid points), (ny, nx); NaN where nothing passed."""
+    nx, ny = shape
+    ix = np.round((truth[:, 0] - origin[0]) / spacing).astype(int)
+    iy = np.round((truth[:, 1] - origin[1]) / spacing).astype(int)
+    ok = (ix >= 0) & (ix < nx) & (iy >= 0) & (iy < ny)
+    flat = iy[ok] * nx + ix[ok]
+    sums = np.bincount(flat, weights=errors[ok], minlength=nx * ny)
+    counts = np.bincount(flat, minlength=nx * ny)
+    with np.errstate(invalid="ignore"):
+        return (sums / counts).reshape(ny, nx)
+
+
+def nees(errors: np.ndarray, covariances: np.ndarray) -> np.ndarray:
+    """e^T P^-1 e for each error (n, d) and covariance (n, d, d)."""
+    return np.einsum("ni,nij,nj->n", errors, np.linalg.inv(covariances), errors)
+
+
+def in_band(values: np.ndarray, dof: int, probability: float = 0.95) -> float:
+    """Share of values inside the two-sided chi^2(dof) band of ``probability``."""
+    v = np.asarray(values, float)
+    v = v[np.isfinite(v)]
+    if len(v) == 0:
+        return float("nan")
+    lo = chi2.ppf((1 - probability) / 2, dof)
+    hi = chi2.ppf(1 - (1 - probability) / 2, dof)
+    return float(np.mean((v >= lo) & (v <= hi)))
+
+
+def consistency(errors: np.ndarray, covariances: np.ndarray, nis: np.ndarray) -> dict:
+    """NEES of the 2-D position and NIS of the range updates against their 95 % chi^2 bands."""
+    n = nees(errors, covariances)
+    return {
+        "nees_mean": float(np.mean(n)) if len(n) else float("nan"),
+        "nees_in_band": in_band(n, errors.shape[1]),
+        "nis_mean": float(np.nanmean(nis)) if len(nis) else float("nan"),
+        "nis_in_band": in_band(nis, 1),
+    }

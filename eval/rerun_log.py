@@ -1,0 +1,212 @@
+"""Rerun logging (rerun-sdk 0.41): the room, a run on a time line, grid heat maps, and a blueprint.
+
+Entity layout (``RUN`` is a run's name, e.g. ``case-b/novelty``)::
+
+    world/room, world/furniture, world/obstacles, world/anchors          static scene
+    world/grid                                                           fingerprint grid points
+    RUN/ground_truth, RUN/odometry_only                                  paths (static line strips)
+    RUN/estimate, RUN/estimate/covariance                                on the "time" line
+    RUN/ranges                                                           tag -> anchor lines, coloured by score
+    RUN/series/{residual,nis,R,score}/anchor_ID                          per-anchor time series
+    RUN/cir/anchor_ID                                                    the current CIR of each anchor
+    maps/e_total/VARIANT, maps/e_i/VARIANT/anchor_ID, maps/truth         grid heat maps (images)
+
+Everything time-varying is sent with ``send_columns``: one call per entity, not one per sample.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import rerun as rr
+import rerun.blueprint as rrb
+from matplotlib import colormaps
+
+from data.errors import UserError
+from data.recording import Recording
+from data.sim.scenario import Scenario
+from localization.ekf import Result
+
+TIMELINE = "time"
+MODES = ("spawn", "save", "connect")
+
+
+def open_stream(mode: str, target: str | None = None, app: str = "epsnode") -> rr.RecordingStream:
+    """A recording stream that spawns a viewer, saves to ``target`` (.rrd) or connects to ``target`` (URL)."""
+    stream = rr.RecordingStream(app, recording_id=app)  # a fixed id: the same run gives the same recording
+    if mode == "spawn":
+        stream.spawn()
+    elif mode == "save":
+        if not target:
+            raise UserError("--rerun save needs a file: --rerun save OUT.rrd")
+        stream.save(str(target))
+    elif mode == "connect":
+        stream.connect_grpc(target) if target else stream.connect_grpc()
+    else:
+        raise UserError(f"unknown --rerun mode '{mode}' (known: {', '.join(MODES)})")
+    return stream
+
+
+def _colour(values: np.ndarray, vmax: float, cmap: str = "plasma") -> np.ndarray:
+    v = np.nan_to_num(np.asarray(values, float) / max(vmax, 1e-9), nan=0.0)
+    return (colormaps[cmap](np.clip(v, 0, 1))[:, :3] * 255).astype(np.uint8)
+
+
+def log_scene(stream: rr.RecordingStream, scenario: Scenario | None, rec: Recording) -> None:
+    """Room, furniture and obstacles as boxes, anchors as points (static)."""
+    if scenario is not None:
+        size = np.array(scenario.size)
+        stream.log(
+            "world/room",
+            rr.Boxes3D(centers=[size / 2], half_sizes=[size / 2], colors=[[120, 120, 120]], fill_mode="line"),
+            static=True,
+        )
+        for key, boxes, colour in (
+            ("world/furniture", scenario.furniture, [150, 110, 70]),
+            ("world/obstacles", scenario.obstacles, [220, 40, 40]),
+        ):
+            if boxes:
+                lo = np.array([b.lo for b in boxes])
+                hi = np.array([b.hi for b in boxes])
+                stream.log(
+                    key,
+                    rr.Boxes3D(
+                        centers=(lo + hi) / 2,
+                        half_sizes=(hi - lo) / 2,
+                        labels=[b.name for b in boxes],
+                        colors=[colour] * len(boxes),
+                    ),
+                    static=True,
+                )
+        g = scenario.tag_points()
+        stream.log("world/grid", rr.Points3D(g, radii=0.015, colors=[[90, 90, 90]]), static=True)
+    stream.log(
+        "world/anchors",
+        rr.Points3D(rec.anchor_positions, radii=0.06, colors=[[40, 110, 230]], labels=[str(a) for a in rec.anchor_ids]),
+        static=True,
+    )
+
+
+def log_run(
+    stream: rr.RecordingStream,
+    name: str,
+    rec: Recording,
+    res: Result,
+    odometry_only: np.ndarray | None = None,
+    cir_rate_hz: float = 5.0,
+) -> None:
+    """One localisation run on the time line."""
+    gt = rec.ground_truth
+    z = rec.tag_height
+    if gt is not None and len(gt):
+        stream.log(
+            f"{name}/ground_truth",
+            rr.LineStrips3D([np.column_stack([gt.x, gt.y, np.full(len(gt), z)])], colors=[[30, 30, 30]]),
+            static=True,
+        )
+    if odometry_only is not None and len(odometry_only):
+        stream.log(f"{name}/odometry_only", rr.LineStrips3D([odometry_only], colors=[[160, 160, 160]]), static=True)
+    times = rr.TimeColumn(TIMELINE, duration=res.t)
+    stream.send_columns(
+        f"{name}/estimate",
+        indexes=[times],
+        columns=rr.Points3D.columns(positions=res.position, radii=np.full(len(res.t), 0.04)),
+    )
+    # The 2-sigma covariance ellipse of the position, 10 times a second.
+    keep = np.flatnonzero(np.diff(np.floor(res.t * 10), prepend=-1) > 0)
+    cov = res.P[keep][:, :2, :2]
+    w, v = np.linalg.eigh(cov)
+    angle = np.arctan2(v[:, 1, 1], v[:, 0, 1])
+    quats = np.column_stack([np.zeros(len(keep)), np.zeros(len(keep)), np.sin(angle / 2), np.cos(angle / 2)])
+    half = np.column_stack(
+        [2 * np.sqrt(np.maximum(w[:, 1], 0)), 2 * np.sqrt(np.maximum(w[:, 0], 0)), np.full(len(keep), 0.005)]
+    )
+    stream.send_columns(
+        f"{name}/estimate/covariance",
+        indexes=[rr.TimeColumn(TIMELINE, duration=res.t[keep])],
+        columns=rr.Ellipsoids3D.columns(centers=res.position[keep], half_sizes=half, quaternions=quats),
+    )
+    d = res.diagnostics
+    if len(d["t"]) == 0:
+        return
+    # Each range as a line from the estimated tag to its anchor, coloured by its score.
+    est = np.column_stack([np.interp(d["t"], res.t, res.position[:, k]) for k in range(3)])
+    slot = rec.anchor_index(d["anchor_id"])
+    strips = np.stack([est, rec.anchor_positions[slot]], axis=1)
+    score = d["score"]
+    vmax = np.nanpercentile(score, 99) if np.isfinite(score).any() else 1.0
+    colours = np.where(np.isfinite(score)[:, None], _colour(score, vmax), np.array([[60, 200, 90]], np.uint8))
+    stream.send_columns(
+        f"{name}/ranges",
+        indexes=[rr.TimeColumn(TIMELINE, duration=d["t"])],
+        columns=rr.LineStrips3D.columns(strips=strips, colors=colours),
+    )
+    for aid in rec.anchor_ids:
+        m = d["anchor_id"] == aid
+        if not m.any():
+            continue
+        idx = [rr.TimeColumn(TIMELINE, duration=d["t"][m])]
+        for series, values in (("residual", d["innovation"]), ("nis", d["nis"]), ("R", d["R"]), ("score", score)):
+            stream.send_columns(
+                f"{name}/series/{series}/anchor_{aid}",
+                indexes=idx,
+                columns=rr.Scalars.columns(scalars=np.nan_to_num(values[m], nan=0.0)),
+            )
+    log_cirs(stream, name, rec, cir_rate_hz)
+
+
+def log_cirs(stream: rr.RecordingStream, name: str, rec: Recording, rate_hz: float) -> None:
+    """The latest CIR of each anchor, a few times a second, as a 2-D line (sample index, magnitude)."""
+    r = rec.ranges
+    if rec.cir is None or "cir_row" not in r:
+        return
+    for aid in rec.anchor_ids:
+        rows = np.flatnonzero((r.anchor_id == aid) & (r.cir_row >= 0))
+        if len(rows) == 0:
+            continue
+        keep = rows[np.diff(np.floor(r.t[rows] * rate_hz), prepend=-1) > 0]
+        cir = rec.cir[r.cir_row[keep]]
+        x = np.broadcast_to(np.arange(cir.shape[1]), cir.shape)
+        strips = np.stack([x, -cir], axis=-1).astype(np.float32)  # image y grows downwards
+        stream.send_columns(
+            f"{name}/cir/anchor_{aid}",
+            indexes=[rr.TimeColumn(TIMELINE, duration=r.t[keep])],
+            columns=rr.LineStrips2D.columns(strips=strips),
+        )
+
+
+def log_map(stream: rr.RecordingStream, path: str, scenario: Scenario, values: np.ndarray) -> None:
+    """A per-grid-point map as a colour image (row 0 at the top is the grid's last row)."""
+    nx, ny = scenario.grid.shape
+    img = np.asarray(values, float).reshape(ny, nx)[::-1]
+    vmax = np.nanmax(img) if np.isfinite(img).any() else 1.0
+    rgb = _colour(img.ravel(), vmax, "inferno").reshape(ny, nx, 3)
+    stream.log(path, rr.Image(rgb), static=True)
+
+
+def blueprint(runs: list[str], anchor_ids: list[int], has_maps: bool) -> rrb.Blueprint:
+    """3-D scene beside per-anchor time series, CIRs and maps."""
+    first = runs[0] if runs else "run"
+    series = [rrb.TimeSeriesView(origin=f"{first}/series/{s}", name=s) for s in ("score", "residual", "nis", "R")]
+    cirs = [rrb.Spatial2DView(origin=f"{first}/cir/anchor_{a}", name=f"CIR {a}") for a in anchor_ids]
+    right = [rrb.Vertical(*series), rrb.Horizontal(*cirs)] if cirs else [rrb.Vertical(*series)]
+    views = [rrb.Spatial3DView(origin="/", name="scene"), rrb.Vertical(*right)]
+    if has_maps:
+        views.append(
+            rrb.Vertical(
+                rrb.Spatial2DView(origin="maps/e_total", name="e_total maps"),
+                rrb.Spatial2DView(origin="maps/truth", name="true error"),
+            )
+        )
+    return rrb.Blueprint(rrb.Horizontal(*views), collapse_panels=True)
+
+
+def entity_counts(path: str | Path) -> dict[str, int]:
+    """Rows per entity in an .rrd file (for tests and for ``epsnode`` users checking a recording)."""
+    import rerun.chunk as rc
+
+    counts: dict[str, int] = {}
+    for chunk in rc.RrdReader(str(path)).stream():
+        counts[chunk.entity_path] = counts.get(chunk.entity_path, 0) + chunk.num_rows
+    return counts

@@ -1,0 +1,123 @@
+"""Files of a localisation run: trajectory.csv, diagnostics.csv, trajectory.tum (for evo users)."""
+
+from __future__ import annotations
+
+import csv
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from data.errors import RecordingError
+from localization.ekf import Result
+
+TRAJECTORY_COLUMNS = (
+    "t",
+    "x",
+    "y",
+    "theta",
+    "cov_xx",
+    "cov_xy",
+    "cov_yy",
+    "cov_xtheta",
+    "cov_ytheta",
+    "cov_thetatheta",
+)
+
+
+@dataclass
+class Trajectory:
+    t: np.ndarray
+    position: np.ndarray  # (n, 2)
+    theta: np.ndarray
+    cov: np.ndarray | None  # (n, 2, 2) position covariance
+
+
+def _write_csv(path: Path, names: list[str], columns: list[np.ndarray]) -> None:
+    with open(path, "w", newline="") as f:
+        f.write(",".join(names) + "\n")
+        if len(columns[0]):
+            f.write("\n".join(",".join(row) for row in np.column_stack([np.asarray(c).astype(str) for c in columns])))
+            f.write("\n")
+
+
+def write_run(out: Path, res: Result) -> None:
+    """Write the three files of a run into the (temporary) directory ``out``."""
+    P = res.P
+    if res.motion == "odometry":
+        cov = [P[:, 0, 0], P[:, 0, 1], P[:, 1, 1], P[:, 0, 2], P[:, 1, 2], P[:, 2, 2]]
+    else:  # constant velocity: heading is the velocity's direction, with no state of its own
+        nan = np.full(len(P), np.nan)
+        cov = [P[:, 0, 0], P[:, 0, 1], P[:, 1, 1], nan, nan, nan]
+    _write_csv(
+        out / "trajectory.csv",
+        list(TRAJECTORY_COLUMNS),
+        [res.t, res.position[:, 0], res.position[:, 1], res.heading, *cov],
+    )
+    d = res.diagnostics
+    names = [
+        "t",
+        "anchor_id",
+        "range",
+        "predicted",
+        "innovation",
+        "S",
+        "nis",
+        "R",
+        "score",
+        "used",
+        "bias_correction",
+        "gate",
+    ]
+    _write_csv(out / "diagnostics.csv", names, [d[k] for k in names])
+    half = res.heading / 2
+    z = res.position[:, 2]
+    cols = [
+        res.t,
+        res.position[:, 0],
+        res.position[:, 1],
+        z,
+        np.zeros(len(z)),
+        np.zeros(len(z)),
+        np.sin(half),
+        np.cos(half),
+    ]
+    with open(out / "trajectory.tum", "w") as f:
+        for row in np.column_stack(cols):
+            f.write(" ".join(f"{v:.9g}" for v in row) + "\n")
+
+
+def read_trajectory(path: str | Path) -> Trajectory:
+    """An estimate: a run directory, its trajectory.csv, or a TUM file (t x y z qx qy qz qw)."""
+    p = Path(path)
+    if p.is_dir():
+        p = p / "trajectory.csv"
+    if not p.is_file():
+        raise RecordingError(f"{p}: no such trajectory file")
+    if p.suffix == ".csv":
+        with open(p, newline="") as f:
+            rows = list(csv.reader(f))
+        if not rows or not {"t", "x", "y"} <= set(rows[0]):
+            raise RecordingError(f"{p.name} line 1: needs columns t,x,y")
+        head = rows[0]
+        try:
+            data = np.array(rows[1:], dtype=float).reshape(-1, len(head))
+        except ValueError:
+            raise RecordingError(f"{p.name}: malformed rows (every row needs {len(head)} numbers)") from None
+        col = {h: data[:, k] for k, h in enumerate(head)}
+        cov = None
+        if {"cov_xx", "cov_xy", "cov_yy"} <= set(col):
+            cov = np.stack(
+                [np.stack([col["cov_xx"], col["cov_xy"]], -1), np.stack([col["cov_xy"], col["cov_yy"]], -1)], 1
+            )
+        theta = col.get("theta", np.zeros(len(data)))
+        return Trajectory(col["t"], np.column_stack([col["x"], col["y"]]), theta, cov)
+    try:
+        data = np.loadtxt(p, ndmin=2)
+    except ValueError as e:
+        raise RecordingError(f"{p.name}: not a TUM trajectory ({e})") from None
+    if data.shape[1] != 8:
+        raise RecordingError(f"{p.name}: a TUM line has 8 numbers (t x y z qx qy qz qw), found {data.shape[1]}")
+    qx, qy, qz, qw = data[:, 4:8].T
+    theta = np.arctan2(2 * (qw * qz + qx * qy), 1 - 2 * (qy**2 + qz**2))
+    return Trajectory(data[:, 0], data[:, 1:3], theta, None)

@@ -1,0 +1,89 @@
+"""Gauss-Newton multilateration (2-D position, known tag height), vectorised over many epochs.
+
+Used to initialise and re-initialise the filter, as the multilateration-only baseline, and for the
+classical ``residual`` score: the leave-one-anchor-out residual of each range.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def gauss_newton(
+    anchors: np.ndarray,
+    ranges: np.ndarray,
+    tag_height: float,
+    x0: np.ndarray,
+    iterations: int = 10,
+    mask: np.ndarray | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Least-squares positions for E epochs.
+
+    anchors (n, 3); ranges (E, n) with NaN for missing; x0 (E, 2) start points; ``mask`` (E, n)
+    excludes anchors. Returns positions (E, 2) and the RMS residual per epoch.
+    """
+    use = np.isfinite(ranges) if mask is None else (mask & np.isfinite(ranges))
+    r = np.where(use, ranges, 0.0)
+    x = np.array(x0, float, copy=True)
+    dz = tag_height - anchors[:, 2]
+    for _ in range(iterations):
+        diff = x[:, None, :] - anchors[None, :, :2]  # (E, n, 2)
+        pred = np.sqrt(np.sum(diff**2, axis=2) + dz[None, :] ** 2)
+        J = diff / np.maximum(pred, 1e-6)[..., None]
+        res = np.where(use, r - pred, 0.0)
+        Jw = J * use[..., None]
+        JtJ = np.einsum("eni,enj->eij", Jw, Jw) + 1e-9 * np.eye(2)
+        Jtr = np.einsum("eni,en->ei", Jw, res)
+        x = x + np.linalg.solve(JtJ, Jtr[..., None])[..., 0]
+    diff = x[:, None, :] - anchors[None, :, :2]
+    pred = np.sqrt(np.sum(diff**2, axis=2) + dz[None, :] ** 2)
+    rms = np.sqrt(np.sum(np.where(use, (r - pred) ** 2, 0.0), axis=1) / np.maximum(use.sum(axis=1), 1))
+    return x, rms
+
+
+def epoch_matrix(t: np.ndarray, slot: np.ndarray, values: np.ndarray, n_slots: int, window: float) -> np.ndarray:
+    """For each row: the latest value of every slot at most ``window`` s old (NaN otherwise), (n, n_slots)."""
+    n = len(t)
+    out = np.full((n, n_slots), np.nan)
+    for s in range(n_slots):
+        mine = np.flatnonzero(slot == s)
+        if len(mine) == 0:
+            continue
+        j = np.searchsorted(mine, np.arange(n), side="right") - 1
+        ok = j >= 0
+        last = mine[np.maximum(j, 0)]
+        fresh = ok & (t - t[last] <= window)
+        out[fresh, s] = values[last[fresh]]
+    return out
+
+
+def leave_one_out_residuals(anchors: np.ndarray, ranges: np.ndarray, tag_height: float, x0: np.ndarray) -> np.ndarray:
+    """|r_i - ||p_(-i) - a_i||| for every epoch and anchor, p_(-i) fixed without anchor i (E, n).
+
+    NaN where fewer than three other anchors are available (a 2-D fix needs three ranges).
+    """
+    e, n = ranges.shape
+    out = np.full((e, n), np.nan)
+    have = np.isfinite(ranges)
+    dz = tag_height - anchors[:, 2]
+    for i in range(n):
+        mask = have.copy()
+        mask[:, i] = False
+        ok = have[:, i] & (mask.sum(axis=1) >= 3)
+        if not ok.any():
+            continue
+        p, _ = gauss_newton(anchors, ranges[ok], tag_height, x0[ok], mask=mask[ok])
+        pred = np.sqrt(np.sum((p - anchors[i, :2]) ** 2, axis=1) + dz[i] ** 2)
+        out[ok, i] = np.abs(ranges[ok, i] - pred)
+    return out
+
+
+def row_residual_scores(
+    t: np.ndarray, slot: np.ndarray, ranges: np.ndarray, anchors: np.ndarray, tag_height: float, window: float = 0.5
+) -> np.ndarray:
+    """The ``residual`` policy's score for every range row: its leave-one-out residual at its epoch."""
+    m = epoch_matrix(t, slot, ranges, len(anchors), window)
+    x0 = np.tile(np.mean(anchors[:, :2], axis=0), (len(t), 1))
+    full, _ = gauss_newton(anchors, m, tag_height, x0)
+    loo = leave_one_out_residuals(anchors, m, tag_height, full)
+    return loo[np.arange(len(t)), slot]

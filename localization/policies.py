@@ -1,0 +1,211 @@
+"""Covariance policies: how much the filter trusts one range, and whether it uses it at all.
+
+A policy sees a :class:`Context` - the range, its innovation ``y``, ``S0 = H P H^T`` (the innovation
+variance before measurement noise), the anchor's score at that epoch and, in simulation, the truth -
+and transforms a :class:`Decision` (R, use, bias). Policies compose left to right: ``novelty+gating``
+first inflates R by the novelty score, then gates with S = S0 + R. Names:
+
+==============  =========================================================================================
+fixed           R = sigma^2
+gating          reject when the NIS y^2 / S exceeds the chi^2(1) quantile at ``gate_probability``
+robust          iterated M-estimator on the normalised post-fit residual (Huber, or Geman-McClure)
+residual        R = sigma^2 + (alpha e)^2 with e the leave-one-anchor-out multilateration residual
+novelty         R = sigma^2 + (alpha e_i)^2 with e_i the EPSNoDe score; alpha calibrated on nominal data
+novelty+bias    novelty, and the range is corrected by max(0, y_i - y_hat_i): the reconstruction's excess
+oracle          the simulator's truth: the true bias is removed and R = sigma^2
+==============  =========================================================================================
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+from scipy.stats import chi2
+
+from data.errors import UserError
+
+
+@dataclass(frozen=True)
+class Context:
+    z: float  # the range [m]
+    y: float  # innovation z - h(x)  (before any bias correction)
+    S0: float  # H P H^T
+    sigma2: float  # nominal range variance
+    score: float = float("nan")  # the anchor's score at this epoch (NaN: none)
+    residual: float = float("nan")  # signed range - reconstruction (novelty+bias)
+    true_bias: float = float("nan")  # simulation only
+
+
+@dataclass(frozen=True)
+class Decision:
+    R: float
+    use: bool = True
+    bias: float = 0.0  # subtracted from the range before the update
+    gate: str = ""  # why a range was rejected
+
+
+class Policy:
+    name = "policy"
+
+    def __call__(self, ctx: Context, d: Decision) -> Decision:
+        raise NotImplementedError
+
+
+class Fixed(Policy):
+    name = "fixed"
+
+    def __call__(self, ctx: Context, d: Decision) -> Decision:
+        return d
+
+
+@dataclass
+class Gating(Policy):
+    probability: float = 0.99
+    name: str = "gating"
+    threshold: float = field(init=False)
+
+    def __post_init__(self) -> None:
+        self.threshold = float(chi2.ppf(self.probability, df=1))
+
+    def __call__(self, ctx: Context, d: Decision) -> Decision:
+        y = ctx.y - d.bias
+        nis = y * y / (ctx.S0 + d.R)
+        if nis > self.threshold:
+            return replace(d, use=False, gate=f"nis {nis:.1f} > {self.threshold:.2f}")
+        return d
+
+
+@dataclass
+class Robust(Policy):
+    """Iteratively reweighted scalar update (as Crazyflie's robust UWB update).
+
+    The post-fit residual of a scalar update with noise R is e = y R / (S0 + R). Its normalised size
+    u = e / sigma gives the weight w(u) (Huber: min(1, k/|u|); Geman-McClure: 1 / (1 + (u/c)^2)^2),
+    and R = sigma^2 / w; a few iterations reach the fixed point.
+    """
+
+    kernel: str = "huber"
+    k: float = 1.345
+    c: float = 2.0
+    iterations: int = 6
+    name: str = "robust"
+
+    def __call__(self, ctx: Context, d: Decision) -> Decision:
+        y = ctx.y - d.bias
+        R = d.R
+        sigma = np.sqrt(d.R)
+        for _ in range(self.iterations):
+            e = y * R / (ctx.S0 + R)
+            u = abs(e) / sigma
+            if self.kernel == "huber":
+                w = 1.0 if u <= self.k else self.k / u
+            else:
+                w = 1.0 / (1.0 + (u / self.c) ** 2) ** 2
+            R = d.R / max(w, 1e-6)
+        return replace(d, R=R)
+
+
+@dataclass
+class ScoreInflation(Policy):
+    """R = sigma^2 + (alpha * score)^2. A NaN score (no complete vector) leaves R as it is."""
+
+    alpha: float
+    name: str = "novelty"
+
+    def __call__(self, ctx: Context, d: Decision) -> Decision:
+        if not np.isfinite(ctx.score):
+            return d
+        return replace(d, R=d.R + (self.alpha * ctx.score) ** 2)
+
+
+class BiasFromReconstruction(Policy):
+    """Subtract the part of the range the nominal map does not explain: max(0, y_i - y_hat_i)."""
+
+    name = "bias"
+
+    def __call__(self, ctx: Context, d: Decision) -> Decision:
+        if not np.isfinite(ctx.residual):
+            return d
+        return replace(d, bias=d.bias + max(0.0, ctx.residual))
+
+
+class Oracle(Policy):
+    name = "oracle"
+
+    def __call__(self, ctx: Context, d: Decision) -> Decision:
+        if not np.isfinite(ctx.true_bias):
+            raise UserError("the oracle policy needs the truth: a recording with a 'bias' column (simulated)")
+        return replace(d, bias=d.bias + ctx.true_bias)
+
+
+class Chain(Policy):
+    def __init__(self, parts: list[Policy], name: str):
+        self.parts = parts
+        self.name = name
+
+    def __call__(self, ctx: Context, d: Decision) -> Decision:
+        for p in self.parts:
+            d = p(ctx, d)
+        return d
+
+    @property
+    def score_source(self) -> str | None:
+        """Which per-range score the chain reads: 'novelty', 'residual' or None."""
+        for p in self.parts:
+            if isinstance(p, ScoreInflation):
+                return p.name
+            if isinstance(p, BiasFromReconstruction):
+                return "novelty"
+        return None
+
+    @property
+    def needs_truth(self) -> bool:
+        return any(isinstance(p, Oracle) for p in self.parts)
+
+
+BASE_POLICIES = ("fixed", "gating", "robust", "residual", "novelty", "bias", "oracle")
+POLICIES = ("fixed", "gating", "robust", "residual", "novelty", "novelty+bias", "oracle")
+
+
+def make_policy(name: str, alpha_novelty: float = 1.0, alpha_residual: float = 1.0) -> Chain:
+    """A policy by name; ``a+b`` composes (``novelty+gating``, ``residual+robust``, ...)."""
+    parts: list[Policy] = []
+    for part in name.split("+"):
+        if part == "fixed":
+            parts.append(Fixed())
+        elif part == "gating":
+            parts.append(Gating())
+        elif part == "robust":
+            parts.append(Robust())
+        elif part == "robust-gm":
+            parts.append(Robust(kernel="geman-mcclure"))
+        elif part == "residual":
+            parts.append(ScoreInflation(alpha_residual, name="residual"))
+        elif part == "novelty":
+            parts.append(ScoreInflation(alpha_novelty, name="novelty"))
+        elif part == "bias":
+            if not any(isinstance(p, ScoreInflation) and p.name == "novelty" for p in parts):
+                raise UserError("'bias' corrects ranges from the novelty model: write it as 'novelty+bias'")
+            parts.append(BiasFromReconstruction())
+        elif part == "oracle":
+            parts.append(Oracle())
+        else:
+            known = ", ".join(POLICIES)
+            raise UserError(f"unknown policy '{name}' (known: {known}, robust-gm; compose with '+')")
+    return Chain(parts, name)
+
+
+def calibrate_alpha(nominal_scores: np.ndarray, sigma: float, quantile: float = 95.0) -> float:
+    """The documented rule for the score policies: alpha = sigma / q95(nominal scores).
+
+    So that on nominal data 95 % of ranges have their variance inflated by less than sigma^2 (R at
+    most doubles), while a score ten times the nominal 95th percentile makes R about 100 sigma^2.
+    Fitted on nominal data only, before any test case is seen.
+    """
+    s = np.asarray(nominal_scores, float)
+    s = s[np.isfinite(s)]
+    if len(s) == 0:
+        raise UserError("cannot calibrate a score policy: no finite nominal scores")
+    q = float(np.percentile(s, quantile))
+    return sigma / max(q, 1e-6)
