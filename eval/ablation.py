@@ -84,7 +84,7 @@ class AblationConfig:
     source: Path = Path(".")
 
     def needs_detector(self) -> bool:
-        return any(make_policy(p).score_source == "novelty" for p in self.policies)
+        return any(make_policy(p).score_source == "novelty" for p in self.policies if p not in BASELINES)
 
 
 def _fail(file: str, msg: str) -> UserError:
@@ -449,7 +449,7 @@ def _fmt(v) -> str:
 def log_rerun(stream, cfg_units: list[Unit], rows: list[dict], first_seed_only: bool = True) -> list[str]:
     """Log the scene and, for each scenario's first seed, every policy's run; returns the run names."""
     from eval.pipeline import run
-    from eval.rerun_log import log_run, log_scene
+    from eval.rerun_log import entity, log_recording, log_run, log_scene
     from localization.baselines import dead_reckoning
 
     names = []
@@ -461,19 +461,22 @@ def log_rerun(stream, cfg_units: list[Unit], rows: list[dict], first_seed_only: 
     for u in cfg_units:
         if u.policy in BASELINES or (first_seed_only and u.seed != first_seed[u.scenario]):
             continue
-        rec = seen_rec.get(u.recording) or load_recording(u.recording)
-        seen_rec[u.recording] = rec
-        if not logged_scene:
-            scenario = load_scenario(rec.meta["scenario"]) if rec.meta.get("scenario") else None
-            log_scene(stream, scenario, rec)
-            logged_scene = True
+        rec = seen_rec.get(u.recording)
         det = EPSNoDe.load(u.model) if u.model else None
-        res = run(rec, u.policy, det, alpha_residual=u.alpha_residual)
-        odo = None
-        if rec.odometry is not None:
-            _, odo = dead_reckoning(rec, np.array([res.x[0, 0], res.x[0, 1], res.heading[0]]), res.t[0])
-        name = f"{u.scenario}/{u.policy}" + (f"-{u.variant}" if u.variant != "-" else "")
-        log_run(stream, name, rec, res, odo)
+        res = run(rec or load_recording(u.recording), u.policy, det, alpha_residual=u.alpha_residual)
+        if rec is None:
+            rec = load_recording(u.recording)
+            seen_rec[u.recording] = rec
+            scenario = load_scenario(rec.meta["scenario"]) if rec.meta.get("scenario") else None
+            if not logged_scene and scenario is not None:
+                log_scene(stream, scenario, rec)
+                logged_scene = True
+            odo = None
+            if rec.odometry is not None:
+                _, odo = dead_reckoning(rec, np.array([res.x[0, 0], res.x[0, 1], res.heading[0]]), res.t[0])
+            log_recording(stream, entity(u.scenario), rec, odo, scenario)
+        name = entity(f"{u.scenario}/{u.policy}" + (f"-{u.variant}" if u.variant != "-" else ""))
+        log_run(stream, name, rec, res)
         names.append(name)
     return names
 
@@ -487,8 +490,13 @@ def ablate(
     rerun_mode: str | None = "save",
     rerun_target: str | None = None,
     progress: bool = True,
+    extra_logging=None,
 ) -> list[dict]:
-    """The whole command: check, prepare, run (cached), write results, log to Rerun."""
+    """The whole command: check, prepare, run (cached), write results, log to Rerun.
+
+    ``extra_logging(stream, units)`` may add to the Rerun recording (the demo's grid maps) and
+    returns whether it logged maps.
+    """
     from eval.executors import make
 
     cfg = load_config(config_path)
@@ -501,13 +509,15 @@ def ablate(
         from eval.rerun_log import blueprint, open_stream
 
         target = rerun_target or str(out / "ablation.rrd")
-        tmp = Path(target).with_suffix(".rrd.tmp") if rerun_mode == "save" else None
+        # Saved recordings are written beside the target and renamed when complete.
+        tmp = Path(target).with_name(Path(target).name + ".tmp") if rerun_mode == "save" else None
         stream = open_stream(rerun_mode, str(tmp) if tmp else rerun_target)
         names = log_rerun(stream, units, rows)
+        has_maps = bool(extra_logging(stream, units)) if extra_logging else False
         rec0 = load_recording(units[0].recording)
-        stream.send_blueprint(blueprint(names, rec0.anchor_ids.tolist(), False))
+        stream.send_blueprint(blueprint(names, rec0.anchor_ids.tolist(), has_maps))
         stream.flush()
         if tmp is not None:
-            del stream
+            stream.disconnect()
             tmp.replace(target)
     return rows

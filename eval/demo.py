@@ -54,6 +54,31 @@ def demo_config(labyrinth: Path | None, seeds: int = 2, duration: float = 60.0) 
     return "\n".join(lines) + "\n"
 
 
+def log_grid_maps(stream, units) -> bool:
+    """The paper's maps for case B: e_total per detector, e_i per anchor, and the true range error."""
+    import numpy as np
+
+    from data.sim import load_scenario, simulate_campaign
+    from eval.rerun_log import log_map
+    from novelty.detector import EPSNoDe
+    from novelty.maps import grid_maps
+
+    models = {u.variant: u.model for u in units if u.model}
+    if not models:
+        return False
+    scenario = load_scenario("case-b")
+    campaign = simulate_campaign(scenario, 1000, samples=10)
+    truth = None
+    for variant, path in sorted(models.items()):
+        m = grid_maps(campaign, EPSNoDe.load(path).score_recording(campaign))
+        log_map(stream, f"maps/e_total/{variant}", scenario, m.e_total)
+        for k, aid in enumerate(m.anchor_ids):
+            log_map(stream, f"maps/e_i/{variant}/anchor_{aid}", scenario, m.anchors[:, k])
+        truth = m.truth
+    log_map(stream, "maps/truth", scenario, np.asarray(truth))
+    return True
+
+
 def run_demo(
     out: str | Path,
     seeds: int = 2,
@@ -70,7 +95,15 @@ def run_demo(
     cfg = out / "demo.toml"
     cfg.write_text(demo_config(labyrinth if labyrinth.is_dir() else None, seeds, duration))
     target = rerun_target or (str(out / "demo.rrd") if rerun_mode == "save" else None)
-    rows = ablate(cfg, out, workers=workers, rerun_mode=rerun_mode, rerun_target=target, progress=progress)
+    rows = ablate(
+        cfg,
+        out,
+        workers=workers,
+        rerun_mode=rerun_mode,
+        rerun_target=target,
+        progress=progress,
+        extra_logging=log_grid_maps,
+    )
     table = summarize(rows)
     elapsed = time.perf_counter() - t0
     report = [

@@ -1,14 +1,14 @@
 """Rerun logging (rerun-sdk 0.41): the room, a run on a time line, grid heat maps, and a blueprint.
 
-Entity layout (``RUN`` is a run's name, e.g. ``case-b/novelty``)::
+Entity layout (``REC`` names a recording, e.g. ``case-b``; ``POLICY`` a run on it, e.g. ``novelty-rng``)::
 
-    world/room, world/furniture, world/obstacles, world/anchors          static scene
-    world/grid                                                           fingerprint grid points
-    RUN/ground_truth, RUN/odometry_only                                  paths (static line strips)
-    RUN/estimate, RUN/estimate/covariance                                on the "time" line
-    RUN/ranges                                                           tag -> anchor lines, coloured by score
-    RUN/series/{residual,nis,R,score}/anchor_ID                          per-anchor time series
-    RUN/cir/anchor_ID                                                    the current CIR of each anchor
+    world/room, world/furniture, world/anchors, world/grid               static scene (shared)
+    REC/obstacles                                                        the scenario's novelties (boxes)
+    REC/ground_truth, REC/odometry_only                                  paths (static line strips)
+    REC/cir/anchor_ID                                                    the current CIR of each anchor
+    REC/POLICY/estimate, REC/POLICY/estimate/covariance                  on the "time" line
+    REC/POLICY/ranges                                                    tag -> anchor lines, coloured by score
+    REC/POLICY/series/{residual,nis,R,score}/anchor_ID                   per-anchor time series
     maps/e_total/VARIANT, maps/e_i/VARIANT/anchor_ID, maps/truth         grid heat maps (images)
 
 Everything time-varying is sent with ``send_columns``: one call per entity, not one per sample.
@@ -53,13 +53,39 @@ def _colour(values: np.ndarray, vmax: float, cmap: str = "plasma") -> np.ndarray
     return (colormaps[cmap](np.clip(v, 0, 1))[:, :3] * 255).astype(np.uint8)
 
 
+def log_boxes(stream: rr.RecordingStream, path: str, boxes, colour: list[int]) -> None:
+    if boxes:
+        lo = np.array([b.lo for b in boxes])
+        hi = np.array([b.hi for b in boxes])
+        stream.log(
+            path,
+            rr.Boxes3D(
+                centers=(lo + hi) / 2,
+                half_sizes=(hi - lo) / 2,
+                labels=[b.name for b in boxes],
+                colors=[colour] * len(boxes),
+            ),
+            static=True,
+        )
+
+
+def entity(name: str) -> str:
+    """An entity-path-safe name ('novelty+gating' -> 'novelty_gating')."""
+    return name.replace("+", "_")
+
+
 def log_scene(stream: rr.RecordingStream, scenario: Scenario | None, rec: Recording) -> None:
     """Room, furniture and obstacles as boxes, anchors as points (static)."""
     if scenario is not None:
         size = np.array(scenario.size)
         stream.log(
             "world/room",
-            rr.Boxes3D(centers=[size / 2], half_sizes=[size / 2], colors=[[120, 120, 120]], fill_mode="line"),
+            rr.Boxes3D(
+                centers=[size / 2],
+                half_sizes=[size / 2],
+                colors=[[120, 120, 120]],
+                fill_mode=rr.components.FillMode.MajorWireframe,
+            ),
             static=True,
         )
         for key, boxes, colour in (
@@ -88,25 +114,32 @@ def log_scene(stream: rr.RecordingStream, scenario: Scenario | None, rec: Record
     )
 
 
-def log_run(
+def log_recording(
     stream: rr.RecordingStream,
     name: str,
     rec: Recording,
-    res: Result,
     odometry_only: np.ndarray | None = None,
+    scenario: Scenario | None = None,
     cir_rate_hz: float = 5.0,
 ) -> None:
-    """One localisation run on the time line."""
+    """What belongs to a recording, not to a run: its obstacles, ground truth, odometry-only path, CIRs."""
+    if scenario is not None:
+        log_boxes(stream, f"{name}/obstacles", scenario.obstacles, [220, 40, 40])
     gt = rec.ground_truth
-    z = rec.tag_height
     if gt is not None and len(gt):
+        z = gt.z if "z" in gt else np.full(len(gt), rec.tag_height)
         stream.log(
             f"{name}/ground_truth",
-            rr.LineStrips3D([np.column_stack([gt.x, gt.y, np.full(len(gt), z)])], colors=[[30, 30, 30]]),
+            rr.LineStrips3D([np.column_stack([gt.x, gt.y, z])], colors=[[30, 30, 30]]),
             static=True,
         )
     if odometry_only is not None and len(odometry_only):
         stream.log(f"{name}/odometry_only", rr.LineStrips3D([odometry_only], colors=[[160, 160, 160]]), static=True)
+    log_cirs(stream, name, rec, cir_rate_hz)
+
+
+def log_run(stream: rr.RecordingStream, name: str, rec: Recording, res: Result) -> None:
+    """One localisation run on the time line."""
     times = rr.TimeColumn(TIMELINE, duration=res.t)
     stream.send_columns(
         f"{name}/estimate",
@@ -153,7 +186,6 @@ def log_run(
                 indexes=idx,
                 columns=rr.Scalars.columns(scalars=np.nan_to_num(values[m], nan=0.0)),
             )
-    log_cirs(stream, name, rec, cir_rate_hz)
 
 
 def log_cirs(stream: rr.RecordingStream, name: str, rec: Recording, rate_hz: float) -> None:
@@ -186,10 +218,11 @@ def log_map(stream: rr.RecordingStream, path: str, scenario: Scenario, values: n
 
 
 def blueprint(runs: list[str], anchor_ids: list[int], has_maps: bool) -> rrb.Blueprint:
-    """3-D scene beside per-anchor time series, CIRs and maps."""
-    first = runs[0] if runs else "run"
+    """3-D scene beside per-anchor time series, CIRs and maps (of the first run)."""
+    first = runs[0] if runs else "run/run"
+    rec_name = first.split("/")[0]
     series = [rrb.TimeSeriesView(origin=f"{first}/series/{s}", name=s) for s in ("score", "residual", "nis", "R")]
-    cirs = [rrb.Spatial2DView(origin=f"{first}/cir/anchor_{a}", name=f"CIR {a}") for a in anchor_ids]
+    cirs = [rrb.Spatial2DView(origin=f"{rec_name}/cir/anchor_{a}", name=f"CIR {a}") for a in anchor_ids]
     right = [rrb.Vertical(*series), rrb.Horizontal(*cirs)] if cirs else [rrb.Vertical(*series)]
     views = [rrb.Spatial3DView(origin="/", name="scene"), rrb.Vertical(*right)]
     if has_maps:

@@ -56,6 +56,41 @@ class EKF:
         return S, K
 
 
+class FilterpyEKF:
+    """The same interface on filterpy's ``ExtendedKalmanFilter``: the reference the engine is tested
+    and benchmarked against. The transition is nonlinear, so ``predict_x`` is replaced by the motion
+    model's prediction; ``update`` is filterpy's own (Joseph form), with z as a column vector."""
+
+    def __init__(self, x: np.ndarray, P: np.ndarray):
+        from filterpy.kalman import ExtendedKalmanFilter
+
+        n = len(x)
+        self.kf = ExtendedKalmanFilter(dim_x=n, dim_z=1)
+        self.kf.x = np.array(x, float).reshape(n, 1)
+        self.kf.P = np.array(P, float)
+        self._x_pred = None
+        self.kf.predict_x = lambda u=0: setattr(self.kf, "x", self._x_pred.reshape(n, 1))
+
+    @property
+    def x(self) -> np.ndarray:
+        return self.kf.x[:, 0]
+
+    @property
+    def P(self) -> np.ndarray:
+        return self.kf.P
+
+    def predict(self, x_pred: np.ndarray, F: np.ndarray, Q: np.ndarray) -> None:
+        self._x_pred = np.asarray(x_pred, float)
+        self.kf.F = F
+        self.kf.Q = Q
+        self.kf.predict()
+
+    def update(self, y: float, H: np.ndarray, R: float) -> tuple[float, np.ndarray]:
+        # filterpy forms y = z - Hx(x): hand it z = y + h with Hx returning h, i.e. z = y and Hx = 0.
+        self.kf.update(np.array([[y]]), HJacobian=lambda x: H, Hx=lambda x: np.zeros((1, 1)), R=np.array([[R]]))
+        return float(self.kf.S[0, 0]), self.kf.K
+
+
 @dataclass
 class RangeScores:
     """Per-range-row scores handed to the localiser (the small interface to any detector)."""
@@ -126,6 +161,28 @@ def _odometry_inputs(rec: Recording) -> tuple[np.ndarray, list[OdometryInput | N
     return t, out
 
 
+def _merge_streams(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Interleave two streams by time, each kept in its own (file) order; ties: ``a`` first.
+
+    A row stamped earlier than its predecessor stays where it is, so the filter sees it late and
+    drops it, as it would online - sorting would silently move it back in time.
+    """
+    out = np.empty(len(a) + len(b), np.int64)
+    i = j = k = 0
+    while i < len(a) and j < len(b):
+        if a[i] <= b[j]:
+            out[k] = i
+            i += 1
+        else:
+            out[k] = len(a) + j
+            j += 1
+        k += 1
+    out[k : k + len(a) - i] = np.arange(i, len(a))
+    k += len(a) - i
+    out[k:] = len(a) + np.arange(j, len(b))
+    return out
+
+
 def localize(
     rec: Recording,
     policy: str | Chain = "fixed",
@@ -133,8 +190,12 @@ def localize(
     config: Config | None = None,
     alpha_novelty: float = 1.0,
     alpha_residual: float = 1.0,
+    engine: type = EKF,
 ) -> Result:
-    """Run the EKF over a recording with a covariance policy; see the module docstring."""
+    """Run the EKF over a recording with a covariance policy; see the module docstring.
+
+    ``engine`` is the filter class: ``EKF``, or ``FilterpyEKF`` for the reference computation.
+    """
     cfg = config or Config()
     chain = policy if isinstance(policy, Chain) else make_policy(policy, alpha_novelty, alpha_residual)
     motion = choose_motion(rec, cfg.motion, cfg.q_cv)
@@ -195,7 +256,7 @@ def localize(
     times = np.concatenate([t_odo, r.t])
     kinds = np.concatenate([np.zeros(len(t_odo), np.int8), np.ones(n_r, np.int8)])
     index = np.concatenate([np.arange(len(t_odo)), np.arange(n_r)])
-    order = np.lexsort((kinds, times))
+    order = _merge_streams(t_odo, r.t)
 
     nis_bound = float(chi2.ppf(0.99, df=1))
     ev = {
@@ -225,7 +286,7 @@ def localize(
     }
     out_t, out_x, out_P = [], [], []
 
-    ekf: EKF | None = None
+    ekf = None
     t_now = -np.inf
     u_last = OdometryInput(0.0, 0.0, 1e-4, 1e-3)
     # Pre-initialisation bookkeeping (odometry model): where the robot was first fixed, how far it went.
@@ -281,7 +342,7 @@ def localize(
                         x0[:2] = fixes[i]
                         if motion.dims == 3:
                             x0[2] = tag_h
-                        ekf = EKF(x0, initial_P(0.0, fix_rms[i]))
+                        ekf = engine(x0, initial_P(0.0, fix_rms[i]))
                         ev["initialised_at"] = t
                     continue
                 moved = travelled >= cfg.init_distance
@@ -289,7 +350,7 @@ def localize(
                     d = fixes[i] - start_fix
                     # A constant turn's chord points along the mean heading: add half the turn.
                     heading = np.arctan2(d[1], d[0]) + 0.5 * turned if moved else 0.0
-                    ekf = EKF(
+                    ekf = engine(
                         np.array([fixes[i][0], fixes[i][1], heading]),
                         initial_P(0.3**2 if moved else np.pi**2, fix_rms[i]),
                     )
@@ -329,7 +390,7 @@ def localize(
             ):
                 x_new = ekf.x.copy()
                 x_new[:2] = fixes[i]
-                ekf = EKF(x_new, initial_P(0.5**2, fix_rms[i]))
+                ekf = engine(x_new, initial_P(0.5**2, fix_rms[i]))
                 ev["reinitialisations"].append(t)
                 recent_nis.clear()
             for k, v in (

@@ -46,10 +46,21 @@ class DiffDrive:
     dim = 3
     name = "odometry"
 
-    def __init__(self, k_d: float = 2e-4, k_turn: float = 2e-3, k_drift: float = 2e-4):
+    def __init__(
+        self,
+        k_d: float = 2e-4,
+        k_turn: float = 2e-3,
+        k_drift: float = 2e-4,
+        q_position: float = 1e-4,
+        q_heading: float = 1e-6,
+    ):
         self.k_d = k_d
         self.k_turn = k_turn
         self.k_drift = k_drift
+        # A slow random walk [m^2/s, rad^2/s] for what neither part models - a range bias that stays
+        # for seconds, an antenna-delay offset - so that P never claims more than the ranges can give.
+        self.q_position = q_position
+        self.q_heading = q_heading
 
     def predict(self, x: np.ndarray, u: OdometryInput, dt: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Return (x_pred, F, Q) for moving ``dt`` seconds with input ``u``."""
@@ -64,7 +75,7 @@ class DiffDrive:
         var_d = u.var_v * dt**2 + self.k_d * abs(d)
         var_turn = u.var_omega * dt**2 + self.k_turn * abs(turn) + self.k_drift * abs(d)
         cov_u = np.array([[var_d, u.cov_v_omega * dt**2], [u.cov_v_omega * dt**2, var_turn]])
-        Q = G @ cov_u @ G.T + np.diag([1e-8, 1e-8, 1e-9]) * dt  # a floor keeps P positive definite
+        Q = G @ cov_u @ G.T + np.diag([self.q_position, self.q_position, self.q_heading]) * dt
         return x_new, F, Q
 
     @staticmethod

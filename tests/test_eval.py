@@ -1,0 +1,175 @@
+"""Evaluation: metric known answers, association, the ablation runner, Rerun output, the demo."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from data.sim import simulate_trajectory
+from eval import metrics
+from eval.association import align, associate, umeyama
+from eval.rerun_log import entity_counts
+from tests.helpers import run_cli
+
+
+def test_shifted_trajectory_has_ate_of_the_shift() -> None:
+    t = np.linspace(0, 10, 200)
+    truth = np.column_stack([np.cos(t), np.sin(2 * t)])
+    est = truth + np.array([0.06, 0.08])  # |shift| = 0.1 m
+    a = metrics.ate(est, truth)
+    for k in ("rmse", "mean", "median", "p95", "max"):
+        assert a[k] == pytest.approx(0.1)
+    aligned, _ = align(est, truth, "se2")
+    assert metrics.ate(aligned, truth)["rmse"] < 1e-9
+    assert metrics.rpe(est, truth, 0.5)["rmse"] < 1e-12  # a constant shift moves no relative motion
+
+
+def test_umeyama_recovers_rotation_translation_scale() -> None:
+    rng = np.random.default_rng(0)
+    src = rng.normal(size=(50, 2))
+    ang = 0.7
+    R = np.array([[np.cos(ang), -np.sin(ang)], [np.sin(ang), np.cos(ang)]])
+    dst = 1.8 * src @ R.T + np.array([3.0, -2.0])
+    R_hat, t_hat, s_hat = umeyama(src, dst, with_scale=True)
+    np.testing.assert_allclose(R_hat, R, atol=1e-10)
+    np.testing.assert_allclose(t_hat, [3.0, -2.0], atol=1e-10)
+    assert s_hat == pytest.approx(1.8)
+    R2, _, s2 = umeyama(src, dst, with_scale=False)
+    np.testing.assert_allclose(R2, R, atol=1e-10)
+    assert s2 == 1.0
+
+
+def test_association_interpolates_and_refuses_gaps() -> None:
+    t_gt = np.array([0.0, 0.1, 0.2, 1.0, 1.1])
+    p_gt = np.column_stack([t_gt * 10, np.zeros(5)])
+    yaw = np.array([3.1, -3.1, -3.0, 0.0, 0.0])
+    pairs = associate(np.array([0.05, 0.6, 1.05, 2.0]), np.zeros((4, 2)), t_gt, p_gt, yaw, max_gap=0.15)
+    np.testing.assert_array_equal(pairs.index, [0, 2])  # 0.6 s falls in a 0.8 s gap; 2.0 s is outside
+    np.testing.assert_allclose(pairs.truth[:, 0], [0.5, 10.5])
+    assert abs(abs(pairs.truth_yaw[0]) - np.pi) < 0.01  # on the circle, not through zero
+    shifted = associate(np.array([0.0]), np.zeros((1, 2)), t_gt, p_gt, offset=0.05)
+    np.testing.assert_allclose(shifted.truth[0, 0], 0.5)
+
+
+def test_error_map_and_consistency_known_answers() -> None:
+    truth = np.array([[0.0, 0.0], [0.1, 0.0], [1.0, 0.0], [1.0, 1.0]])
+    m = metrics.error_map(truth, np.array([1.0, 3.0, 5.0, 7.0]), (0.0, 0.0), 1.0, (2, 2))
+    np.testing.assert_allclose(m, [[2.0, 5.0], [np.nan, 7.0]])
+    rng = np.random.default_rng(1)
+    cov = np.tile(np.diag([0.04, 0.01]), (20000, 1, 1))
+    e = rng.multivariate_normal([0, 0], cov[0], size=20000)
+    assert metrics.in_band(metrics.nees(e, cov), 2) == pytest.approx(0.95, abs=0.01)
+
+
+def test_localize_then_evaluate_cli(tmp_path: Path, capsys) -> None:
+    rec = simulate_trajectory("case-c", 4, duration=30.0)
+    rec.save(tmp_path / "rec")
+    rc, out, _ = run_cli(capsys, "localize", tmp_path / "rec", "--policy", "gating", "--out", tmp_path / "run")
+    assert rc == 0 and "ATE RMSE" in out
+    assert sorted(p.name for p in (tmp_path / "run").iterdir()) == [
+        "diagnostics.csv",
+        "trajectory.csv",
+        "trajectory.tum",
+    ]
+    rc, out, _ = run_cli(capsys, "evaluate", tmp_path / "run", tmp_path / "rec", "--out", tmp_path / "ev")
+    assert rc == 0
+    import json
+
+    m = json.loads((tmp_path / "ev" / "metrics.json").read_text())
+    assert m["ate"]["rmse"] < 0.1 and m["consistency"]["nees_in_band"] > 0.5
+    rc, out2, _ = run_cli(
+        capsys, "evaluate", tmp_path / "run" / "trajectory.tum", tmp_path / "rec", "--out", tmp_path / "ev2"
+    )
+    m2 = json.loads((tmp_path / "ev2" / "metrics.json").read_text())
+    assert m2["ate"]["rmse"] == pytest.approx(m["ate"]["rmse"], abs=1e-6)  # the TUM file holds the same path
+
+
+BAD_CONFIGS = {
+    "unknown policy": (
+        'policies = ["fixed", "kalman-magic"]\n[[scenarios]]\nname = "nominal"\n',
+        "unknown policy 'kalman-magic'",
+    ),
+    "missing recording": (
+        'policies = ["fixed"]\n[[recordings]]\npath = "nowhere"\n',
+        "recordings[0]: no such recording 'nowhere'",
+    ),
+    "variant without a model": (
+        'policies = ["novelty"]\nvariants = ["rng"]\n[[scenarios]]\nname = "case-b"\n',
+        "variant 'rng' has no model",
+    ),
+    "unknown key": ('polices = ["fixed"]\n[[scenarios]]\nname = "nominal"\n', "unknown key 'polices'"),
+}
+
+
+@pytest.mark.parametrize("case", sorted(BAD_CONFIGS))
+def test_bad_ablation_configs_fail_before_any_work(case: str, tmp_path: Path, capsys) -> None:
+    text, message = BAD_CONFIGS[case]
+    (tmp_path / "a.toml").write_text(text)
+    rc, out, err = run_cli(capsys, "ablate", tmp_path / "a.toml", "--out", tmp_path / "out")
+    assert rc == 2 and out == ""
+    assert err.count("\n") == 1 and message in err, err
+    assert not (tmp_path / "out").exists()
+
+
+def test_ablation_caches_and_is_reproducible(tmp_path: Path, capsys) -> None:
+    cfg = tmp_path / "a.toml"
+    cfg.write_text(
+        'seeds = [0]\npolicies = ["fixed", "robust", "oracle", "odometry-only"]\nduration = 20.0\n'
+        '[[scenarios]]\nname = "case-c"\n'
+    )
+    args = ["ablate", cfg, "--out", tmp_path / "out", "--workers", "1"]
+    rc, out, _ = run_cli(capsys, *args)
+    assert rc == 0
+    first = (tmp_path / "out" / "results.csv").read_text()
+    lines = first.splitlines()
+    assert lines[0].startswith("scenario,policy,variant,seed,ate_rmse,ate_mean,ate_median,ate_p95")
+    assert len(lines) == 5 and (tmp_path / "out" / "ablation.rrd").is_file()
+    cached = sorted((tmp_path / "out" / "cache").iterdir())
+    assert len(cached) == 4
+    mtimes = [p.stat().st_mtime_ns for p in cached]
+    rc, out2, _ = run_cli(capsys, *args)
+    assert [p.stat().st_mtime_ns for p in sorted((tmp_path / "out" / "cache").iterdir())] == mtimes  # skipped
+    again = (tmp_path / "out" / "results.csv").read_text()
+    strip = [line.rsplit(",", 1)[0] for line in again.splitlines()]  # runtime_s differs by nature
+    assert strip == [line.rsplit(",", 1)[0] for line in first.splitlines()]
+    rows = {line.split(",")[1]: float(line.split(",")[4]) for line in lines[1:]}
+    assert rows["oracle"] <= rows["robust"] <= rows["fixed"]
+
+
+def test_demo_writes_report_figures_and_a_complete_rrd(tmp_path: Path) -> None:
+    from eval.demo import run_demo
+
+    table = run_demo(tmp_path / "demo", seeds=1, duration=30.0, workers=2, progress=False)
+    assert "| case-b | novelty | rng |" in table
+    out = tmp_path / "demo"
+    for name in ("report.md", "ate_boxplots.png", "results.csv", "summary.md", "demo.rrd"):
+        assert (out / name).is_file(), name
+    counts = entity_counts(out / "demo.rrd")
+    need = [
+        "/world/room",
+        "/world/furniture",
+        "/world/anchors",
+        "/case-b/obstacles",
+        "/case-b/ground_truth",
+        "/case-b/odometry_only",
+        "/case-b/novelty-rng/estimate",
+        "/case-b/novelty-rng/estimate/covariance",
+        "/case-b/novelty-rng/ranges",
+        "/maps/e_total/rng",
+        "/maps/e_total/ma",
+        "/maps/truth",
+        "/maps/e_i/rng/anchor_1",
+    ]
+    need += [
+        f"/case-b/novelty-rng/series/{s}/anchor_{a}" for s in ("residual", "nis", "R", "score") for a in range(1, 5)
+    ]
+    need += [f"/case-b/cir/anchor_{a}" for a in range(1, 5)]
+    missing = [n for n in need if n not in counts]
+    assert not missing, missing
+    assert counts["/case-b/novelty-rng/estimate"] > 1000  # one row per filter step
+    assert counts["/case-b/novelty-rng/ranges"] > 500
+    import rerun.chunk as rc
+
+    assert rc.RrdReader(str(out / "demo.rrd")).blueprints()  # a layout travels with the recording
