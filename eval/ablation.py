@@ -51,6 +51,18 @@ from novelty.features import VARIANTS
 
 CACHE_VERSION = 1
 BASELINES = ("odometry-only", "multilateration")
+# The order of tables and the demo's policy list: the plain filter, the classical tricks, novelty, bounds.
+POLICY_ORDER = (
+    "fixed",
+    "gating",
+    "robust",
+    "residual",
+    "novelty",
+    "novelty+bias",
+    "novelty+gating",
+    "oracle",
+    *BASELINES,
+)
 RESULT_COLUMNS = (
     "scenario",
     "policy",
@@ -410,19 +422,7 @@ def summarize(rows: list[dict]) -> str:
 
 
 def _order(policy: str) -> int:
-    order = [
-        "fixed",
-        "gating",
-        "robust",
-        "residual",
-        "novelty",
-        "novelty+bias",
-        "novelty+gating",
-        "oracle",
-        "odometry-only",
-        "multilateration",
-    ]
-    return order.index(policy) if policy in order else len(order)
+    return POLICY_ORDER.index(policy) if policy in POLICY_ORDER else len(POLICY_ORDER)
 
 
 def write_outputs(out: Path, rows: list[dict], cfg_text: str, extra: dict) -> None:

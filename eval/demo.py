@@ -12,22 +12,11 @@ from __future__ import annotations
 import time
 from pathlib import Path
 
-from eval.ablation import ablate, summarize
+from eval.ablation import POLICY_ORDER, ablate, summarize
 
 SHARED = Path(__file__).resolve().parents[1].parent / "shared" / "data"
 
-POLICIES = [
-    "fixed",
-    "gating",
-    "robust",
-    "residual",
-    "novelty",
-    "novelty+bias",
-    "novelty+gating",
-    "oracle",
-    "odometry-only",
-    "multilateration",
-]
+POLICIES = list(POLICY_ORDER)
 
 
 def demo_config(labyrinth: Path | None, seeds: int = 2, duration: float = 60.0) -> str:

@@ -88,23 +88,7 @@ def log_scene(stream: rr.RecordingStream, scenario: Scenario | None, rec: Record
             ),
             static=True,
         )
-        for key, boxes, colour in (
-            ("world/furniture", scenario.furniture, [150, 110, 70]),
-            ("world/obstacles", scenario.obstacles, [220, 40, 40]),
-        ):
-            if boxes:
-                lo = np.array([b.lo for b in boxes])
-                hi = np.array([b.hi for b in boxes])
-                stream.log(
-                    key,
-                    rr.Boxes3D(
-                        centers=(lo + hi) / 2,
-                        half_sizes=(hi - lo) / 2,
-                        labels=[b.name for b in boxes],
-                        colors=[colour] * len(boxes),
-                    ),
-                    static=True,
-                )
+        log_boxes(stream, "world/furniture", scenario.furniture, [150, 110, 70])
         g = scenario.tag_points()
         stream.log("world/grid", rr.Points3D(g, radii=0.015, colors=[[90, 90, 90]]), static=True)
     stream.log(

@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 
 from data.errors import RecordingError
-from localization.ekf import Result
+from localization.ekf import DIAGNOSTIC_COLUMNS, Result
 
 TRAJECTORY_COLUMNS = (
     "t",
@@ -55,21 +55,7 @@ def write_run(out: Path, res: Result) -> None:
         [res.t, res.position[:, 0], res.position[:, 1], res.heading, *cov],
     )
     d = res.diagnostics
-    names = [
-        "t",
-        "anchor_id",
-        "range",
-        "predicted",
-        "innovation",
-        "S",
-        "nis",
-        "R",
-        "score",
-        "used",
-        "bias_correction",
-        "gate",
-    ]
-    _write_csv(out / "diagnostics.csv", names, [d[k] for k in names])
+    _write_csv(out / "diagnostics.csv", list(DIAGNOSTIC_COLUMNS), [d[k] for k in DIAGNOSTIC_COLUMNS])
     half = res.heading / 2
     z = res.position[:, 2]
     cols = [

@@ -30,6 +30,21 @@ from localization.multilateration import epoch_matrix, gauss_newton
 from localization.policies import Chain, Context, Decision, make_policy
 
 MOTIONS = ("auto", "odometry", "cv2d", "cv3d")
+# What the filter records for every range (``Result.diagnostics``, ``diagnostics.csv``).
+DIAGNOSTIC_COLUMNS = (
+    "t",
+    "anchor_id",
+    "range",
+    "predicted",
+    "innovation",
+    "S",
+    "nis",
+    "R",
+    "score",
+    "used",
+    "bias_correction",
+    "gate",
+)
 
 
 class EKF:
@@ -267,23 +282,7 @@ def localize(
         "reinitialisations": [],
         "initialised_at": None,
     }
-    diag = {
-        k: []
-        for k in (
-            "t",
-            "anchor_id",
-            "range",
-            "predicted",
-            "innovation",
-            "S",
-            "nis",
-            "R",
-            "score",
-            "used",
-            "bias_correction",
-            "gate",
-        )
-    }
+    diag: dict[str, list] = {k: [] for k in DIAGNOSTIC_COLUMNS}
     out_t, out_x, out_P = [], [], []
 
     ekf = None

@@ -8,6 +8,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from data.epochs import latest_rows
+
 
 def gauss_newton(
     anchors: np.ndarray,
@@ -43,18 +45,8 @@ def gauss_newton(
 
 def epoch_matrix(t: np.ndarray, slot: np.ndarray, values: np.ndarray, n_slots: int, window: float) -> np.ndarray:
     """For each row: the latest value of every slot at most ``window`` s old (NaN otherwise), (n, n_slots)."""
-    n = len(t)
-    out = np.full((n, n_slots), np.nan)
-    for s in range(n_slots):
-        mine = np.flatnonzero(slot == s)
-        if len(mine) == 0:
-            continue
-        j = np.searchsorted(mine, np.arange(n), side="right") - 1
-        ok = j >= 0
-        last = mine[np.maximum(j, 0)]
-        fresh = ok & (t - t[last] <= window)
-        out[fresh, s] = values[last[fresh]]
-    return out
+    rows, _ = latest_rows(t, slot, n_slots, window)
+    return np.where(rows >= 0, values[np.maximum(rows, 0)], np.nan)
 
 
 def leave_one_out_residuals(anchors: np.ndarray, ranges: np.ndarray, tag_height: float, x0: np.ndarray) -> np.ndarray:

@@ -20,6 +20,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from data.epochs import latest_rows
 from data.recording import Recording
 
 
@@ -84,19 +85,5 @@ def _campaign(rec: Recording, slot: np.ndarray, n_slots: int) -> Vectors:
 
 
 def _epochs(t: np.ndarray, slot: np.ndarray, n_slots: int, window: float) -> Vectors:
-    n = len(t)
-    rows = -np.ones((n, n_slots), np.int64)
-    age = np.full((n, n_slots), np.nan)
-    for s in range(n_slots):
-        mine = np.flatnonzero(slot == s)
-        if len(mine) == 0:
-            continue
-        # Latest row of anchor s at or before each row (rows are in time order).
-        j = np.searchsorted(mine, np.arange(n), side="right") - 1
-        ok = j >= 0
-        last = np.where(ok, mine[np.maximum(j, 0)], -1)
-        a = np.where(ok, t - t[np.maximum(last, 0)], np.nan)
-        fresh = ok & (a <= window)
-        rows[fresh, s] = last[fresh]
-        age[fresh, s] = a[fresh]
-    return Vectors(rows, age, np.arange(n), slot, "epochs")
+    rows, age = latest_rows(t, slot, n_slots, window)
+    return Vectors(rows, age, np.arange(len(t)), slot, "epochs")
