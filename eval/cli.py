@@ -241,10 +241,13 @@ def _localize(args: argparse.Namespace) -> None:
     from eval.trajectory_io import write_run
     from localization.ekf import Config, choose_motion
     from localization.policies import make_policy
-    from novelty.detector import EPSNoDe
 
     chain = make_policy(args.policy)  # a bad policy fails before the recording is read
-    det = EPSNoDe.load(args.model) if args.model else None
+    det = None
+    if args.model:
+        from novelty.detector import EPSNoDe  # torch is imported only when a model is used
+
+        det = EPSNoDe.load(args.model)
     if chain.score_source == "novelty" and det is None:
         raise UserError(f"policy '{args.policy}' needs a novelty model: --model MODEL")
     rec = load_recording(args.recording)

@@ -2,13 +2,17 @@
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
 
 from data.recording import Recording
 from localization.ekf import Config, RangeScores, Result, localize
 from localization.multilateration import row_residual_scores
 from localization.policies import calibrate_alpha, make_policy
-from novelty.detector import EPSNoDe
+
+if TYPE_CHECKING:  # torch loads only when a detector is really used
+    from novelty.detector import EPSNoDe
 
 
 def novelty_scores(det: EPSNoDe, rec: Recording) -> RangeScores:
