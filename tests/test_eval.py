@@ -173,3 +173,10 @@ def test_demo_writes_report_figures_and_a_complete_rrd(tmp_path: Path) -> None:
     import rerun.chunk as rc
 
     assert rc.RrdReader(str(out / "demo.rrd")).blueprints()  # a layout travels with the recording
+
+
+def test_shipped_ablation_config_is_valid() -> None:
+    from eval.ablation import load_config
+
+    cfg = load_config(Path(__file__).resolve().parents[1] / "eval" / "configs" / "ablation-10-seeds.toml")
+    assert len(cfg.seeds) == 10 and cfg.needs_detector() and set(cfg.scenarios) == {"nominal", "case-b", "case-c"}
