@@ -81,20 +81,42 @@ def bench_simulator(quick: bool) -> dict:
     return {"simulator_measurements_per_s": n / el, "paper_set_5_campaigns_plus_3min_trajectory_s": el}
 
 
-def _peak_child_rss_mb(cmd: list[str]) -> tuple[float, float]:
-    """Wall time and peak RSS [MB] of one child process (``os.wait4`` reports that child alone)."""
-    t0 = time.perf_counter()
-    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    _, status, usage = os.wait4(proc.pid, 0)
-    wall = time.perf_counter() - t0
-    if os.waitstatus_to_exitcode(status) != 0:
-        raise RuntimeError(f"{' '.join(cmd)} failed with status {os.waitstatus_to_exitcode(status)}")
-    return wall, usage.ru_maxrss / 1024  # Linux reports KiB
+# The measured command runs in a child that writes its own high-water mark (VmHWM, reset by exec) on
+# exit: a parent's rusage would also count the pages a forked child shared with this big process.
+_WRAP = """
+import runpy, sys
+out, module, *args = sys.argv[1:]
+sys.argv = [module, *args]
+try:
+    runpy.run_module(module, run_name="__main__", alter_sys=True)
+except SystemExit as e:
+    if e.code not in (0, None):
+        raise
+finally:
+    with open("/proc/self/status") as f:
+        hwm = next(line for line in f if line.startswith("VmHWM")).split()[1]
+    with open(out, "w") as f:
+        f.write(hwm)
+"""
+
+
+def _peak_child_rss_mb(module: str, *args: str) -> tuple[float, float]:
+    """Wall time and peak RSS [MB] of ``python -m module args`` in a child process."""
+    with tempfile.NamedTemporaryFile("r", suffix=".hwm") as hwm:
+        t0 = time.perf_counter()
+        subprocess.run(
+            [sys.executable, "-c", _WRAP, hwm.name, module, *args],
+            check=True,
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.DEVNULL,
+        )
+        wall = time.perf_counter() - t0
+        return wall, int(open(hwm.name).read()) / 1024  # VmHWM is in kB
 
 
 def bench_demo() -> dict:
     with tempfile.TemporaryDirectory() as d:
-        wall, rss = _peak_child_rss_mb([sys.executable, "-m", "eval.cli", "demo", "--out", str(Path(d) / "demo")])
+        wall, rss = _peak_child_rss_mb("eval.cli", "demo", "--out", str(Path(d) / "demo"))
     return {"demo_wall_s": wall, "demo_peak_rss_mb": rss}
 
 
@@ -105,21 +127,26 @@ def bench_scaling(quick: bool) -> dict:
     with tempfile.TemporaryDirectory() as d:
         for k in lengths:
             rec_dir = Path(d) / f"len{k}"
-            _simulate_long(rec_dir, 600.0 * k, 4)
-            wall, rss = _peak_child_rss_mb(
-                [sys.executable, "-m", "eval.cli", "localize", str(rec_dir), "--out", str(Path(d) / f"out{k}")]
-            )
+            _simulate_in_child(rec_dir, 600.0 * k, 4)
+            wall, rss = _peak_child_rss_mb("eval.cli", "localize", str(rec_dir), "--out", str(Path(d) / f"out{k}"))
             out[f"localize_{k}x_s"] = wall
             out[f"localize_{k}x_peak_rss_mb"] = rss
         for n in (4, 8, 16):
             rec_dir = Path(d) / f"anchors{n}"
-            _simulate_long(rec_dir, 120.0, n)
-            wall, rss = _peak_child_rss_mb(
-                [sys.executable, "-m", "eval.cli", "localize", str(rec_dir), "--out", str(Path(d) / f"outa{n}")]
-            )
+            _simulate_in_child(rec_dir, 120.0, n)
+            wall, rss = _peak_child_rss_mb("eval.cli", "localize", str(rec_dir), "--out", str(Path(d) / f"outa{n}"))
             out[f"localize_{n}_anchors_s"] = wall
             out[f"localize_{n}_anchors_peak_rss_mb"] = rss
     return out
+
+
+def _simulate_in_child(path: Path, duration: float, n_anchors: int) -> None:
+    """Simulate in a child process, so that this process stays small for the measurements after it."""
+    code = (
+        "import pathlib; from benchmarks.__main__ import _simulate_long; "
+        f"_simulate_long(pathlib.Path({str(path)!r}), {duration}, {n_anchors})"
+    )
+    subprocess.run([sys.executable, "-c", code], check=True)
 
 
 def _simulate_long(path: Path, duration: float, n_anchors: int) -> None:
