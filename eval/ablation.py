@@ -435,7 +435,7 @@ def write_outputs(out: Path, rows: list[dict], cfg_text: str, extra: dict) -> No
             f.write(",".join(_fmt(r[c]) for c in RESULT_COLUMNS) + "\n")
     with atomic_file(out / "summary.md") as f:
         f.write("# Ablation\n\n" + summarize(rows) + "\n")
-    figures.save(figures.box_plots(rows), out / "ate_boxplots.png")
+    figures.save(figures.box_plots(rows, order=POLICY_ORDER), out / "ate_boxplots.png")
     with atomic_file(out / "run.json") as f:
         json.dump({"config": cfg_text, **extra}, f, indent=2)
 

@@ -235,13 +235,14 @@ def error_map_figure(emap: np.ndarray, origin: np.ndarray, cell: float):
     return fig
 
 
-def box_plots(results: list[dict], metric: str = "ate_rmse"):
-    """One panel per scenario, one box per policy (and variant)."""
+def box_plots(results: list[dict], metric: str = "ate_rmse", order: tuple[str, ...] = ()):
+    """One panel per scenario, one box per policy (and variant), policies in ``order``."""
     scenarios = sorted({r["scenario"] for r in results})
     fig, axes = plt.subplots(1, len(scenarios), figsize=(4.5 * len(scenarios), 3.8), squeeze=False)
     for ax, sc in zip(axes[0], scenarios, strict=True):
         rows = [r for r in results if r["scenario"] == sc]
-        labels = sorted({(r["policy"], r["variant"]) for r in rows}, key=lambda k: (k[0] != "fixed", k))
+        rank = {p: i for i, p in enumerate(order)}
+        labels = sorted({(r["policy"], r["variant"]) for r in rows}, key=lambda k: (rank.get(k[0], len(rank)), k))
         data = [[r[metric] for r in rows if (r["policy"], r["variant"]) == k] for k in labels]
         ax.boxplot(data, tick_labels=[p if v in ("", "-") else f"{p}\n{v}" for p, v in labels])
         ax.set_title(sc)
