@@ -16,7 +16,6 @@ import json
 import time
 from pathlib import Path
 
-import numpy as np
 from tqdm import tqdm
 
 from data.atomic import atomic_dir
@@ -179,6 +178,3 @@ def report_markdown(results: dict, variants: tuple[str, ...]) -> str:
     ]
     return "\n".join(lines)
 
-
-def top_points(values: np.ndarray, k: int) -> np.ndarray:
-    return np.argsort(-np.nan_to_num(values, nan=-np.inf))[:k]
