@@ -177,4 +177,3 @@ def report_markdown(results: dict, variants: tuple[str, ...]) -> str:
         "",
     ]
     return "\n".join(lines)
-
