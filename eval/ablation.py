@@ -506,18 +506,13 @@ def ablate(
     rows = execute(units, out, map_unordered, progress)
     write_outputs(out, rows, Path(config_path).read_text(), extra)
     if rerun_mode:
-        from eval.rerun_log import blueprint, open_stream
+        from eval.rerun_log import blueprint, close_stream, open_stream
 
-        target = rerun_target or str(out / "ablation.rrd")
-        # Saved recordings are written beside the target and renamed when complete.
-        tmp = Path(target).with_name(Path(target).name + ".tmp") if rerun_mode == "save" else None
-        stream = open_stream(rerun_mode, str(tmp) if tmp else rerun_target)
+        target = rerun_target or (str(out / "ablation.rrd") if rerun_mode == "save" else None)
+        stream = open_stream(rerun_mode, target)
         names = log_rerun(stream, units, rows)
         has_maps = bool(extra_logging(stream, units)) if extra_logging else False
         rec0 = load_recording(units[0].recording)
         stream.send_blueprint(blueprint(names, rec0.anchor_ids.tolist(), has_maps))
-        stream.flush()
-        if tmp is not None:
-            stream.disconnect()
-            tmp.replace(target)
+        close_stream(stream, rerun_mode, target)
     return rows

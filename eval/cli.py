@@ -258,7 +258,7 @@ def _localize(args: argparse.Namespace) -> None:
     mode, target = _rerun_mode(args)
     if mode:
         from data.sim import load_scenario
-        from eval.rerun_log import blueprint, log_recording, log_run, log_scene, open_stream
+        from eval.rerun_log import blueprint, close_stream, log_recording, log_run, log_scene, open_stream
 
         stream = open_stream(mode, target)
         scenario = load_scenario(rec.meta["scenario"]) if rec.meta.get("scenario") else None
@@ -267,7 +267,7 @@ def _localize(args: argparse.Namespace) -> None:
         log_recording(stream, name, rec)
         log_run(stream, f"{name}/{args.policy}", rec, res)
         stream.send_blueprint(blueprint([f"{name}/{args.policy}"], rec.anchor_ids.tolist(), False))
-        stream.flush()
+        close_stream(stream, mode, target)
     ev = res.events
     used = res.diagnostics["used"]
     msg = (

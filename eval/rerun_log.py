@@ -32,20 +32,36 @@ TIMELINE = "time"
 MODES = ("spawn", "save", "connect")
 
 
+def _partial(target: str) -> Path:
+    return Path(target).with_name(Path(target).name + ".tmp")
+
+
 def open_stream(mode: str, target: str | None = None, app: str = "epsnode") -> rr.RecordingStream:
-    """A recording stream that spawns a viewer, saves to ``target`` (.rrd) or connects to ``target`` (URL)."""
+    """A recording stream that spawns a viewer, saves to ``target`` (.rrd) or connects to ``target`` (URL).
+
+    A saved recording is written to ``target.tmp`` and renamed by :func:`close_stream` once complete.
+    """
     stream = rr.RecordingStream(app, recording_id=app)  # a fixed id: the same run gives the same recording
     if mode == "spawn":
         stream.spawn()
     elif mode == "save":
         if not target:
             raise UserError("--rerun save needs a file: --rerun save OUT.rrd")
-        stream.save(str(target))
+        Path(target).parent.mkdir(parents=True, exist_ok=True)
+        stream.save(str(_partial(target)))
     elif mode == "connect":
         stream.connect_grpc(target) if target else stream.connect_grpc()
     else:
         raise UserError(f"unknown --rerun mode '{mode}' (known: {', '.join(MODES)})")
     return stream
+
+
+def close_stream(stream: rr.RecordingStream, mode: str, target: str | None = None) -> None:
+    """Flush; a saved recording is closed and renamed into place."""
+    stream.flush()
+    if mode == "save" and target:
+        stream.disconnect()
+        _partial(target).replace(target)
 
 
 def _colour(values: np.ndarray, vmax: float, cmap: str = "plasma") -> np.ndarray:

@@ -309,23 +309,27 @@ class EPSNoDe:
         if digest != blob.get("sha256"):
             raise ModelError(f"{path.name}: checksum mismatch: the file was modified after it was saved")
         try:
-            cfg = Config(**payload["config"])
-            feats = Features.from_state(
-                {k: (v.numpy() if isinstance(v, torch.Tensor) else v) for k, v in payload["features"].items()}
-            )
-            n = int(payload["n_features"])
-            if feats.n_features != n:
-                raise ModelError(
-                    f"{path.name}: the feature transform gives {feats.n_features} features, config says {n}"
-                )
-            model = Autoencoder(n, cfg.e1, cfg.e2)
-            model.load_state_dict(payload["state_dict"])
+            return cls._from_payload(payload, path.name)
         except ModelError:
             raise
-        except (TypeError, KeyError, RuntimeError, ValueError) as e:
+        except KeyError as e:
+            raise ModelError(f"{path.name}: the model file lacks '{e.args[0]}' (saved by another epsnode?)") from None
+        except (TypeError, RuntimeError, ValueError, AttributeError) as e:
             raise ModelError(
                 f"{path.name}: config does not match the weights ({str(e).splitlines()[0][:160]})"
             ) from None
+
+    @classmethod
+    def _from_payload(cls, payload: dict, name: str) -> EPSNoDe:
+        cfg = Config(**payload["config"])
+        feats = Features.from_state(
+            {k: (v.numpy() if isinstance(v, torch.Tensor) else v) for k, v in payload["features"].items()}
+        )
+        n = int(payload["n_features"])
+        if feats.n_features != n:
+            raise ModelError(f"{name}: the feature transform gives {feats.n_features} features, config says {n}")
+        model = Autoencoder(n, cfg.e1, cfg.e2)
+        model.load_state_dict(payload["state_dict"])
         det = cls(
             cfg.features,
             cfg.e1,
@@ -342,7 +346,7 @@ class EPSNoDe:
         det.mean_ = payload["scaler"]["mean"].numpy()
         det.scale_ = payload["scaler"]["scale"].numpy()
         if len(det.mean_) != n or len(det.scale_) != n:
-            raise ModelError(f"{path.name}: scaler has {len(det.mean_)} features, the model {n}")
+            raise ModelError(f"{name}: scaler has {len(det.mean_)} features, the model {n}")
         det.anchor_ids_ = payload["anchor_ids"].numpy()
         det.n_features_in_ = n
         det.nominal_p95_ = float(payload["nominal_p95"])
