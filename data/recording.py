@@ -226,14 +226,22 @@ def _format_column(values: np.ndarray) -> np.ndarray:
     return values.astype(str)
 
 
-def write_table(path: Path, table: Table) -> None:
-    names = list(table.columns)
-    cols = [_format_column(table.columns[n]) for n in names]
+def write_columns(path: Path, names: list[str], columns: list[np.ndarray], chunk: int = 50_000) -> None:
+    """A CSV with a header from equal-length columns; numbers in their shortest exact form.
+
+    Rows are formatted ``chunk`` at a time, so a long log never becomes one giant string array.
+    """
+    n = len(columns[0]) if columns else 0
     with open(path, "w", newline="") as f:
         f.write(",".join(names) + "\n")
-        if cols and len(cols[0]):
-            rows = np.column_stack(cols)
+        for lo in range(0, n, chunk):
+            rows = np.column_stack([_format_column(np.asarray(c[lo : lo + chunk])) for c in columns])
             f.write("\n".join(",".join(r) for r in rows) + "\n")
+
+
+def write_table(path: Path, table: Table) -> None:
+    names = list(table.columns)
+    write_columns(path, names, [table.columns[k] for k in names])
 
 
 def read_table(path: Path, schema: Schema) -> Table:

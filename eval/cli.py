@@ -116,15 +116,18 @@ def _score(args: argparse.Namespace) -> None:
 
     from data import load_recording
     from data.atomic import atomic_dir
+    from data.recording import write_columns
     from novelty.detector import EPSNoDe
 
     det = EPSNoDe.load(args.model)
     rec = load_recording(args.recording)
     s = det.score_recording(rec)
     with atomic_dir(args.out) as tmp:
-        cols = [rec.ranges.t.astype(str), rec.ranges.anchor_id.astype(str), s.score.astype(str), s.e_total.astype(str)]
-        body = "\n".join(",".join(row) for row in np.column_stack(cols))
-        (tmp / "scores.csv").write_text("t,anchor_id,score,e_total\n" + body + ("\n" if body else ""))
+        write_columns(
+            tmp / "scores.csv",
+            ["t", "anchor_id", "score", "e_total"],
+            [rec.ranges.t, rec.ranges.anchor_id, s.score, s.e_total],
+        )
     scored = np.isfinite(s.score)
     print(
         f"wrote {args.out}/scores.csv: {int(scored.sum())} of {len(scored)} ranges scored, "
@@ -138,6 +141,7 @@ def _maps(args: argparse.Namespace) -> None:
 
     from data import load_recording
     from data.atomic import atomic_dir
+    from data.recording import write_columns
     from data.sim import load_scenario
     from eval import figures
     from novelty.detector import EPSNoDe
@@ -150,11 +154,9 @@ def _maps(args: argparse.Namespace) -> None:
         raise UserError(f"{args.recording}: maps need a fingerprint campaign (grid.csv)")
     m = grid_maps(rec, det.score_recording(rec))
     names = ["point_id", "x", "y", "e_total"] + [f"e_{a}" for a in m.anchor_ids] + ["truth"]
-    table = np.column_stack([rec.grid.point_id, m.points, m.e_total, m.anchors, m.truth])
+    columns = [rec.grid.point_id, m.points[:, 0], m.points[:, 1], m.e_total, *m.anchors.T, m.truth]
     with atomic_dir(args.out) as tmp:
-        (tmp / "maps.csv").write_text(
-            ",".join(names) + "\n" + "\n".join(",".join(map(str, row)) for row in table) + "\n"
-        )
+        write_columns(tmp / "maps.csv", names, columns)
         scenario = load_scenario(args.scenario or rec.meta.get("scenario", "nominal"))
         figures.save(
             figures.heatmap_grid(

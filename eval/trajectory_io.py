@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 
 from data.errors import RecordingError
+from data.recording import write_columns
 from localization.ekf import DIAGNOSTIC_COLUMNS, Result
 
 TRAJECTORY_COLUMNS = (
@@ -33,14 +34,6 @@ class Trajectory:
     cov: np.ndarray | None  # (n, 2, 2) position covariance
 
 
-def _write_csv(path: Path, names: list[str], columns: list[np.ndarray]) -> None:
-    with open(path, "w", newline="") as f:
-        f.write(",".join(names) + "\n")
-        if len(columns[0]):
-            f.write("\n".join(",".join(row) for row in np.column_stack([np.asarray(c).astype(str) for c in columns])))
-            f.write("\n")
-
-
 def write_run(out: Path, res: Result) -> None:
     """Write the three files of a run into the (temporary) directory ``out``."""
     P = res.P
@@ -49,13 +42,13 @@ def write_run(out: Path, res: Result) -> None:
     else:  # constant velocity: heading is the velocity's direction, with no state of its own
         nan = np.full(len(P), np.nan)
         cov = [P[:, 0, 0], P[:, 0, 1], P[:, 1, 1], nan, nan, nan]
-    _write_csv(
+    write_columns(
         out / "trajectory.csv",
         list(TRAJECTORY_COLUMNS),
         [res.t, res.position[:, 0], res.position[:, 1], res.heading, *cov],
     )
     d = res.diagnostics
-    _write_csv(out / "diagnostics.csv", list(DIAGNOSTIC_COLUMNS), [d[k] for k in DIAGNOSTIC_COLUMNS])
+    write_columns(out / "diagnostics.csv", list(DIAGNOSTIC_COLUMNS), [d[k] for k in DIAGNOSTIC_COLUMNS])
     half = res.heading / 2
     z = res.position[:, 2]
     cols = [
