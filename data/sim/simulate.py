@@ -90,8 +90,9 @@ class Simulator:
     ) -> dict[str, np.ndarray]:
         """One TWR measurement per row: anchor ``anchor_index[i]`` ranging to the tag at ``tags[i]``.
 
-        Returns the range columns of the recording format plus ``cir`` (M, 152 or 1016) and
-        ``found`` (False where no first path crossed the threshold: the exchange failed).
+        Returns the range columns of the recording format plus ``cir`` (M, 152 or 1016), ``found``
+        (False where no first path crossed the threshold: the exchange failed) and
+        ``first_path_peak`` (the detector's first-path amplitude in noise standard deviations).
         """
         sc, radio = self.scenario, self.scenario.radio
         anchors = sc.anchors[anchor_index]
