@@ -254,9 +254,10 @@ def prepare(cfg: AblationConfig, out: Path, progress: bool = True) -> tuple[list
     alpha_res = 1.0
     if any(make_policy(p).score_source == "residual" for p in cfg.policies if p not in BASELINES):
         from eval.pipeline import residual_alpha
+        from localization.ekf import range_sigma
 
-        nominal = _training_recordings(cfg, out)[-1]
-        alpha_res = residual_alpha(load_recording(nominal), 0.05)
+        nominal = load_recording(_training_recordings(cfg, out)[-1])
+        alpha_res = residual_alpha(nominal, range_sigma(nominal))
 
     units = []
     digests = {d: _digest_dir(d) for _, _, d, _ in items}

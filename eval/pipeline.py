@@ -4,10 +4,8 @@ from __future__ import annotations
 
 from typing import TYPE_CHECKING
 
-import numpy as np
-
 from data.recording import Recording
-from localization.ekf import Config, RangeScores, Result, localize
+from localization.ekf import Config, RangeScores, Result, localize, range_sigma
 from localization.multilateration import row_residual_scores
 from localization.policies import calibrate_alpha, make_policy
 
@@ -18,11 +16,6 @@ if TYPE_CHECKING:  # torch loads only when a detector is really used
 def novelty_scores(det: EPSNoDe, rec: Recording) -> RangeScores:
     s = det.score_recording(rec)
     return RangeScores(s.score, s.residual)
-
-
-def sigma_of(rec: Recording, config: Config | None = None) -> float:
-    cfg = config or Config()
-    return cfg.sigma or float(np.sqrt(rec.meta.get("range_variance", 0.05**2)))
 
 
 def residual_alpha(nominal: Recording, sigma: float, window: float = 0.5) -> float:
@@ -55,5 +48,5 @@ def run(
 
             raise UserError(f"policy '{policy}' needs a novelty model (--model)")
         scores = novelty_scores(detector, rec)
-        alpha_novelty = sigma_of(rec, config) / max(detector.nominal_p95_, 1e-6)
+        alpha_novelty = range_sigma(rec, config) / max(detector.nominal_p95_, 1e-6)
     return localize(rec, make_policy(policy, alpha_novelty, alpha_residual), scores, config)

@@ -142,6 +142,12 @@ class Result:
         return self.P[:, :2, :2]
 
 
+def range_sigma(rec: Recording, config: Config | None = None) -> float:
+    """The range std the filter assumes [m]: the config's, else the recording's ``range_variance``, else 5 cm."""
+    cfg = config or Config()
+    return max(cfg.sigma or float(np.sqrt(rec.meta.get("range_variance", 0.05**2))), 1e-3)
+
+
 def choose_motion(rec: Recording, name: str = "auto", q_cv: float = 0.5):
     if name == "auto":
         name = "odometry" if rec.odometry is not None and len(rec.odometry) else "cv2d"
@@ -216,8 +222,7 @@ def localize(
     motion = choose_motion(rec, cfg.motion, cfg.q_cv)
     r = rec.ranges
     n_r = len(r)
-    sigma = cfg.sigma or float(np.sqrt(rec.meta.get("range_variance", 0.05**2)))
-    sigma = max(sigma, 1e-3)
+    sigma = range_sigma(rec, cfg)
     source = chain.score_source
     if source == "novelty" and scores is None:
         raise UserError(f"policy '{chain.name}' needs novelty scores: pass --model")

@@ -18,6 +18,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from data.sim.channel import WAVELENGTH
 from data.sim.materials import C
 from data.sim.scenario import Radio
 
@@ -61,8 +62,6 @@ class Receiver:
 
     def noise_amplitude(self, snr_offset_db: float | np.ndarray = 0.0) -> np.ndarray | float:
         """Noise standard deviation in channel-amplitude units (free space at 1 m has amplitude λ/4π)."""
-        from data.sim.channel import WAVELENGTH
-
         return WAVELENGTH / (4 * np.pi) / 10 ** ((self.radio.snr_1m_db + snr_offset_db) / 20)
 
     # -- synthesis -------------------------------------------------------------------------------

@@ -10,6 +10,7 @@ from __future__ import annotations
 import hashlib
 import zlib
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
@@ -154,7 +155,7 @@ class Simulator:
 
 
 def _scenario_meta(scenario: Scenario, seed: int, kind: str, **extra) -> dict:
-    digest = hashlib.sha256(open(scenario.source, "rb").read()).hexdigest()[:16] if scenario.source else ""
+    digest = hashlib.sha256(Path(scenario.source).read_bytes()).hexdigest()[:16] if scenario.source else ""
     return {
         "source": "epsnode-simulator",
         "simulator_version": SIMULATOR_VERSION,
