@@ -30,16 +30,20 @@ def _best(fn, repeat: int = 3) -> float:
 
 
 def bench_ekf(quick: bool) -> dict:
+    """The whole filter (``localize``: fixes, policy, compiled loop) against a plain loop over
+    filterpy's ``ExtendedKalmanFilter`` doing the same predictions and updates on the same events."""
     from data.sim import simulate_trajectory
-    from localization.ekf import FilterpyEKF, localize
+    from localization.ekf import localize
+    from localization.reference import filterpy_replay
 
     rec = simulate_trajectory("case-b", 1, duration=60.0 if quick else 180.0)
+    localize(rec, "fixed")  # compile (numba caches it on disk)
     ours = localize(rec, "fixed")
-    ref = localize(rec, "fixed", engine=FilterpyEKF)
-    diff = float(max(np.abs(ours.x - ref.x).max(), np.abs(ours.P - ref.P).max()))
+    x_ref, P_ref = filterpy_replay(rec, ours)
+    diff = float(max(np.abs(ours.x - x_ref).max(), np.abs(ours.P - P_ref).max()))
     n = int(np.sum(ours.diagnostics["used"]))
     t_ours = _best(lambda: localize(rec, "fixed"))
-    t_ref = _best(lambda: localize(rec, "fixed", engine=FilterpyEKF))
+    t_ref = _best(lambda: filterpy_replay(rec, ours))
     return {
         "range_updates": n,
         "ekf_updates_per_s": n / t_ours,

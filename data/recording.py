@@ -19,6 +19,7 @@ from __future__ import annotations
 import csv
 import json
 import os
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -226,17 +227,22 @@ def _format_column(values: np.ndarray) -> np.ndarray:
     return values.astype(str)
 
 
-def write_columns(path: Path, names: list[str], columns: list[np.ndarray], chunk: int = 50_000) -> None:
+def write_columns(path: Path, names: list[str], columns: list[np.ndarray], chunk: int = 10_000) -> None:
     """A CSV with a header from equal-length columns; numbers in their shortest exact form.
 
     Rows are formatted ``chunk`` at a time, so a long log never becomes one giant string array.
     """
-    n = len(columns[0]) if columns else 0
     with open(path, "w", newline="") as f:
         f.write(",".join(names) + "\n")
-        for lo in range(0, n, chunk):
-            rows = np.column_stack([_format_column(np.asarray(c[lo : lo + chunk])) for c in columns])
-            f.write("\n".join(",".join(r) for r in rows) + "\n")
+        append_columns(f, columns, chunk)
+
+
+def append_columns(f, columns: list[np.ndarray], chunk: int = 10_000) -> None:
+    """Append rows of equal-length columns to an open CSV file, as :func:`write_columns` does."""
+    n = len(columns[0]) if columns else 0
+    for lo in range(0, n, chunk):
+        rows = np.column_stack([_format_column(np.asarray(c[lo : lo + chunk])) for c in columns])
+        f.write("\n".join(",".join(r) for r in rows) + "\n")
 
 
 def write_table(path: Path, table: Table) -> None:
@@ -246,15 +252,58 @@ def write_table(path: Path, table: Table) -> None:
 
 def read_table(path: Path, schema: Schema) -> Table:
     """Parse a CSV with a header, check columns and numbers, name the line and column of any error."""
+    chunks = list(iter_table(path, schema))
+    if len(chunks) == 1:
+        return chunks[0]
+    return Table(schema, {k: np.concatenate([c.columns[k] for c in chunks]) for k in chunks[0].columns})
+
+
+def iter_table(path: Path, schema: Schema, chunk_rows: int = 1 << 62) -> Iterator[Table]:
+    """:func:`read_table` ``chunk_rows`` rows at a time (at least one table, maybe empty), so that a
+    long log streams; errors name the line and column as for the whole file."""
     name = path.name
-    try:
-        with open(path, newline="") as f:
-            rows = list(csv.reader(f))
-    except UnicodeDecodeError as e:
-        raise RecordingError(f"{name}: not a text CSV file ({e.reason})") from None
-    if not rows or not rows[0]:
+    with open(path, newline="") as f:
+        reader = csv.reader(f)
+        try:
+            header = [h.strip() for h in next(reader, [])]
+        except UnicodeDecodeError as e:
+            raise RecordingError(f"{name}: not a text CSV file ({e.reason})") from None
+        _check_header(name, schema, header)
+        line = 1  # the last line read
+        blank_at = None  # a blank line is allowed only at the end of the file
+        first = True
+        while True:
+            body: list[list[str]] = []
+            body_line = line + 1  # the file line of body[0]
+            try:
+                for row in reader:
+                    line += 1
+                    if not any(cell.strip() for cell in row):
+                        blank_at = blank_at or line
+                        continue
+                    if blank_at is not None:
+                        raise RecordingError(f"{name} line {blank_at}: expected {len(header)} fields, found 0")
+                    if len(row) != len(header):
+                        raise RecordingError(
+                            f"{name} line {line}: expected {len(header)} fields, found {len(row)} (truncated row?)"
+                        )
+                    if not body:
+                        body_line = line
+                    body.append(row)
+                    if len(body) == chunk_rows:
+                        break
+            except UnicodeDecodeError as e:
+                raise RecordingError(f"{name}: not a text CSV file ({e.reason})") from None
+            if body or first:
+                yield _parse_rows(name, schema, header, body, body_line)
+            first = False
+            if len(body) < chunk_rows:
+                return
+
+
+def _check_header(name: str, schema: Schema, header: list[str]) -> None:
+    if not header:
         raise RecordingError(f"{name}: empty file, expected a header line")
-    header = [h.strip() for h in rows[0]]
     known = {c.name for c in schema.columns}
     for h in header:
         if h not in known:
@@ -267,14 +316,10 @@ def read_table(path: Path, schema: Schema) -> Table:
     if schema.alternatives and not any(all(a in header for a in alt) for alt in schema.alternatives):
         forms = " or ".join("(" + ",".join(a) + ")" for a in schema.alternatives)
         raise RecordingError(f"{name} line 1: needs the columns {forms}")
-    body = rows[1:]
-    while body and not any(cell.strip() for cell in body[-1]):
-        body.pop()  # a trailing blank line is not a row
-    for i, row in enumerate(body):
-        if len(row) != len(header):
-            raise RecordingError(
-                f"{name} line {i + 2}: expected {len(header)} fields, found {len(row)} (truncated row?)"
-            )
+
+
+def _parse_rows(name: str, schema: Schema, header: list[str], body: list[list[str]], first_line: int) -> Table:
+    """Columns of numbers from rows of cells; ``first_line`` is the file line of ``body[0]``."""
     columns: dict[str, np.ndarray] = {}
     for j, h in enumerate(header):
         col = schema.column(h)
@@ -286,13 +331,13 @@ def read_table(path: Path, schema: Schema) -> Table:
                 try:
                     float(c)
                 except ValueError:
-                    raise RecordingError(f"{name} line {i + 2}, column '{h}': '{c}' is not a number") from None
+                    raise RecordingError(f"{name} line {i + first_line}, column '{h}': '{c}' is not a number") from None
             raise
         if col.dtype is int:
             bad = np.flatnonzero(~np.isfinite(values) | (values != np.round(values)))
             if len(bad):
                 i = bad[0]
-                raise RecordingError(f"{name} line {i + 2}, column '{h}': '{cells[i]}' is not an integer")
+                raise RecordingError(f"{name} line {i + first_line}, column '{h}': '{cells[i]}' is not an integer")
             values = values.astype(np.int64)
         columns[h] = values
     return Table(schema, columns)
@@ -308,81 +353,107 @@ def _fail_at(file: str, column: str, index: int, what: str) -> RecordingError:
 
 def validate(rec: Recording) -> None:
     """Check a recording as a whole; raise :class:`RecordingError` at the first violation."""
-    tables = [t for t in (rec.anchors, rec.ranges, rec.odometry, rec.ground_truth, rec.grid) if t is not None]
-    for table in tables:
-        f = table.schema.file
-        for name, values in table.columns.items():
-            if values.dtype.kind == "f":
-                bad = np.flatnonzero(~np.isfinite(values))
-                if len(bad):
-                    raise _fail_at(f, name, bad[0], f"{values[bad[0]]} is not a finite number")
-        tc = table.schema.time_column
-        if tc and tc in table and len(table) > 1:
-            back = np.flatnonzero(np.diff(table[tc]) < 0)
-            if len(back):
-                i = back[0] + 1
-                raise _fail_at(f, tc, i, f"time goes backwards ({table[tc][i]} after {table[tc][i - 1]})")
-    if len(rec.anchors) == 0:
+    for table in (rec.anchors, rec.ranges, rec.odometry, rec.ground_truth, rec.grid):
+        if table is not None:
+            check_rows(table)
+    check_anchors(rec.anchors)
+    if rec.cir is not None:
+        check_cir_array(rec.cir, rec.meta)
+    grid_ids = rec.grid.point_id if rec.grid is not None else None
+    check_ranges(rec.ranges, rec.anchors.anchor_id, rec.cir.shape if rec.cir is not None else None, grid_ids)
+
+
+def check_rows(table: Table, first_row: int = 0, previous_t: float | None = None) -> None:
+    """Numbers finite, time never going backwards; rows counted from ``first_row`` (a chunk of a file,
+    whose previous chunk ended at ``previous_t``)."""
+    f = table.schema.file
+    for name, values in table.columns.items():
+        if values.dtype.kind == "f":
+            bad = np.flatnonzero(~np.isfinite(values))
+            if len(bad):
+                raise _fail_at(f, name, first_row + bad[0], f"{values[bad[0]]} is not a finite number")
+    tc = table.schema.time_column
+    if tc and tc in table and len(table):
+        t = table[tc] if previous_t is None else np.r_[previous_t, table[tc]]
+        back = np.flatnonzero(np.diff(t) < 0)
+        if len(back):
+            i = back[0] + 1
+            row = first_row + i - (previous_t is not None)
+            raise _fail_at(f, tc, row, f"time goes backwards ({t[i]} after {t[i - 1]})")
+
+
+def check_anchors(anchors: Table) -> None:
+    if len(anchors) == 0:
         raise RecordingError("anchors.csv: no anchors")
-    ids = rec.anchors.anchor_id
+    ids = anchors.anchor_id
     if len(np.unique(ids)) != len(ids):
         dup = ids[np.flatnonzero(np.diff(np.sort(ids)) == 0)[0]]
         raise RecordingError(f"anchors.csv, column 'anchor_id': anchor {dup} appears twice")
-    r = rec.ranges
-    unknown = np.flatnonzero(~np.isin(r.anchor_id, ids))
+
+
+def check_ranges(
+    r: Table,
+    anchor_ids: np.ndarray,
+    cir_shape: tuple[int, int] | None = None,
+    grid_ids: np.ndarray | None = None,
+    first_row: int = 0,
+) -> None:
+    """What ranges.csv must satisfy given the anchors, the CIR array's shape and the grid."""
+
+    def fail(column: str, i: int, what: str) -> RecordingError:
+        return _fail_at("ranges.csv", column, first_row + i, what)
+
+    unknown = np.flatnonzero(~np.isin(r.anchor_id, anchor_ids))
     if len(unknown):
         i = unknown[0]
-        raise _fail_at("ranges.csv", "anchor_id", i, f"unknown anchor {r.anchor_id[i]} (not in anchors.csv)")
+        raise fail("anchor_id", i, f"unknown anchor {r.anchor_id[i]} (not in anchors.csv)")
     negative = np.flatnonzero(r.range < 0)
     if len(negative):
-        i = negative[0]
-        raise _fail_at("ranges.csv", "range", i, f"{r.range[i]} is negative")
+        raise fail("range", negative[0], f"{r.range[negative[0]]} is negative")
     for flag in ("los", "dp_detected"):
         if flag in r:
             bad = np.flatnonzero(~np.isin(r[flag], (0, 1)))
             if len(bad):
-                raise _fail_at("ranges.csv", flag, bad[0], f"{r[flag][bad[0]]} is not 0 or 1")
+                raise fail(flag, bad[0], f"{r[flag][bad[0]]} is not 0 or 1")
     if "channel" in r:
         bad = np.flatnonzero(~np.isin(r.channel, list(CHANNEL_NAMES)))
         if len(bad):
-            raise _fail_at("ranges.csv", "channel", bad[0], f"{r.channel[bad[0]]} is not 0, 1 or 2")
-    _validate_cir(rec)
-    if "point_id" in r:
-        if rec.grid is None:
-            raise RecordingError("ranges.csv has a 'point_id' column but grid.csv is missing")
-        bad = np.flatnonzero(~np.isin(r.point_id, rec.grid.point_id))
-        if len(bad):
-            raise _fail_at("ranges.csv", "point_id", bad[0], f"grid point {r.point_id[bad[0]]} is not in grid.csv")
-
-
-def _validate_cir(rec: Recording) -> None:
-    r = rec.ranges
-    if rec.cir is None:
+            raise fail("channel", bad[0], f"{r.channel[bad[0]]} is not 0, 1 or 2")
+    if cir_shape is None:
         if "cir_row" in r and np.any(r.cir_row >= 0):
             raise RecordingError("ranges.csv has a 'cir_row' column but cir.npy is missing")
-        return
-    cir = rec.cir
+    else:
+        if "cir_row" not in r:
+            raise RecordingError("cir.npy is present but ranges.csv has no 'cir_row' column")
+        bad = np.flatnonzero((r.cir_row < -1) | (r.cir_row >= cir_shape[0]))
+        if len(bad):
+            i = bad[0]
+            raise fail("cir_row", i, f"{r.cir_row[i]} is outside cir.npy's {cir_shape[0]} rows")
+        if "fp_index" in r:
+            bad = np.flatnonzero((r.cir_row >= 0) & ((r.fp_index < 0) | (r.fp_index >= cir_shape[1])))
+            if len(bad):
+                i = bad[0]
+                raise fail("fp_index", i, f"{r.fp_index[i]} is outside the CIR length {cir_shape[1]}")
+    if "point_id" in r:
+        if grid_ids is None:
+            raise RecordingError("ranges.csv has a 'point_id' column but grid.csv is missing")
+        bad = np.flatnonzero(~np.isin(r.point_id, grid_ids))
+        if len(bad):
+            raise fail("point_id", bad[0], f"grid point {r.point_id[bad[0]]} is not in grid.csv")
+
+
+def check_cir_array(cir: np.ndarray, meta: dict, finite: bool = True) -> None:
+    """cir.npy's shape and type (and, unless ``finite`` is False, that every value is finite)."""
     if cir.ndim != 2:
         raise RecordingError(f"cir.npy: expected a 2-D array (n, L) of CIR magnitudes, found shape {cir.shape}")
     if cir.dtype.kind != "f":
         raise RecordingError(f"cir.npy: expected float magnitudes, found dtype {cir.dtype}")
-    expected_len = rec.meta.get("cir_length")
+    expected_len = meta.get("cir_length")
     if expected_len is not None and cir.shape[1] != int(expected_len):
         raise RecordingError(f"cir.npy: CIR rows have length {cir.shape[1]}, meta.json says cir_length {expected_len}")
-    if not np.all(np.isfinite(cir)):
+    if finite and not np.all(np.isfinite(cir)):
         row = int(np.flatnonzero(~np.all(np.isfinite(cir), axis=1))[0])
         raise RecordingError(f"cir.npy: row {row} holds a non-finite value")
-    if "cir_row" not in r:
-        raise RecordingError("cir.npy is present but ranges.csv has no 'cir_row' column")
-    bad = np.flatnonzero((r.cir_row < -1) | (r.cir_row >= len(cir)))
-    if len(bad):
-        i = bad[0]
-        raise _fail_at("ranges.csv", "cir_row", i, f"{r.cir_row[i]} is outside cir.npy's {len(cir)} rows")
-    if "fp_index" in r:
-        bad = np.flatnonzero((r.cir_row >= 0) & ((r.fp_index < 0) | (r.fp_index >= cir.shape[1])))
-        if len(bad):
-            i = bad[0]
-            raise _fail_at("ranges.csv", "fp_index", i, f"{r.fp_index[i]} is outside the CIR length {cir.shape[1]}")
 
 
 # -- loading -----------------------------------------------------------------------------------------
@@ -390,46 +461,84 @@ def _validate_cir(rec: Recording) -> None:
 
 def load_recording(path: str | os.PathLike) -> Recording:
     """Read and validate a recording directory."""
-    root = Path(path)
-    if not root.is_dir():
-        raise RecordingError(f"{root}: not a directory (a recording is a directory holding meta.json, ...)")
-    meta_path = root / "meta.json"
-    if not meta_path.is_file():
-        raise RecordingError(f"{root}: not a recording (meta.json is missing)")
-    try:
-        meta = json.loads(meta_path.read_text())
-    except (json.JSONDecodeError, UnicodeDecodeError) as e:
-        raise RecordingError(f"meta.json: not valid JSON ({e})") from None
-    if not isinstance(meta, dict):
-        raise RecordingError("meta.json: expected a JSON object")
-    version = meta.pop("format_version", None)
-    if version != FORMAT_VERSION:
-        raise RecordingError(f"meta.json: format_version {version!r} is not supported (expected {FORMAT_VERSION})")
-    for required in (ANCHORS, RANGES):
-        if not (root / required.file).is_file():
-            raise RecordingError(f"{root}: required file {required.file} is missing")
-
-    def optional(schema: Schema) -> Table | None:
-        p = root / schema.file
-        return read_table(p, schema) if p.is_file() else None
-
-    cir = None
-    if (root / "cir.npy").is_file():
-        try:
-            cir = np.load(root / "cir.npy", allow_pickle=False)
-        except (ValueError, OSError) as e:
-            raise RecordingError(f"cir.npy: cannot be read ({e})") from None
+    files = RecordingFiles(path)
     rec = Recording(
-        anchors=read_table(root / ANCHORS.file, ANCHORS),
-        ranges=read_table(root / RANGES.file, RANGES),
-        odometry=optional(ODOMETRY),
-        ground_truth=optional(GROUND_TRUTH),
-        grid=optional(GRID),
-        cir=cir,
-        meta=meta,
+        anchors=files.anchors,
+        ranges=read_table(files.root / RANGES.file, RANGES),
+        odometry=files._read(ODOMETRY),
+        ground_truth=files._read(GROUND_TRUTH),
+        grid=files.grid,
+        cir=files.cir(),
+        meta=files.meta,
     )
     validate(rec)
     return rec
+
+
+class RecordingFiles:
+    """A recording directory opened for streaming: meta, anchors and grid are read (they are small),
+    the long tables are read chunk by chunk and checked as they come, and ``cir.npy`` is mapped."""
+
+    def __init__(self, path: str | os.PathLike):
+        root = Path(path)
+        if not root.is_dir():
+            raise RecordingError(f"{root}: not a directory (a recording is a directory holding meta.json, ...)")
+        meta_path = root / "meta.json"
+        if not meta_path.is_file():
+            raise RecordingError(f"{root}: not a recording (meta.json is missing)")
+        try:
+            meta = json.loads(meta_path.read_text())
+        except (json.JSONDecodeError, UnicodeDecodeError) as e:
+            raise RecordingError(f"meta.json: not valid JSON ({e})") from None
+        if not isinstance(meta, dict):
+            raise RecordingError("meta.json: expected a JSON object")
+        version = meta.pop("format_version", None)
+        if version != FORMAT_VERSION:
+            raise RecordingError(f"meta.json: format_version {version!r} is not supported (expected {FORMAT_VERSION})")
+        for required in (ANCHORS, RANGES):
+            if not (root / required.file).is_file():
+                raise RecordingError(f"{root}: required file {required.file} is missing")
+        self.root = root
+        self.meta = meta
+        self.anchors = read_table(root / ANCHORS.file, ANCHORS)
+        check_rows(self.anchors)
+        check_anchors(self.anchors)
+        self.grid = self._read(GRID)
+        if self.grid is not None:
+            check_rows(self.grid)
+
+    def has(self, schema: Schema) -> bool:
+        return (self.root / schema.file).is_file()
+
+    def _read(self, schema: Schema) -> Table | None:
+        return read_table(self.root / schema.file, schema) if self.has(schema) else None
+
+    def cir(self, mmap: bool = False) -> np.ndarray | None:
+        """The CIR array (memory-mapped if ``mmap``, and then only its shape is checked here)."""
+        if not (self.root / "cir.npy").is_file():
+            return None
+        try:
+            cir = np.load(self.root / "cir.npy", allow_pickle=False, mmap_mode="r" if mmap else None)
+        except (ValueError, OSError) as e:
+            raise RecordingError(f"cir.npy: cannot be read ({e})") from None
+        check_cir_array(cir, self.meta, finite=not mmap)
+        return cir
+
+    def chunks(self, schema: Schema, chunk_rows: int) -> Iterator[Table]:
+        """The rows of one long table, checked chunk by chunk (ranges against anchors, CIRs, grid)."""
+        if schema is RANGES:
+            cir = self.cir(mmap=True)
+            cir_shape = cir.shape if cir is not None else None
+            grid_ids = self.grid.point_id if self.grid is not None else None
+        first, previous_t = 0, None
+        for table in iter_table(self.root / schema.file, schema, chunk_rows):
+            check_rows(table, first, previous_t)
+            if schema is RANGES:
+                check_ranges(table, self.anchors.anchor_id, cir_shape, grid_ids, first)
+            if len(table):
+                first += len(table)
+                previous_t = float(table.t[-1])
+            yield table
 
 
 def make_table(schema: Schema, **columns: np.ndarray) -> Table:

@@ -257,7 +257,7 @@ def prepare(cfg: AblationConfig, out: Path, progress: bool = True) -> tuple[list
         from localization.ekf import range_sigma
 
         nominal = load_recording(_training_recordings(cfg, out)[-1])
-        alpha_res = residual_alpha(nominal, range_sigma(nominal))
+        alpha_res = residual_alpha(nominal, range_sigma(nominal.meta))
 
     units = []
     digests = {d: _digest_dir(d) for _, _, d, _ in items}

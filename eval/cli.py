@@ -235,13 +235,8 @@ def _rerun_mode(args: argparse.Namespace) -> tuple[str | None, str | None]:
 
 @command("localize")
 def _localize(args: argparse.Namespace) -> None:
-    import numpy as np
-
-    from data import load_recording
-    from data.atomic import atomic_dir
-    from eval.pipeline import run
-    from eval.trajectory_io import write_run
-    from localization.ekf import Config, choose_motion
+    from eval.pipeline import localize_files
+    from localization.ekf import Config
     from localization.policies import make_policy
 
     chain = make_policy(args.policy)  # a bad policy fails before the recording is read
@@ -252,16 +247,28 @@ def _localize(args: argparse.Namespace) -> None:
         det = EPSNoDe.load(args.model)
     if chain.score_source == "novelty" and det is None:
         raise UserError(f"policy '{args.policy}' needs a novelty model: --model MODEL")
-    rec = load_recording(args.recording)
-    choose_motion(rec, args.motion)
-    res = run(rec, args.policy, det, Config(sigma=args.sigma, motion=args.motion))
-    with atomic_dir(args.out) as tmp:
-        write_run(tmp, res)
+    config = Config(sigma=args.sigma, motion=args.motion)
     mode, target = _rerun_mode(args)
+    # The run streams from the files to the files; only the Rerun view needs it all in memory.
+    s = localize_files(args.recording, args.policy, args.out, det, config)
+    used = f"{s.used} of {s.ranges} ranges used"
+    ev = s.events
+    msg = (
+        f"wrote {args.out}: {s.states} states ({s.motion} model), {used}; initialised at "
+        f"t={ev['initialised_at']:.2f} s, {len(ev['reinitialisations'])} re-initialisations"
+    )
+    skipped = {k: v for k, v in ev.items() if isinstance(v, int) and v}
+    print(msg + (f"; skipped {skipped}" if skipped else ""))
+    if s.ate is not None:
+        print(f"ATE RMSE {s.ate['rmse']:.3f} m (p95 {s.ate['p95']:.3f} m) against the recording's ground truth")
     if mode:
+        from data import load_recording
         from data.sim import load_scenario
+        from eval.pipeline import run
         from eval.rerun_log import blueprint, close_stream, log_recording, log_run, log_scene, open_stream
 
+        rec = load_recording(args.recording)
+        res = run(rec, args.policy, det, config)
         stream = open_stream(mode, target)
         scenario = load_scenario(rec.meta["scenario"]) if rec.meta.get("scenario") else None
         log_scene(stream, scenario, rec)
@@ -270,24 +277,6 @@ def _localize(args: argparse.Namespace) -> None:
         log_run(stream, f"{name}/{args.policy}", rec, res)
         stream.send_blueprint(blueprint([f"{name}/{args.policy}"], rec.anchor_ids.tolist(), False))
         close_stream(stream, mode, target)
-    ev = res.events
-    used = res.diagnostics["used"]
-    msg = (
-        f"wrote {args.out}: {len(res.t)} states ({res.motion} model), {int(np.sum(used))} of {len(used)} ranges "
-        f"used; initialised at t={ev['initialised_at']:.2f} s, {len(ev['reinitialisations'])} re-initialisations"
-    )
-    skipped = {k: v for k, v in ev.items() if isinstance(v, int) and v}
-    print(msg + (f"; skipped {skipped}" if skipped else ""))
-    if rec.ground_truth is not None:
-        from eval.evaluate import run_metrics
-        from eval.trajectory_io import Trajectory
-
-        m = run_metrics(
-            rec,
-            Trajectory(res.t, res.position[:, :2], res.heading, res.position_cov),
-            res.diagnostics["nis"][used == 1],
-        )
-        print(f"ATE RMSE {m['ate']['rmse']:.3f} m (p95 {m['ate']['p95']:.3f} m) against the recording's ground truth")
 
 
 @command("evaluate")

@@ -8,7 +8,11 @@ from scipy.stats import chi2
 
 def ate(estimate: np.ndarray, truth: np.ndarray) -> dict:
     """Absolute trajectory error statistics of the position error norms [m]."""
-    e = np.linalg.norm(np.asarray(estimate) - np.asarray(truth), axis=1)
+    return error_statistics(np.linalg.norm(np.asarray(estimate) - np.asarray(truth), axis=1))
+
+
+def error_statistics(e: np.ndarray) -> dict:
+    """rmse, mean, median, p95, max and count of error norms [m]."""
     if len(e) == 0:
         return {k: float("nan") for k in ("rmse", "mean", "median", "p95", "max", "n")}
     return {

@@ -2,11 +2,32 @@
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+from pathlib import Path
 from typing import TYPE_CHECKING
 
-from data.recording import Recording
-from localization.ekf import Config, RangeScores, Result, localize, range_sigma
-from localization.multilateration import row_residual_scores
+import numpy as np
+
+from data.atomic import atomic_dir
+from data.errors import UserError
+from data.recording import GROUND_TRUTH, ODOMETRY, RANGES, Recording, RecordingFiles, Table
+from eval.association import associate
+from eval.metrics import error_statistics
+from eval.trajectory_io import RunWriter
+from localization.ekf import (
+    Config,
+    Localizer,
+    RangeContext,
+    RangeScores,
+    Result,
+    choose_motion,
+    localize,
+    odometry_buffer,
+    positions,
+    range_residual_scores,
+    range_sigma,
+)
+from localization.models import DiffDrive
 from localization.policies import calibrate_alpha, make_policy
 
 if TYPE_CHECKING:  # torch loads only when a detector is really used
@@ -20,11 +41,7 @@ def novelty_scores(det: EPSNoDe, rec: Recording) -> RangeScores:
 
 def residual_alpha(nominal: Recording, sigma: float, window: float = 0.5) -> float:
     """Calibrate the residual policy on a nominal recording (same rule as the novelty policy)."""
-    r = nominal.ranges
-    scores = row_residual_scores(
-        r.t, nominal.anchor_index(r.anchor_id), r.range, nominal.anchor_positions, nominal.tag_height, window
-    )
-    return calibrate_alpha(scores, sigma)
+    return calibrate_alpha(range_residual_scores(nominal, window), sigma)
 
 
 def run(
@@ -44,9 +61,113 @@ def run(
     alpha_novelty = 1.0
     if chain.score_source == "novelty":
         if detector is None:
-            from data.errors import UserError
-
             raise UserError(f"policy '{policy}' needs a novelty model (--model)")
         scores = novelty_scores(detector, rec)
-        alpha_novelty = range_sigma(rec, config) / max(detector.nominal_p95_, 1e-6)
+        alpha_novelty = range_sigma(rec.meta, config) / max(detector.nominal_p95_, 1e-6)
     return localize(rec, make_policy(policy, alpha_novelty, alpha_residual), scores, config)
+
+
+CHUNK_ROWS = 10_000  # rows of ranges.csv / odometry.csv read at a time by the streaming localiser
+
+
+@dataclass
+class StreamSummary:
+    out: Path
+    motion: str
+    states: int
+    ranges: int
+    used: int
+    events: dict
+    ate: dict | None  # against the recording's ground truth, if it has one
+
+
+def localize_files(
+    recording: str | Path,
+    policy: str,
+    out: str | Path,
+    detector: EPSNoDe | None = None,
+    config: Config | None = None,
+    chunk_rows: int = CHUNK_ROWS,
+) -> StreamSummary:
+    """``epsnode localize``: stream a recording directory through the filter into ``out``.
+
+    Ranges and odometry are read, checked and filtered ``chunk_rows`` at a time, the three output
+    files are written as the states come (into a temporary directory renamed at the end), and the
+    ATE against ground truth is accumulated on the way, so memory does not grow with the log.
+    """
+    cfg = config or Config()
+    files = RecordingFiles(recording)
+    has_odo = files.has(ODOMETRY)
+    motion = choose_motion(cfg.motion, has_odo, cfg.q_cv)
+    chain = make_policy(policy)
+    sigma = range_sigma(files.meta, cfg)
+    anchors = np.column_stack([files.anchors.x, files.anchors.y, files.anchors.z])
+    ids = files.anchors.anchor_id
+    tag_h = float(files.meta.get("tag_height", 0.0))
+    scorer = None
+    if chain.score_source == "novelty":
+        if detector is None:
+            raise UserError(f"policy '{policy}' needs a novelty model (--model)")
+        chain = make_policy(policy, alpha_novelty=sigma / max(detector.nominal_p95_, 1e-6))
+        cir = files.cir(mmap=True) if detector.features_.variant != "rng" else None
+
+        def scorer(rows: Table) -> RangeScores:
+            return novelty_scores(detector, Recording(files.anchors, rows, cir=cir, meta=files.meta))
+
+    ctx = RangeContext(anchors, ids, tag_h, cfg.window, chain, scorer)
+    loc = Localizer(anchors, ids, tag_h, motion, chain, sigma, cfg)
+    odo_chunks = (
+        (odometry_buffer(c) for c in files.chunks(ODOMETRY, chunk_rows)) if isinstance(motion, DiffDrive) else iter(())
+    )
+    rng_chunks = (ctx.buffer(c) for c in files.chunks(RANGES, chunk_rows))
+    truth = _TruthCursor(files.chunks(GROUND_TRUTH, chunk_rows)) if files.has(GROUND_TRUTH) else None
+    errors: list[np.ndarray] = []
+    states = n_ranges = n_used = 0
+    with atomic_dir(out) as tmp:
+        writer = RunWriter(tmp, motion.name)
+        try:
+            for chunk in loc.run(odo_chunks, rng_chunks):
+                pos, heading = positions(motion, chunk.x, tag_h)
+                writer.write(chunk.t, pos, heading, chunk.P, chunk.diagnostics)
+                states += len(chunk.t)
+                n_ranges += len(chunk.diagnostics["used"])
+                n_used += int(np.sum(chunk.diagnostics["used"]))
+                if truth is not None:
+                    errors.append(truth.errors(chunk.t, pos[:, :2]))
+        finally:
+            writer.close()
+        if loc.initialised_at is None:
+            raise UserError(
+                "the filter never initialised: no epoch had ranges from three anchors"
+                + (" and enough motion" if has_odo else "")
+            )
+    ate = error_statistics(np.concatenate(errors)) if truth is not None and errors else None
+    return StreamSummary(Path(out), motion.name, states, n_ranges, n_used, loc.events, ate)
+
+
+class _TruthCursor:
+    """Ground truth read chunk by chunk alongside a run's (time-ordered) states: error norms at
+    the states' stamps, paired as :func:`eval.association.associate` pairs them."""
+
+    def __init__(self, chunks):
+        self._chunks = chunks
+        self._t = np.zeros(0)
+        self._p = np.zeros((0, 2))
+        self._done = False
+
+    def errors(self, t: np.ndarray, p: np.ndarray) -> np.ndarray:
+        # Hold every truth sample up to the first one after the last stamp (its right neighbour).
+        while not self._done and (len(self._t) == 0 or self._t[-1] <= t[-1]):
+            c = next(self._chunks, None)
+            if c is None:
+                self._done = True
+            else:
+                self._t = np.r_[self._t, c.t]
+                self._p = np.r_[self._p, np.column_stack([c.x, c.y])]
+        if len(self._t) == 0:
+            return np.zeros(0)
+        pairs = associate(t, p, self._t, self._p)
+        # Keep the last sample at or before the next chunk's first stamp (its left neighbour).
+        keep = max(int(np.searchsorted(self._t, t[-1], side="right")) - 1, 0)
+        self._t, self._p = self._t[keep:], self._p[keep:]
+        return np.linalg.norm(pairs.estimate - pairs.truth, axis=1)

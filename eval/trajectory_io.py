@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 
 from data.errors import RecordingError
-from data.recording import write_columns
+from data.recording import append_columns
 from localization.ekf import DIAGNOSTIC_COLUMNS, Result
 
 TRAJECTORY_COLUMNS = (
@@ -34,36 +34,45 @@ class Trajectory:
     cov: np.ndarray | None  # (n, 2, 2) position covariance
 
 
+class RunWriter:
+    """Writes a run's three files chunk by chunk, so a long run streams to disk."""
+
+    def __init__(self, out: Path, motion: str):
+        self.motion = motion
+        self._files = [
+            open(out / name, "w", newline="") for name in ("trajectory.csv", "diagnostics.csv", "trajectory.tum")
+        ]
+        self._files[0].write(",".join(TRAJECTORY_COLUMNS) + "\n")
+        self._files[1].write(",".join(DIAGNOSTIC_COLUMNS) + "\n")
+
+    def write(self, t: np.ndarray, position: np.ndarray, heading: np.ndarray, P: np.ndarray, diagnostics: dict) -> None:
+        """States (t, position (n, 3), heading, P (n, dim, dim)) and the diagnostics of their updates."""
+        if self.motion == "odometry":
+            cov = [P[:, 0, 0], P[:, 0, 1], P[:, 1, 1], P[:, 0, 2], P[:, 1, 2], P[:, 2, 2]]
+        else:  # constant velocity: heading is the velocity's direction, with no state of its own
+            nan = np.full(len(P), np.nan)
+            cov = [P[:, 0, 0], P[:, 0, 1], P[:, 1, 1], nan, nan, nan]
+        append_columns(self._files[0], [t, position[:, 0], position[:, 1], heading, *cov])
+        append_columns(self._files[1], [diagnostics[k] for k in DIAGNOSTIC_COLUMNS])
+        half = heading / 2
+        zero = np.zeros(len(t))
+        tum = np.column_stack(
+            [t, position[:, 0], position[:, 1], position[:, 2], zero, zero, np.sin(half), np.cos(half)]
+        )
+        np.savetxt(self._files[2], tum, fmt="%.9g")
+
+    def close(self) -> None:
+        for f in self._files:
+            f.close()
+
+
 def write_run(out: Path, res: Result) -> None:
     """Write the three files of a run into the (temporary) directory ``out``."""
-    P = res.P
-    if res.motion == "odometry":
-        cov = [P[:, 0, 0], P[:, 0, 1], P[:, 1, 1], P[:, 0, 2], P[:, 1, 2], P[:, 2, 2]]
-    else:  # constant velocity: heading is the velocity's direction, with no state of its own
-        nan = np.full(len(P), np.nan)
-        cov = [P[:, 0, 0], P[:, 0, 1], P[:, 1, 1], nan, nan, nan]
-    write_columns(
-        out / "trajectory.csv",
-        list(TRAJECTORY_COLUMNS),
-        [res.t, res.position[:, 0], res.position[:, 1], res.heading, *cov],
-    )
-    d = res.diagnostics
-    write_columns(out / "diagnostics.csv", list(DIAGNOSTIC_COLUMNS), [d[k] for k in DIAGNOSTIC_COLUMNS])
-    half = res.heading / 2
-    z = res.position[:, 2]
-    cols = [
-        res.t,
-        res.position[:, 0],
-        res.position[:, 1],
-        z,
-        np.zeros(len(z)),
-        np.zeros(len(z)),
-        np.sin(half),
-        np.cos(half),
-    ]
-    with open(out / "trajectory.tum", "w") as f:
-        for row in np.column_stack(cols):
-            f.write(" ".join(f"{v:.9g}" for v in row) + "\n")
+    w = RunWriter(out, res.motion)
+    try:
+        w.write(res.t, res.position, res.heading, res.P, res.diagnostics)
+    finally:
+        w.close()
 
 
 def read_trajectory(path: str | Path) -> Trajectory:

@@ -5,7 +5,8 @@ from __future__ import annotations
 import numpy as np
 
 from data.recording import Recording
-from localization.ekf import _odometry_inputs
+from localization.ekf import odometry_buffer
+from localization.kernel import O_OK, O_T, O_V, O_W
 from localization.multilateration import epoch_matrix, gauss_newton
 
 
@@ -14,20 +15,21 @@ def dead_reckoning(rec: Recording, x0: np.ndarray, t0: float) -> tuple[np.ndarra
 
     Non-finite rows hold the last valid speeds, as the filter does.
     """
-    t, inputs = _odometry_inputs(rec)
+    buf = odometry_buffer(rec.odometry)
+    t = buf[:, O_T]
     sel = np.flatnonzero(t >= t0)
     x, y, th = (float(v) for v in x0)
     out = np.empty((len(sel), 3))
-    prev, last = t0, None
+    prev, v, w = t0, None, None
     for k, i in enumerate(sel):
-        u = inputs[i] or last
+        if buf[i, O_OK] > 0:
+            v, w = buf[i, O_V], buf[i, O_W]
         dt = t[i] - prev
-        if u is not None:
-            mid = th + 0.5 * u.omega * dt
-            x += u.v * dt * np.cos(mid)
-            y += u.v * dt * np.sin(mid)
-            th += u.omega * dt
-            last = u
+        if v is not None:
+            mid = th + 0.5 * w * dt
+            x += v * dt * np.cos(mid)
+            y += v * dt * np.sin(mid)
+            th += w * dt
         prev = t[i]
         out[k] = (x, y, rec.tag_height)
     return t[sel], out

@@ -2,9 +2,10 @@
 
 Events (odometry rows, range rows) are processed in time order. An odometry row at t reports the
 wheel speeds over the interval that ends at t; between rows the last speeds are held. Each range is
-one scalar update whose noise R the covariance policy decides. The engine is a small hand-written
-EKF in filterpy's notation, Joseph form; ``tests/test_ekf.py`` checks it against filterpy's
-``ExtendedKalmanFilter`` to 1e-9.
+one scalar update whose noise R the covariance policy decides. The loop itself is compiled
+(``localization.kernel``) and runs chunk by chunk, so a log streams through constant memory
+(:class:`Localizer`); :func:`localize` runs a whole in-memory recording. ``tests/test_ekf.py``
+checks it against filterpy's ``ExtendedKalmanFilter`` (:class:`FilterpyEKF`) to 1e-9.
 
 Faults are handled, counted in ``Result.events`` and never crash the run:
 
@@ -18,16 +19,18 @@ Faults are handled, counted in ``Result.events`` and never crash the run:
 
 from __future__ import annotations
 
+from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, field
 
 import numpy as np
 from scipy.stats import chi2
 
 from data.errors import UserError
-from data.recording import Recording
-from localization.models import ConstantVelocity, DiffDrive, OdometryInput, range_model
-from localization.multilateration import epoch_matrix, gauss_newton
-from localization.policies import Chain, Context, Decision, make_policy
+from data.recording import Recording, Table
+from localization import kernel as K
+from localization.models import ConstantVelocity, DiffDrive
+from localization.multilateration import epoch_matrix, gauss_newton, leave_one_out_residuals
+from localization.policies import Chain, gate_reason, make_policy
 
 MOTIONS = ("auto", "odometry", "cv2d", "cv3d")
 # What the filter records for every range (``Result.diagnostics``, ``diagnostics.csv``).
@@ -47,34 +50,11 @@ DIAGNOSTIC_COLUMNS = (
 )
 
 
-class EKF:
-    """x, P with predict(x_pred, F, Q) and a scalar Joseph-form update."""
-
-    def __init__(self, x: np.ndarray, P: np.ndarray):
-        self.x = np.array(x, float)
-        self.P = np.array(P, float)
-        self._I = np.eye(len(self.x))
-
-    def predict(self, x_pred: np.ndarray, F: np.ndarray, Q: np.ndarray) -> None:
-        self.x = x_pred
-        self.P = F @ self.P @ F.T + Q
-
-    def update(self, y: float, H: np.ndarray, R: float) -> tuple[float, np.ndarray]:
-        """Scalar update with innovation ``y``; returns S and the gain K."""
-        PHt = self.P @ H.T  # (n, 1)
-        S = float((H @ PHt)[0, 0]) + R
-        K = PHt / S
-        self.x = self.x + K[:, 0] * y
-        I_KH = self._I - K @ H
-        P = I_KH @ self.P @ I_KH.T + (K * R) @ K.T
-        self.P = 0.5 * (P + P.T)
-        return S, K
-
-
 class FilterpyEKF:
-    """The same interface on filterpy's ``ExtendedKalmanFilter``: the reference the engine is tested
-    and benchmarked against. The transition is nonlinear, so ``predict_x`` is replaced by the motion
-    model's prediction; ``update`` is filterpy's own (Joseph form), with z as a column vector."""
+    """filterpy's ``ExtendedKalmanFilter`` behind a predict/update interface: the reference the
+    compiled loop is tested and benchmarked against. The transition is nonlinear, so ``predict_x``
+    is replaced by the motion model's prediction; ``update`` is filterpy's own (Joseph form), with z
+    as a column vector."""
 
     def __init__(self, x: np.ndarray, P: np.ndarray):
         from filterpy.kalman import ExtendedKalmanFilter
@@ -136,23 +116,25 @@ class Result:
     motion: str
     diagnostics: dict[str, np.ndarray]
     events: dict = field(default_factory=dict)
+    kind: np.ndarray | None = None  # per state: 0 after an odometry prediction, 1 after a range update
 
     @property
     def position_cov(self) -> np.ndarray:
         return self.P[:, :2, :2]
 
 
-def range_sigma(rec: Recording, config: Config | None = None) -> float:
+def range_sigma(meta: dict, config: Config | None = None) -> float:
     """The range std the filter assumes [m]: the config's, else the recording's ``range_variance``, else 5 cm."""
     cfg = config or Config()
-    return max(cfg.sigma or float(np.sqrt(rec.meta.get("range_variance", 0.05**2))), 1e-3)
+    return max(cfg.sigma or float(np.sqrt(meta.get("range_variance", 0.05**2))), 1e-3)
 
 
-def choose_motion(rec: Recording, name: str = "auto", q_cv: float = 0.5):
+def choose_motion(name: str = "auto", has_odometry: bool = True, q_cv: float = 0.5) -> DiffDrive | ConstantVelocity:
+    """The motion model by name; ``auto`` takes odometry when the recording has it."""
     if name == "auto":
-        name = "odometry" if rec.odometry is not None and len(rec.odometry) else "cv2d"
+        name = "odometry" if has_odometry else "cv2d"
     if name == "odometry":
-        if rec.odometry is None or len(rec.odometry) == 0:
+        if not has_odometry:
             raise UserError("--motion odometry needs odometry.csv in the recording")
         return DiffDrive()
     if name == "cv2d":
@@ -162,46 +144,275 @@ def choose_motion(rec: Recording, name: str = "auto", q_cv: float = 0.5):
     raise UserError(f"unknown motion model '{name}' (known: {', '.join(MOTIONS)})")
 
 
-def _odometry_inputs(rec: Recording) -> tuple[np.ndarray, list[OdometryInput | None]]:
-    o = rec.odometry
-    t = o.t
-    out: list[OdometryInput | None] = []
-    wheels = "v_right" in o
-    for i in range(len(o)):
-        if wheels:
-            vals = (o.v_right[i], o.v_left[i], o.wheel_base[i])
-            var_r = o.var_right[i] if "var_right" in o else 1e-4
-            var_l = o.var_left[i] if "var_left" in o else 1e-4
-            ok = np.all(np.isfinite((*vals, var_r, var_l))) and vals[2] > 0
-            out.append(OdometryInput.from_wheels(*vals, var_r, var_l) if ok else None)
-        else:
-            var_v = o.var_v[i] if "var_v" in o else 1e-4
-            var_w = o.var_omega[i] if "var_omega" in o else 1e-3
-            vals = (o.v[i], o.omega[i], var_v, var_w)
-            out.append(OdometryInput(*map(float, vals)) if np.all(np.isfinite(vals)) else None)
-    return t, out
+def odometry_buffer(odo: Table) -> np.ndarray:
+    """The compiled loop's odometry rows (see ``kernel``) from an odometry table, wheel or (v, omega) form."""
+    n = len(odo)
+    buf = np.zeros((n, K.N_ODO))
+    buf[:, K.O_T] = odo.t
+    if "v_right" in odo:
+        vr, vl, b = odo.v_right, odo.v_left, odo.wheel_base
+        var_r = odo.var_right if "var_right" in odo else np.full(n, 1e-4)
+        var_l = odo.var_left if "var_left" in odo else np.full(n, 1e-4)
+        with np.errstate(all="ignore"):
+            # v = (vr + vl) / 2, omega = (vr - vl) / b; variances propagated through that linear map.
+            v, w = 0.5 * (vr + vl), (vr - vl) / b
+            cols = (v, w, 0.25 * (var_r + var_l), (var_r + var_l) / b**2, 0.5 * (var_r - var_l) / b)
+        ok = np.all(np.isfinite(np.column_stack([vr, vl, b, var_r, var_l])), axis=1) & (b > 0)
+    else:
+        var_v = odo.var_v if "var_v" in odo else np.full(n, 1e-4)
+        var_w = odo.var_omega if "var_omega" in odo else np.full(n, 1e-3)
+        cols = (odo.v, odo.omega, var_v, var_w, np.zeros(n))
+        ok = np.all(np.isfinite(np.column_stack(cols[:4])), axis=1)
+    for k, c in zip((K.O_V, K.O_W, K.O_VAR_V, K.O_VAR_W, K.O_COV), cols, strict=True):
+        buf[:, k] = c
+    buf[:, K.O_OK] = ok
+    return buf
 
 
-def _merge_streams(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Interleave two streams by time, each kept in its own (file) order; ties: ``a`` first.
+# A function giving the novelty scores of a range table (the rows of a chunk, after the context rows).
+Scorer = Callable[[Table], RangeScores]
 
-    A row stamped earlier than its predecessor stays where it is, so the filter sees it late and
-    drops it, as it would online - sorting would silently move it back in time.
+
+class RangeContext:
+    """Turns range tables, chunk after chunk, into the compiled loop's range rows.
+
+    Everything per row is causal and looks back at most one row per anchor (the latest, if fresh):
+    the multilateration fix, the ``residual`` score, and the detector's vectors. So a chunk is
+    prepared exactly as in one pass over the whole log by prepending the last row of every anchor
+    seen so far, and dropping those rows again afterwards.
     """
-    out = np.empty(len(a) + len(b), np.int64)
-    i = j = k = 0
-    while i < len(a) and j < len(b):
-        if a[i] <= b[j]:
-            out[k] = i
-            i += 1
+
+    def __init__(
+        self,
+        anchors: np.ndarray,
+        anchor_ids: np.ndarray,
+        tag_height: float,
+        window: float,
+        chain: Chain,
+        scorer: Scorer | None = None,
+    ):
+        self.anchors = anchors
+        self.anchor_ids = np.asarray(anchor_ids)
+        self.tag_height = tag_height
+        self.window = window
+        self.chain = chain
+        self.scorer = scorer
+        self.tail: Table | None = None
+
+    def slots(self, ids: np.ndarray) -> np.ndarray:
+        order = np.argsort(self.anchor_ids)
+        pos = np.clip(np.searchsorted(self.anchor_ids[order], ids), 0, len(order) - 1)
+        slot = order[pos]
+        return np.where(self.anchor_ids[slot] == ids, slot, -1)
+
+    def buffer(self, chunk: Table, scores: RangeScores | None = None) -> np.ndarray:
+        """Range rows for ``chunk``; ``scores`` (per row of the chunk) overrides the scorer."""
+        n_tail = len(self.tail) if self.tail is not None else 0
+        rows = chunk if not n_tail else _concat(self.tail, chunk)
+        slot = self.slots(rows.anchor_id)
+        finite = (slot >= 0) & np.isfinite(rows.range)
+        n = len(rows)
+        m = np.full((n, len(self.anchors)), np.nan)
+        idx = np.flatnonzero(finite)
+        if len(idx):
+            m[idx] = epoch_matrix(rows.t[idx], slot[idx], rows.range[idx], len(self.anchors), self.window)
+        enough = np.sum(np.isfinite(m), axis=1) >= 3
+        fixes = np.full((n, 2), np.nan)
+        fix_rms = np.full(n, np.nan)
+        if enough.any():
+            x0 = np.tile(self.anchors[:, :2].mean(axis=0), (int(enough.sum()), 1))
+            fixes[enough], fix_rms[enough] = gauss_newton(self.anchors, m[enough], self.tag_height, x0)
+        score = np.full(n, np.nan)
+        residual = np.full(n, np.nan)
+        source = self.chain.score_source
+        if scores is not None:
+            score[n_tail:] = scores.score
+            if scores.residual is not None:
+                residual[n_tail:] = scores.residual
+        elif source == "residual" and enough.any():
+            # The classical score: the leave-one-anchor-out residual of the row's own range.
+            e = np.flatnonzero(enough)
+            loo = leave_one_out_residuals(self.anchors, m[e], self.tag_height, fixes[e])
+            score[e] = loo[np.arange(len(e)), slot[e]]
+        elif source == "novelty":
+            if self.scorer is None:
+                raise UserError(f"policy '{self.chain.name}' needs novelty scores: pass --model")
+            s = self.scorer(rows)
+            score, residual = s.score, s.residual if s.residual is not None else residual
+        true_bias = rows.bias if "bias" in rows else np.full(n, np.nan)
+        if self.chain.needs_truth and not np.all(np.isfinite(true_bias[finite])):
+            raise UserError("the oracle policy needs the truth: a recording with a 'bias' column (simulated)")
+        buf = np.empty((n, K.N_RNG))
+        buf[:, K.R_T] = rows.t
+        buf[:, K.R_SLOT] = slot
+        buf[:, K.R_RANGE] = rows.range
+        buf[:, K.R_SCORE] = score
+        buf[:, K.R_RESID] = residual
+        buf[:, K.R_TRUE_BIAS] = true_bias
+        buf[:, K.R_FIX_X : K.R_FIX_Y + 1] = fixes
+        buf[:, K.R_FIX_RMS] = fix_rms
+        buf[:, K.R_ENOUGH] = enough
+        # The next chunk's context: the last finite row of every anchor.
+        last = [np.flatnonzero(finite & (slot == s)) for s in range(len(self.anchors))]
+        keep = np.array(sorted(int(ix[-1]) for ix in last if len(ix)), np.int64)
+        self.tail = rows.select(keep)
+        return buf[n_tail:]
+
+
+def _concat(a: Table, b: Table) -> Table:
+    return Table(b.schema, {k: np.concatenate([a.columns[k], v]) for k, v in b.columns.items()})
+
+
+@dataclass
+class Chunk:
+    """What one call of the compiled loop produced."""
+
+    t: np.ndarray
+    kind: np.ndarray  # the event behind each state: 0 odometry (a prediction), 1 range (an update)
+    x: np.ndarray  # (n, dim)
+    P: np.ndarray  # (n, dim, dim)
+    diagnostics: dict[str, np.ndarray]
+
+
+class Localizer:
+    """The streaming filter: feed odometry and range buffers as they come, read states as they leave.
+
+    Holds the filter's state between chunks; :meth:`run` merges the two streams in time order.
+    """
+
+    def __init__(
+        self,
+        anchors: np.ndarray,
+        anchor_ids: np.ndarray,
+        tag_height: float,
+        motion: DiffDrive | ConstantVelocity,
+        chain: Chain,
+        sigma: float,
+        config: Config | None = None,
+    ):
+        cfg = config or Config()
+        self.anchors = np.ascontiguousarray(anchors, float)
+        self.anchor_ids = np.asarray(anchor_ids)
+        self.tag_height = float(tag_height)
+        self.motion = motion
+        self.chain = chain
+        self.sigma = sigma
+        if isinstance(motion, DiffDrive):
+            self._motion_code = K.MOTION_ODOMETRY
+            mp = (motion.k_d, motion.k_turn, motion.k_drift, motion.q_position, motion.q_heading, 0.0)
         else:
-            out[k] = len(a) + j
-            j += 1
-        k += 1
-    out[k : k + len(a) - i] = np.arange(i, len(a))
-    k += len(a) - i
-    out[k:] = len(a) + np.arange(j, len(b))
-    return out
+            self._motion_code = K.MOTION_CV2D if motion.dims == 2 else K.MOTION_CV3D
+            mp = (0.0, 0.0, 0.0, 0.0, 0.0, motion.q)
+        self._mp = np.array(mp, float)
+        self._stages = chain.stages
+        self._cfg = np.array(
+            [
+                cfg.init_distance,
+                cfg.init_timeout,
+                cfg.divergence_window,
+                cfg.divergence_fraction,
+                float(chi2.ppf(0.99, df=1)),
+                sigma,
+            ]
+        )
+        self.x = np.zeros(motion.dim)
+        self.P = np.zeros((motion.dim, motion.dim))
+        self._state = K.new_state()
+        self._ring = np.zeros(cfg.divergence_window)
+        self._ev = np.zeros(K.N_EVENTS, np.int64)
+        self.reinitialisations: list[float] = []
+
+    @property
+    def initialised_at(self) -> float | None:
+        t = self._state[K.S_INITIALISED_AT]
+        return None if np.isnan(t) else float(t)
+
+    @property
+    def events(self) -> dict:
+        ev = self._ev
+        return {
+            "unknown_anchor": int(ev[K.E_UNKNOWN]),
+            "nonfinite_range": int(ev[K.E_NONFINITE_RANGE]),
+            "time_backwards": int(ev[K.E_BACKWARDS]),
+            "nonfinite_odometry": int(ev[K.E_NONFINITE_ODO]),
+            "reinitialisations": list(self.reinitialisations),
+            "initialised_at": self.initialised_at,
+        }
+
+    def run(self, odometry: Iterable[np.ndarray], ranges: Iterable[np.ndarray]) -> Iterator[Chunk]:
+        """Merge two streams of buffers (see ``kernel``) and yield the filter's output chunk by chunk."""
+        odo_it, rng_it = iter(odometry), iter(ranges)
+        empty_o, empty_r = np.zeros((0, K.N_ODO)), np.zeros((0, K.N_RNG))
+        odo, rng = empty_o, empty_r
+        odo_done = rng_done = False
+        dim = self.motion.dim
+        while True:
+            if len(odo) == 0 and not odo_done:
+                odo = next(odo_it, None)
+                odo_done = odo is None
+                odo = empty_o if odo is None else np.ascontiguousarray(odo)
+                if not odo_done:
+                    continue
+            if len(rng) == 0 and not rng_done:
+                rng = next(rng_it, None)
+                rng_done = rng is None
+                rng = empty_r if rng is None else np.ascontiguousarray(rng)
+                if not rng_done:
+                    continue
+            n_events = len(odo) + len(rng)
+            out = np.empty((n_events, 2 + dim + dim * dim))
+            diag = np.empty((len(rng), K.N_DIAG))
+            reinit = np.empty(len(rng))
+            i, j, n_out, n_diag, n_reinit = K.run_chunk(
+                odo, odo_done, rng, rng_done, self.anchors, self.tag_height, self._motion_code, self._mp,
+                self._stages, self._cfg, self.x, self.P, self._state, self._ring, self._ev, out, diag, reinit,
+            )  # fmt: skip
+            self.reinitialisations += reinit[:n_reinit].tolist()
+            odo, rng = odo[i:], rng[j:]
+            if n_out or n_diag:
+                yield self._chunk(out[:n_out], diag[:n_diag])
+            if odo_done and rng_done and len(odo) == 0 and len(rng) == 0:
+                return
+
+    def _chunk(self, out: np.ndarray, diag: np.ndarray) -> Chunk:
+        dim = self.motion.dim
+        gated = diag[:, K.D_USED] == 0
+        gate = np.full(len(diag), "", dtype=object)
+        for k in np.flatnonzero(gated):
+            gate[k] = gate_reason(diag[k, K.D_GATE_NIS], diag[k, K.D_GATE_THR])
+        d = {
+            "t": diag[:, K.D_T],
+            "anchor_id": self.anchor_ids[diag[:, K.D_SLOT].astype(np.int64)],
+            "range": diag[:, K.D_RANGE],
+            "predicted": diag[:, K.D_PRED],
+            "innovation": diag[:, K.D_INNOV],
+            "S": diag[:, K.D_S],
+            "nis": diag[:, K.D_NIS],
+            "R": diag[:, K.D_R],
+            "score": diag[:, K.D_SCORE],
+            "used": diag[:, K.D_USED].astype(np.int64),
+            "bias_correction": diag[:, K.D_BIAS],
+            "gate": gate.astype(str),
+        }
+        return Chunk(
+            out[:, 0], out[:, 1].astype(np.int8), out[:, 2 : 2 + dim], out[:, 2 + dim :].reshape(-1, dim, dim), d
+        )
+
+
+def positions(motion: DiffDrive | ConstantVelocity, x: np.ndarray, tag_height: float) -> tuple[np.ndarray, np.ndarray]:
+    """(n, 3) positions and (n,) headings of states ``x`` (n, dim)."""
+    n = len(x)
+    if isinstance(motion, ConstantVelocity):
+        z = x[:, 2] if motion.dims == 3 else np.full(n, tag_height)
+        d = motion.dims
+        return np.column_stack([x[:, 0], x[:, 1], z]), np.arctan2(x[:, d + 1], x[:, d])
+    return np.column_stack([x[:, 0], x[:, 1], np.full(n, tag_height)]), x[:, 2].copy()
+
+
+def range_residual_scores(rec: Recording, window: float = 0.5) -> np.ndarray:
+    """The ``residual`` policy's score of every range row: its leave-one-anchor-out residual."""
+    ctx = RangeContext(rec.anchor_positions, rec.anchor_ids, rec.tag_height, window, make_policy("residual"))
+    return ctx.buffer(rec.ranges)[:, K.R_SCORE]
 
 
 def localize(
@@ -211,218 +422,35 @@ def localize(
     config: Config | None = None,
     alpha_novelty: float = 1.0,
     alpha_residual: float = 1.0,
-    engine: type = EKF,
 ) -> Result:
-    """Run the EKF over a recording with a covariance policy; see the module docstring.
+    """Run the EKF over an in-memory recording with a covariance policy; see the module docstring.
 
-    ``engine`` is the filter class: ``EKF``, or ``FilterpyEKF`` for the reference computation.
+    The novelty policies read ``scores`` (one per range row); ``residual`` computes its own.
     """
     cfg = config or Config()
     chain = policy if isinstance(policy, Chain) else make_policy(policy, alpha_novelty, alpha_residual)
-    motion = choose_motion(rec, cfg.motion, cfg.q_cv)
-    r = rec.ranges
-    n_r = len(r)
-    sigma = range_sigma(rec, cfg)
-    source = chain.score_source
-    if source == "novelty" and scores is None:
+    has_odo = rec.odometry is not None and len(rec.odometry) > 0
+    motion = choose_motion(cfg.motion, has_odo, cfg.q_cv)
+    if chain.score_source == "novelty" and scores is None:
         raise UserError(f"policy '{chain.name}' needs novelty scores: pass --model")
-    if source == "residual" and scores is None:
-        from localization.multilateration import row_residual_scores
-
-        known_rows = np.isin(r.anchor_id, rec.anchor_ids)
-        res = np.full(n_r, np.nan)
-        if known_rows.any():
-            sub = np.flatnonzero(known_rows)
-            res[sub] = row_residual_scores(
-                r.t[sub],
-                rec.anchor_index(r.anchor_id[sub]),
-                r.range[sub],
-                rec.anchor_positions,
-                rec.tag_height,
-                cfg.window,
-            )
-        scores = RangeScores(res)
-    if chain.needs_truth and "bias" not in r:
+    if chain.needs_truth and "bias" not in rec.ranges:
         raise UserError("the oracle policy needs the truth: a recording with a 'bias' column (simulated)")
-    true_bias = r.bias if "bias" in r else np.full(n_r, np.nan)
-    score = scores.score if scores is not None else np.full(n_r, np.nan)
-    residual = scores.residual if scores is not None and scores.residual is not None else np.full(n_r, np.nan)
-
-    anchors = rec.anchor_positions
-    known = np.isin(r.anchor_id, rec.anchor_ids)
-    slot = np.full(n_r, -1)
-    slot[known] = rec.anchor_index(r.anchor_id[known])
-    tag_h = rec.tag_height
-
-    # Causal multilateration fixes at every range row (latest range per anchor within the window).
-    finite = known & np.isfinite(r.range)
-    m = np.full((n_r, len(anchors)), np.nan)
-    if finite.any():
-        idx = np.flatnonzero(finite)
-        m[idx] = epoch_matrix(r.t[idx], slot[idx], r.range[idx], len(anchors), cfg.window)
-    enough = np.sum(np.isfinite(m), axis=1) >= 3
-    fixes = np.full((n_r, 2), np.nan)
-    fix_rms = np.full(n_r, np.nan)
-    if enough.any():
-        x0 = np.tile(anchors[:, :2].mean(axis=0), (int(enough.sum()), 1))
-        fixes[enough], fix_rms[enough] = gauss_newton(anchors, m[enough], tag_h, x0)
-
-    # Events in time order: (time, kind, index); kind 0 = odometry, 1 = range. Stable: file order wins ties.
-    use_odo = isinstance(motion, DiffDrive)
-    if use_odo:
-        t_odo, inputs = _odometry_inputs(rec)
-    else:
-        t_odo, inputs = np.zeros(0), []
-    times = np.concatenate([t_odo, r.t])
-    kinds = np.concatenate([np.zeros(len(t_odo), np.int8), np.ones(n_r, np.int8)])
-    index = np.concatenate([np.arange(len(t_odo)), np.arange(n_r)])
-    order = _merge_streams(t_odo, r.t)
-
-    nis_bound = float(chi2.ppf(0.99, df=1))
-    ev = {
-        "unknown_anchor": 0,
-        "nonfinite_range": 0,
-        "time_backwards": 0,
-        "nonfinite_odometry": 0,
-        "reinitialisations": [],
-        "initialised_at": None,
-    }
-    diag: dict[str, list] = {k: [] for k in DIAGNOSTIC_COLUMNS}
-    out_t, out_x, out_P = [], [], []
-
-    ekf = None
-    t_now = -np.inf
-    u_last = OdometryInput(0.0, 0.0, 1e-4, 1e-3)
-    # Pre-initialisation bookkeeping (odometry model): where the robot was first fixed, how far it went.
-    start_fix, travelled, turned, t_first_fix = None, 0.0, 0.0, None
-    recent_nis: list[float] = []
-
-    def initial_P(var_heading: float, rms: float) -> np.ndarray:
-        s2 = max(rms if np.isfinite(rms) else 0.0, 0.1) ** 2
-        if use_odo:
-            return np.diag([s2, s2, var_heading])
-        P0 = np.eye(motion.dim) * s2
-        P0[motion.dims :, motion.dims :] = np.eye(motion.dims) * 1.0
-        return P0
-
-    for e in order:
-        t, kind, i = float(times[e]), int(kinds[e]), int(index[e])
-        if t < t_now:
-            ev["time_backwards"] += 1
-            continue
-        dt = t - t_now if np.isfinite(t_now) else 0.0
-        if kind == 0:
-            u = inputs[i]
-            if u is None:
-                ev["nonfinite_odometry"] += 1
-                u = u_last
-            if ekf is None:
-                if start_fix is not None:
-                    travelled += abs(u.v) * dt
-                    turned += u.omega * dt
-            else:
-                x_pred, F, Q = motion.predict(ekf.x, u, dt)
-                ekf.predict(x_pred, F, Q)
-            u_last = u
-            t_now = t
-        else:
-            if not known[i]:
-                ev["unknown_anchor"] += 1
-                continue
-            if not np.isfinite(r.range[i]):
-                ev["nonfinite_range"] += 1
-                continue
-            if ekf is None:
-                if use_odo and dt > 0 and start_fix is not None:
-                    travelled += abs(u_last.v) * dt
-                    turned += u_last.omega * dt
-                t_now = t
-                if not enough[i]:
-                    continue
-                if start_fix is None:
-                    start_fix, t_first_fix = fixes[i].copy(), t
-                    if not use_odo:
-                        x0 = np.zeros(motion.dim)
-                        x0[:2] = fixes[i]
-                        if motion.dims == 3:
-                            x0[2] = tag_h
-                        ekf = engine(x0, initial_P(0.0, fix_rms[i]))
-                        ev["initialised_at"] = t
-                    continue
-                moved = travelled >= cfg.init_distance
-                if moved or t - t_first_fix >= cfg.init_timeout:
-                    d = fixes[i] - start_fix
-                    # A constant turn's chord points along the mean heading: add half the turn.
-                    heading = np.arctan2(d[1], d[0]) + 0.5 * turned if moved else 0.0
-                    ekf = engine(
-                        np.array([fixes[i][0], fixes[i][1], heading]),
-                        initial_P(0.3**2 if moved else np.pi**2, fix_rms[i]),
-                    )
-                    ev["initialised_at"] = t
-                continue
-            if dt > 0:
-                x_pred, F, Q = motion.predict(ekf.x, u_last if use_odo else None, dt)
-                ekf.predict(x_pred, F, Q)
-            t_now = t
-            h, H = range_model(ekf.x, anchors[slot[i]], motion, tag_h)
-            S0 = float((H @ ekf.P @ H.T)[0, 0])
-            ctx = Context(
-                float(r.range[i]),
-                float(r.range[i] - h),
-                S0,
-                sigma**2,
-                float(score[i]),
-                float(residual[i]),
-                float(true_bias[i]),
-            )
-            d = chain(ctx, Decision(sigma**2))
-            y = ctx.y - d.bias
-            S = S0 + d.R
-            nis = y * y / S
-            if d.use:
-                ekf.update(y, H, d.R)
-            # Divergence is judged on every range, used or gated (a lost filter gates everything away),
-            # with the R the policy chose; the filter restarts only from a self-consistent fix.
-            recent_nis.append(nis)
-            if len(recent_nis) > cfg.divergence_window:
-                recent_nis.pop(0)
-            if (
-                len(recent_nis) == cfg.divergence_window
-                and enough[i]
-                and fix_rms[i] < 3 * sigma
-                and np.mean(np.array(recent_nis) > nis_bound) >= cfg.divergence_fraction
-            ):
-                x_new = ekf.x.copy()
-                x_new[:2] = fixes[i]
-                ekf = engine(x_new, initial_P(0.5**2, fix_rms[i]))
-                ev["reinitialisations"].append(t)
-                recent_nis.clear()
-            for k, v in (
-                ("t", t),
-                ("anchor_id", int(r.anchor_id[i])),
-                ("range", float(r.range[i])),
-                ("predicted", h),
-                ("innovation", y),
-                ("S", S),
-                ("nis", nis),
-                ("R", d.R),
-                ("score", float(score[i])),
-                ("used", int(d.use)),
-                ("bias_correction", d.bias),
-                ("gate", d.gate),
-            ):
-                diag[k].append(v)
-        if ekf is not None:
-            out_t.append(t_now)
-            out_x.append(ekf.x.copy())
-            out_P.append(ekf.P.copy())
-    if ekf is None:
+    ctx = RangeContext(rec.anchor_positions, rec.anchor_ids, rec.tag_height, cfg.window, chain)
+    rng = ctx.buffer(rec.ranges, scores if chain.score_source == "novelty" else None)
+    odo = [odometry_buffer(rec.odometry)] if isinstance(motion, DiffDrive) else []
+    sigma = range_sigma(rec.meta, cfg)
+    loc = Localizer(rec.anchor_positions, rec.anchor_ids, rec.tag_height, motion, chain, sigma, cfg)
+    chunks = list(loc.run(odo, [rng]))
+    if loc.initialised_at is None:
         raise UserError(
             "the filter never initialised: no epoch had ranges from three anchors"
-            + (" and enough motion" if use_odo else "")
+            + (" and enough motion" if isinstance(motion, DiffDrive) else "")
         )
-    x = np.array(out_x)
-    pos = np.array([motion.position(xi, tag_h) for xi in x])
-    heading = np.array([motion.heading(xi) for xi in x])
-    diagnostics = {k: np.array(v) for k, v in diag.items()}
-    return Result(np.array(out_t), x, np.array(out_P), pos, heading, motion.name, diagnostics, ev)
+    dim = motion.dim
+    t = np.concatenate([c.t for c in chunks])
+    x = np.concatenate([c.x for c in chunks]).reshape(-1, dim)
+    P = np.concatenate([c.P for c in chunks]).reshape(-1, dim, dim)
+    kind = np.concatenate([c.kind for c in chunks])
+    diagnostics = {k: np.concatenate([c.diagnostics[k] for c in chunks]) for k in DIAGNOSTIC_COLUMNS}
+    pos, heading = positions(motion, x, rec.tag_height)
+    return Result(t, x, P, pos, heading, motion.name, diagnostics, loc.events, kind)

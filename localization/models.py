@@ -21,16 +21,6 @@ class OdometryInput:
     var_omega: float
     cov_v_omega: float = 0.0
 
-    @classmethod
-    def from_wheels(cls, v_right: float, v_left: float, wheel_base: float, var_right: float, var_left: float):
-        """v = (vr + vl) / 2, omega = (vr - vl) / b; variances propagated through that linear map."""
-        v = 0.5 * (v_right + v_left)
-        w = (v_right - v_left) / wheel_base
-        var_v = 0.25 * (var_right + var_left)
-        var_w = (var_right + var_left) / wheel_base**2
-        cov = 0.5 * (var_right - var_left) / wheel_base
-        return cls(v, w, var_v, var_w, cov)
-
 
 class DiffDrive:
     """State [x, y, theta]; a differential-drive robot moved by wheel odometry (midpoint integration).

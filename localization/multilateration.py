@@ -26,19 +26,26 @@ def gauss_newton(
     """
     use = np.isfinite(ranges) if mask is None else (mask & np.isfinite(ranges))
     r = np.where(use, ranges, 0.0)
+    w = use.astype(float)
     x = np.array(x0, float, copy=True)
-    dz = tag_height - anchors[:, 2]
+    ax, ay = anchors[:, 0], anchors[:, 1]
+    dz2 = (tag_height - anchors[:, 2]) ** 2
     for _ in range(iterations):
-        diff = x[:, None, :] - anchors[None, :, :2]  # (E, n, 2)
-        pred = np.sqrt(np.sum(diff**2, axis=2) + dz[None, :] ** 2)
-        J = diff / np.maximum(pred, 1e-6)[..., None]
-        res = np.where(use, r - pred, 0.0)
-        Jw = J * use[..., None]
-        JtJ = np.einsum("eni,enj->eij", Jw, Jw) + 1e-9 * np.eye(2)
-        Jtr = np.einsum("eni,en->ei", Jw, res)
-        x = x + np.linalg.solve(JtJ, Jtr[..., None])[..., 0]
-    diff = x[:, None, :] - anchors[None, :, :2]
-    pred = np.sqrt(np.sum(diff**2, axis=2) + dz[None, :] ** 2)
+        dx, dy = x[:, :1] - ax, x[:, 1:] - ay  # (E, n)
+        pred = np.sqrt(dx * dx + dy * dy + dz2)
+        inv = w / np.maximum(pred, 1e-6)
+        jx, jy = dx * inv, dy * inv  # rows of the Jacobian, zero for unused anchors
+        res = (r - pred) * w
+        # The 2x2 normal equations, solved in closed form (a tiny ridge keeps them regular).
+        a = np.sum(jx * jx, axis=1) + 1e-9
+        b = np.sum(jx * jy, axis=1)
+        c = np.sum(jy * jy, axis=1) + 1e-9
+        gx, gy = np.sum(jx * res, axis=1), np.sum(jy * res, axis=1)
+        det = a * c - b * b
+        x[:, 0] += (c * gx - b * gy) / det
+        x[:, 1] += (a * gy - b * gx) / det
+    dx, dy = x[:, :1] - ax, x[:, 1:] - ay
+    pred = np.sqrt(dx * dx + dy * dy + dz2)
     rms = np.sqrt(np.sum(np.where(use, (r - pred) ** 2, 0.0), axis=1) / np.maximum(use.sum(axis=1), 1))
     return x, rms
 
@@ -68,14 +75,3 @@ def leave_one_out_residuals(anchors: np.ndarray, ranges: np.ndarray, tag_height:
         pred = np.sqrt(np.sum((p - anchors[i, :2]) ** 2, axis=1) + dz[i] ** 2)
         out[ok, i] = np.abs(ranges[ok, i] - pred)
     return out
-
-
-def row_residual_scores(
-    t: np.ndarray, slot: np.ndarray, ranges: np.ndarray, anchors: np.ndarray, tag_height: float, window: float = 0.5
-) -> np.ndarray:
-    """The ``residual`` policy's score for every range row: its leave-one-out residual at its epoch."""
-    m = epoch_matrix(t, slot, ranges, len(anchors), window)
-    x0 = np.tile(np.mean(anchors[:, :2], axis=0), (len(t), 1))
-    full, _ = gauss_newton(anchors, m, tag_height, x0)
-    loo = leave_one_out_residuals(anchors, m, tag_height, full)
-    return loo[np.arange(len(t)), slot]

@@ -18,12 +18,13 @@ oracle          the simulator's truth: the true bias is removed and R = sigma^2
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass
 
 import numpy as np
 from scipy.stats import chi2
 
 from data.errors import UserError
+from localization import kernel as compiled
 
 
 @dataclass(frozen=True)
@@ -45,35 +46,40 @@ class Decision:
     gate: str = ""  # why a range was rejected
 
 
+def gate_reason(nis: float, threshold: float) -> str:
+    return f"nis {nis:.1f} > {threshold:.2f}"
+
+
 class Policy:
+    """One stage of a chain. Its arithmetic runs compiled inside the filter loop
+    (``localization.compiled.apply_policy``); a policy object only names its stage and parameters."""
+
     name = "policy"
 
-    def __call__(self, ctx: Context, d: Decision) -> Decision:
+    def stage(self) -> tuple[int, float, float]:
         raise NotImplementedError
 
 
 class Fixed(Policy):
     name = "fixed"
 
-    def __call__(self, ctx: Context, d: Decision) -> Decision:
-        return d
+    def stage(self) -> tuple[int, float, float]:
+        return (compiled.STAGE_FIXED, 0.0, 0.0)
 
 
 @dataclass
 class Gating(Policy):
+    """Reject when the NIS y^2 / (S0 + R) exceeds the chi^2(1) quantile at ``probability``."""
+
     probability: float = 0.99
     name: str = "gating"
-    threshold: float = field(init=False)
 
-    def __post_init__(self) -> None:
-        self.threshold = float(chi2.ppf(self.probability, df=1))
+    @property
+    def threshold(self) -> float:
+        return float(chi2.ppf(self.probability, df=1))
 
-    def __call__(self, ctx: Context, d: Decision) -> Decision:
-        y = ctx.y - d.bias
-        nis = y * y / (ctx.S0 + d.R)
-        if nis > self.threshold:
-            return replace(d, use=False, gate=f"nis {nis:.1f} > {self.threshold:.2f}")
-        return d
+    def stage(self) -> tuple[int, float, float]:
+        return (compiled.STAGE_GATING, self.threshold, 0.0)
 
 
 @dataclass
@@ -91,19 +97,10 @@ class Robust(Policy):
     iterations: int = 6
     name: str = "robust"
 
-    def __call__(self, ctx: Context, d: Decision) -> Decision:
-        y = ctx.y - d.bias
-        R = d.R
-        sigma = np.sqrt(d.R)
-        for _ in range(self.iterations):
-            e = y * R / (ctx.S0 + R)
-            u = abs(e) / sigma
-            if self.kernel == "huber":
-                w = 1.0 if u <= self.k else self.k / u
-            else:
-                w = 1.0 / (1.0 + (u / self.c) ** 2) ** 2
-            R = d.R / max(w, 1e-6)
-        return replace(d, R=R)
+    def stage(self) -> tuple[int, float, float]:
+        if self.kernel == "huber":
+            return (compiled.STAGE_HUBER, self.k, float(self.iterations))
+        return (compiled.STAGE_GEMAN_MCCLURE, self.c, float(self.iterations))
 
 
 @dataclass
@@ -113,10 +110,8 @@ class ScoreInflation(Policy):
     alpha: float
     name: str = "novelty"
 
-    def __call__(self, ctx: Context, d: Decision) -> Decision:
-        if not np.isfinite(ctx.score):
-            return d
-        return replace(d, R=d.R + (self.alpha * ctx.score) ** 2)
+    def stage(self) -> tuple[int, float, float]:
+        return (compiled.STAGE_INFLATE, float(self.alpha), 0.0)
 
 
 class BiasFromReconstruction(Policy):
@@ -124,30 +119,39 @@ class BiasFromReconstruction(Policy):
 
     name = "bias"
 
-    def __call__(self, ctx: Context, d: Decision) -> Decision:
-        if not np.isfinite(ctx.residual):
-            return d
-        return replace(d, bias=d.bias + max(0.0, ctx.residual))
+    def stage(self) -> tuple[int, float, float]:
+        return (compiled.STAGE_BIAS, 0.0, 0.0)
 
 
 class Oracle(Policy):
+    """Remove the simulator's true bias (R stays sigma^2)."""
+
     name = "oracle"
 
-    def __call__(self, ctx: Context, d: Decision) -> Decision:
-        if not np.isfinite(ctx.true_bias):
-            raise UserError("the oracle policy needs the truth: a recording with a 'bias' column (simulated)")
-        return replace(d, bias=d.bias + ctx.true_bias)
+    def stage(self) -> tuple[int, float, float]:
+        return (compiled.STAGE_ORACLE, 0.0, 0.0)
 
 
-class Chain(Policy):
+class Chain:
+    """Policies applied left to right; what the filter calls for every range."""
+
     def __init__(self, parts: list[Policy], name: str):
         self.parts = parts
         self.name = name
 
-    def __call__(self, ctx: Context, d: Decision) -> Decision:
-        for p in self.parts:
-            d = p(ctx, d)
-        return d
+    @property
+    def stages(self) -> np.ndarray:
+        """(n, 3) rows of (code, p0, p1), the form the compiled loop reads."""
+        return np.array([p.stage() for p in self.parts], float).reshape(-1, 3)
+
+    def decide(self, ctx: Context) -> Decision:
+        """The decision for one range, computed by the same code the filter runs."""
+        if self.needs_truth and not np.isfinite(ctx.true_bias):
+            raise UserError("the oracle policy needs the truth: a recording with a 'bias' column (simulated)")
+        R, use, bias, gate_nis, gate_thr = compiled.apply_policy(
+            self.stages, ctx.y, ctx.S0, ctx.sigma2, ctx.score, ctx.residual, ctx.true_bias
+        )
+        return Decision(R, bool(use), bias, "" if use else gate_reason(gate_nis, gate_thr))
 
     @property
     def score_source(self) -> str | None:

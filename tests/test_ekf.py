@@ -8,12 +8,17 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.stats import chi2
 
-from data import ODOMETRY, RANGES, Recording, make_table
+from data import ODOMETRY, RANGES, Recording, RecordingError, UserError, load_recording, make_table
 from data.sim import simulate_trajectory
+from eval.evaluate import run_metrics
 from eval.metrics import in_band, nees
-from localization.ekf import EKF, FilterpyEKF, localize
-from localization.models import DiffDrive, OdometryInput
-from localization.policies import Context, Decision, Gating, Robust, calibrate_alpha, make_policy
+from eval.pipeline import localize_files
+from eval.trajectory_io import read_trajectory
+from localization import kernel
+from localization.ekf import FilterpyEKF, RangeScores, choose_motion, localize
+from localization.models import OdometryInput, range_model
+from localization.policies import Context, Gating, calibrate_alpha, make_policy
+from localization.reference import filterpy_replay
 
 
 @pytest.fixture(scope="module")
@@ -29,38 +34,54 @@ def position_errors(rec: Recording, res) -> np.ndarray:
 
 
 @settings(max_examples=40, deadline=None)
-@given(seed=st.integers(0, 10**6), steps=st.integers(5, 60))
-def test_engine_matches_filterpy_and_keeps_P_positive_definite(seed: int, steps: int) -> None:
+@given(seed=st.integers(0, 10**6), steps=st.integers(5, 60), motion_name=st.sampled_from(["odometry", "cv2d", "cv3d"]))
+def test_compiled_steps_match_the_numpy_models_and_filterpy(seed: int, steps: int, motion_name: str) -> None:
+    """The compiled predict and update against models.py in numpy and filterpy's EKF; P stays SPD."""
     rng = np.random.default_rng(seed)
-    motion = DiffDrive()
-    x0 = np.array([rng.uniform(0, 5), rng.uniform(0, 5), rng.uniform(-np.pi, np.pi)])
-    P0 = np.diag(rng.uniform(0.01, 1.0, 3))
-    ours, ref = EKF(x0, P0), FilterpyEKF(x0, P0)
+    motion = choose_motion(motion_name)
+    dim = motion.dim
+    x0 = rng.uniform(-1, 5, dim)
+    P0 = np.diag(rng.uniform(0.01, 1.0, dim))
+    code = {"odometry": kernel.MOTION_ODOMETRY, "cv2d": kernel.MOTION_CV2D, "cv3d": kernel.MOTION_CV3D}[motion_name]
+    mp = np.array([2e-4, 2e-3, 2e-4, 1e-4, 1e-6, 0.5])
+    x, P = x0.copy(), P0.copy()
+    ref = FilterpyEKF(x0, P0)
+    st_ = kernel.new_state()
     anchor = np.array([rng.uniform(-3, 8), rng.uniform(-3, 8), 2.0])
     for _ in range(steps):
-        u = OdometryInput(rng.uniform(-0.5, 0.5), rng.uniform(-1, 1), 1e-4, 1e-3)
+        u = OdometryInput(rng.uniform(-0.5, 0.5), rng.uniform(-1, 1), 1e-4, 1e-3, rng.uniform(-1e-5, 1e-5))
+        st_[[kernel.S_U_V, kernel.S_U_W, kernel.S_U_VAR_V, kernel.S_U_VAR_W, kernel.S_U_COV]] = (
+            u.v, u.omega, u.var_v, u.var_omega, u.cov_v_omega
+        )  # fmt: skip
         dt = rng.uniform(0.005, 0.5)
-        for f in (ours, ref):
-            f.predict(*motion.predict(f.x, u, dt))
-        h = float(np.linalg.norm(np.array([ours.x[0], ours.x[1], 0.3]) - anchor))
-        H = np.array([[(ours.x[0] - anchor[0]) / h, (ours.x[1] - anchor[1]) / h, 0.0]])
+        kernel._predict(x, P, code, st_, dt, mp)
+        ref.predict(*motion.predict(ref.x, u if motion_name == "odometry" else None, dt))
+        np.testing.assert_allclose(x, ref.x, rtol=0, atol=1e-9)
+        np.testing.assert_allclose(P, ref.P, rtol=0, atol=1e-9)
+        h, H = range_model(x, anchor, motion, 0.3)
+        h_c, H_c = kernel._range_model(x, anchor, code, 0.3)
+        assert h_c == pytest.approx(h, abs=1e-9) and np.allclose(H_c, H[0], rtol=0, atol=1e-9)
         y, R = rng.normal(0, 0.3), rng.uniform(1e-4, 1.0)
-        ours.update(y, H, R)
+        kernel._update(x, P, y, H[0], R)
         ref.update(y, H, R)
-        np.testing.assert_allclose(ours.x, ref.x, rtol=0, atol=1e-9)
-        np.testing.assert_allclose(ours.P, ref.P, rtol=0, atol=1e-9)
-        assert np.allclose(ours.P, ours.P.T, atol=1e-12)
-        assert np.all(np.linalg.eigvalsh(ours.P) > 0)
+        np.testing.assert_allclose(x, ref.x, rtol=0, atol=1e-9)
+        np.testing.assert_allclose(P, ref.P, rtol=0, atol=1e-9)
+        assert np.allclose(P, P.T, atol=1e-12)
+        assert np.all(np.linalg.eigvalsh(P) > 0)
 
 
-@pytest.mark.parametrize("policy", ["fixed", "gating", "robust"])
-def test_localize_matches_filterpy_on_a_recording(policy: str) -> None:
+@pytest.mark.parametrize("policy", ["fixed", "gating", "robust", "novelty+bias"])
+def test_localize_matches_a_plain_filterpy_loop_on_a_recording(policy: str) -> None:
     rec = simulate_trajectory("case-b", 7, duration=40.0)
-    a = localize(rec, policy)
-    b = localize(rec, policy, engine=FilterpyEKF)
-    assert len(a.t) == len(b.t) > 1000
-    np.testing.assert_allclose(a.x, b.x, rtol=0, atol=1e-9)
-    np.testing.assert_allclose(a.P, b.P, rtol=0, atol=1e-9)
+    noise = np.random.default_rng(7).normal(0, 0.05, len(rec.ranges))
+    scores = RangeScores(np.abs(noise), noise)  # any scores: the replay takes the decisions as they were
+    a = localize(rec, policy, scores if "novelty" in policy else None, alpha_novelty=3.0)
+    x, P = filterpy_replay(rec, a)
+    assert len(a.t) > 1000 and np.sum(a.diagnostics["used"]) > 500
+    if policy == "gating":
+        assert np.sum(a.diagnostics["used"] == 0) > 10  # decisions that matter are replayed too
+    np.testing.assert_allclose(a.x, x, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(a.P, P, rtol=0, atol=1e-9)
 
 
 def test_nominal_consistency(nominal_runs) -> None:
@@ -149,22 +170,63 @@ def test_constant_velocity_model_without_odometry(nominal_runs) -> None:
 
 
 def test_policies_known_answers() -> None:
-    ctx = Context(z=5.0, y=1.0, S0=0.01, sigma2=0.0025)
-    d0 = Decision(0.0025)
-    g = Gating(0.99)
-    assert g.threshold == pytest.approx(chi2.ppf(0.99, 1))
-    assert not g(ctx, d0).use and g(Context(5.0, 0.01, 0.01, 0.0025), d0).use
-    robust = Robust()(ctx, d0)
-    assert robust.R > 10 * d0.R  # a 1 m outlier is strongly down-weighted
-    assert Robust()(Context(5.0, 0.01, 0.01, 0.0025), d0).R == pytest.approx(d0.R)  # inliers untouched
+    outlier = Context(z=5.0, y=1.0, S0=0.01, sigma2=0.0025)
+    inlier = Context(5.0, 0.01, 0.01, 0.0025)
+    gating = make_policy("gating")
+    assert Gating(0.99).threshold == pytest.approx(chi2.ppf(0.99, 1))
+    d = gating.decide(outlier)
+    assert not d.use and d.gate == f"nis {1.0 / 0.0125:.1f} > {chi2.ppf(0.99, 1):.2f}"
+    assert gating.decide(inlier).use and gating.decide(inlier).gate == ""
+    robust = make_policy("robust")
+    assert robust.decide(outlier).R > 10 * 0.0025  # a 1 m outlier is strongly down-weighted
+    assert robust.decide(inlier).R == pytest.approx(0.0025)  # inliers untouched
+    # The Huber fixed point by hand: u = |y| R / (S0 + R) / sigma, w = k / u, R = sigma^2 / w.
+    R = 0.0025
+    for _ in range(6):
+        u = 1.0 * R / (0.01 + R) / 0.05
+        R = 0.0025 / min(1.0, 1.345 / u)
+    assert robust.decide(outlier).R == pytest.approx(R, rel=1e-12)
+    assert make_policy("robust-gm").decide(outlier).R > robust.decide(outlier).R  # redescending: harder
     nov = make_policy("novelty+gating", alpha_novelty=2.0)
-    d = nov(Context(5.0, 1.0, 0.01, 0.0025, score=0.5), d0)
+    d = nov.decide(Context(5.0, 1.0, 0.01, 0.0025, score=0.5))
     assert d.R == pytest.approx(0.0025 + 1.0) and d.use  # inflated first, so the gate lets it through
-    assert make_policy("novelty+bias")(Context(5.0, 1.0, 0.01, 0.0025, score=0.5, residual=0.4), d0).bias == 0.4
-    assert make_policy("oracle")(Context(5.0, 1.0, 0.01, 0.0025, true_bias=0.7), d0).bias == 0.7
+    assert nov.decide(Context(5.0, 1.0, 0.01, 0.0025)).R == 0.0025  # no score: no information
+    assert make_policy("novelty+bias").decide(Context(5.0, 1.0, 0.01, 0.0025, score=0.5, residual=0.4)).bias == 0.4
+    assert make_policy("novelty+bias").decide(Context(5.0, 1.0, 0.01, 0.0025, score=0.5, residual=-0.4)).bias == 0
+    assert make_policy("oracle").decide(Context(5.0, 1.0, 0.01, 0.0025, true_bias=0.7)).bias == 0.7
+    with pytest.raises(UserError, match="oracle"):
+        make_policy("oracle").decide(outlier)
     assert calibrate_alpha(np.array([0.01] * 95 + [1.0] * 5), 0.05) == pytest.approx(
         0.05 / np.percentile(np.array([0.01] * 95 + [1.0] * 5), 95)
     )
+
+
+@pytest.mark.parametrize("policy", ["fixed", "residual"])
+def test_streaming_from_files_equals_the_in_memory_run(tmp_path, policy: str) -> None:
+    rec = simulate_trajectory("case-c", 5, duration=60.0)
+    rec.save(tmp_path / "rec")
+    res = localize(load_recording(tmp_path / "rec"), policy)
+    s = localize_files(tmp_path / "rec", policy, tmp_path / "run", chunk_rows=333)  # many chunks
+    tr = read_trajectory(tmp_path / "run")
+    np.testing.assert_array_equal(tr.t, res.t)
+    np.testing.assert_array_equal(tr.position, res.position[:, :2])
+    for i, j in ((0, 0), (0, 1), (1, 1)):  # trajectory.csv holds P's upper triangle
+        np.testing.assert_array_equal(tr.cov[:, i, j], res.P[:, i, j])
+    assert s.events == res.events and s.states == len(res.t)
+    assert s.ate == run_metrics(rec, tr)["ate"]
+
+
+def test_a_bad_row_deep_in_a_streamed_file_names_its_line_and_writes_nothing(tmp_path) -> None:
+    simulate_trajectory("nominal", 3, duration=30.0).save(tmp_path / "rec")
+    path = tmp_path / "rec" / "ranges.csv"
+    lines = path.read_text().splitlines()
+    cells = lines[900].split(",")
+    cells[2] = "-1.5"
+    lines[900] = ",".join(cells)
+    path.write_text("\n".join(lines) + "\n")
+    with pytest.raises(RecordingError, match="ranges.csv line 901, column 'range': -1.5 is negative"):
+        localize_files(tmp_path / "rec", "fixed", tmp_path / "run", chunk_rows=100)
+    assert not (tmp_path / "run").exists() and [p.name for p in tmp_path.iterdir()] == ["rec"]
 
 
 def test_labyrinth_policies_run(labyrinth_dir) -> None:
