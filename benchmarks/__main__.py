@@ -60,7 +60,7 @@ def bench_novelty(quick: bool) -> dict:
     nominal = [simulate_campaign("nominal", s) for s in range(5)]
     out: dict = {}
     t0 = time.perf_counter()
-    det = EPSNoDe("rng", seed=0).fit(nominal)  # the paper's best: 15/30, batch 32, lr 1e-3
+    det = EPSNoDe("rng", seed=0, corruption=0.0).fit(nominal)  # the paper's best: 15/30, batch 32, lr 1e-3
     out["train_rng_paper_setting_s"] = time.perf_counter() - t0
     out["train_rng_epochs"] = det.result_.epochs
     for v in ("rng", "ma", "pca"):
@@ -141,6 +141,15 @@ def bench_scaling(quick: bool) -> dict:
             wall, rss = _peak_child_rss_mb("eval.cli", "localize", str(rec_dir), "--out", str(Path(d) / f"outa{n}"))
             out[f"localize_{n}_anchors_s"] = wall
             out[f"localize_{n}_anchors_peak_rss_mb"] = rss
+    # Streamed means flat: the longest log's peak memory over the shortest's. Linear means the
+    # time each further 1x of log costs stays the same (the fixed start-up cost cancels).
+    top = lengths[-1]
+    out[f"localize_peak_rss_{top}x_over_1x"] = out[f"localize_{top}x_peak_rss_mb"] / out["localize_1x_peak_rss_mb"]
+    if len(lengths) >= 3:
+        a, b, c = lengths
+        slope_ab = (out[f"localize_{b}x_s"] - out[f"localize_{a}x_s"]) / (b - a)
+        slope_bc = (out[f"localize_{c}x_s"] - out[f"localize_{b}x_s"]) / (c - b)
+        out["localize_time_per_1x_16x_vs_4x"] = slope_bc / slope_ab
     return out
 
 
@@ -175,6 +184,9 @@ TARGETS = {
     "demo_wall_s": ("<=", 180.0),
     "demo_peak_rss_mb": ("<=", 2048.0),
     "ekf_max_abs_difference": ("<=", 1e-9),
+    "localize_peak_rss_16x_over_1x": ("<=", 1.25),
+    "localize_peak_rss_4x_over_1x": ("<=", 1.25),
+    "localize_time_per_1x_16x_vs_4x": ("<=", 1.25),
 }
 
 
@@ -206,12 +218,6 @@ def main(argv: list[str] | None = None) -> int:
                 ok = v >= target if op == ">=" else v <= target
                 line += f"   target {op} {target:g}  {'met' if ok else 'NOT met'}"
             print(line, flush=True)
-    if "scaling" in results:
-        s = results["scaling"]
-        keys = sorted(k for k in s if k.startswith("localize_") and k.endswith("x_s"))
-        if len(keys) >= 2:
-            base = s["localize_1x_s"]
-            print("  time per 1x of log:", ", ".join(f"{k}: {s[k] / base:.2f}x" for k in keys))
     results["targets"] = {k: {"op": op, "target": t} for k, (op, t) in TARGETS.items()}
     args.out.parent.mkdir(parents=True, exist_ok=True)
     tmp = args.out.with_suffix(".tmp")

@@ -46,6 +46,7 @@ from data.errors import UserError
 from data.recording import load_recording
 from data.sim import PATHS, load_scenario, simulate_trajectory
 from localization.policies import make_policy
+from novelty import DEFAULT_CORRUPTION
 from novelty.detector import EPSNoDe
 from novelty.features import VARIANTS
 
@@ -163,7 +164,7 @@ def check(cfg: AblationConfig, file: str = "config") -> None:
             raise _fail(file, f"models.{v}: no such model file '{m}'")
     for name in cfg.scenarios:
         load_scenario(name if not (cfg.source / name).is_file() else cfg.source / name)
-    allowed_tr = {"scenario", "trajectories", "duration", "epochs", "seed"}
+    allowed_tr = {"scenario", "trajectories", "duration", "epochs", "seed", "corruption"}
     for k in cfg.training:
         if k not in allowed_tr:
             raise _fail(file, f"training: unknown key '{k}' (known: {', '.join(sorted(allowed_tr))})")
@@ -312,11 +313,13 @@ def train_detectors(cfg: AblationConfig, out: Path, progress: bool) -> dict[str,
     recs = [load_recording(p) for p in paths]
     epochs = int(cfg.training.get("epochs", 100))
     seed = int(cfg.training.get("seed", 0))
-    digest = hashlib.sha256(json.dumps([CACHE_VERSION, [_digest_dir(p) for p in paths], epochs, seed]).encode())
+    corruption = float(cfg.training.get("corruption", DEFAULT_CORRUPTION))
+    key = [CACHE_VERSION, [_digest_dir(p) for p in paths], epochs, seed, corruption]
+    digest = hashlib.sha256(json.dumps(key).encode())
     for v in tqdm(missing, desc="training detectors", unit="model", disable=None if progress else True):
         f = out / "models" / f"{v}-{digest.hexdigest()[:12]}.pt"
         if not f.is_file():
-            EPSNoDe(v, epochs=epochs, seed=seed).fit(recs).save(f)
+            EPSNoDe(v, epochs=epochs, seed=seed, corruption=corruption).fit(recs).save(f)
         models[v] = f
     return models
 

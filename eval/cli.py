@@ -13,6 +13,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 from data.errors import UserError
+from novelty import DEFAULT_CORRUPTION
 
 COMMANDS: dict[str, Callable[[argparse.Namespace], int | None]] = {}
 
@@ -100,6 +101,7 @@ def _train(args: argparse.Namespace) -> None:
         patience=args.patience,
         seed=args.seed,
         progress=True,
+        corruption=args.corruption,
     ).fit(recs)
     det.save(args.out)
     r = det.result_
@@ -398,6 +400,13 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--epochs", type=int, default=300)
     s.add_argument("--patience", type=int, default=25, help="early stopping on the nominal validation split")
     s.add_argument("--seed", type=int, default=0)
+    s.add_argument(
+        "--corruption",
+        type=float,
+        default=DEFAULT_CORRUPTION,
+        help="share of training vectors with one range lengthened by up to 1 m, target clean: a denoising "
+        f"autoencoder (default {DEFAULT_CORRUPTION}; 0 trains the paper's plain autoencoder)",
+    )
     s.add_argument("--out", type=Path, required=True, help="model file to write")
 
     s = sub.add_parser("score", help="score every range of a recording: scores.csv")

@@ -22,6 +22,7 @@ from data.atomic import atomic_dir
 from data.sim import load_scenario, simulate_campaign
 from data.sim.paper import CASE_SEED
 from eval import figures
+from novelty import DEFAULT_CORRUPTION
 from novelty.detector import EPSNoDe
 from novelty.evaluation import bias_detection, link_split_detection, map_divergence
 from novelty.features import VARIANTS
@@ -44,7 +45,7 @@ def reproduce(
 ) -> dict:
     t0 = time.perf_counter()
     steps = tqdm(
-        total=1 + len(variants) * (1 + len(CASES)) + (len(variants) if kolakowski is not None else 0),
+        total=1 + 2 * len(variants) * (1 + len(CASES)) + (len(variants) if kolakowski is not None else 0),
         desc="reproduce",
         unit="step",
         disable=None if progress else True,
@@ -63,7 +64,7 @@ def reproduce(
     }
     maps: dict = {}
     for v in variants:
-        det = EPSNoDe(v, epochs=epochs, seed=seed).fit(nominal)
+        det = EPSNoDe(v, epochs=epochs, seed=seed, corruption=0.0).fit(nominal)  # the paper's plain autoencoder
         results["training"][v] = {
             "n_features": det.n_features_in_,
             "epochs": det.result_.epochs,
@@ -76,11 +77,21 @@ def reproduce(
             results["detection"].setdefault(v, {})[c] = bias_detection(rec, scores)
             maps[(v, c)] = grid_maps(rec, scores)
             steps.update()
+    # Beyond the paper: the same architectures trained as denoising autoencoders (epsnode's default).
+    for v in variants:
+        det = EPSNoDe(v, epochs=epochs, seed=seed, corruption=DEFAULT_CORRUPTION).fit(nominal)
+        results["training"][f"{v}+denoising"] = {"epochs": det.result_.epochs, "val_loss": det.result_.best_val_loss}
+        steps.update()
+        for c, rec in cases.items():
+            scores = det.score_recording(rec)
+            results["kl"].setdefault(f"{v}+denoising", {})[c] = map_divergence(rec, scores)
+            results["detection"].setdefault(f"{v}+denoising", {})[c] = bias_detection(rec, scores)
+            steps.update()
     if kolakowski is not None:
         results["kolakowski"] = {}
         for v in variants:
             results["kolakowski"][v] = link_split_detection(
-                kolakowski, v, splits=kolakowski_splits, seed=seed, epochs=epochs
+                kolakowski, v, splits=kolakowski_splits, seed=seed, epochs=epochs, corruption=0.0
             )
             steps.update()
     steps.close()
@@ -115,6 +126,12 @@ def reproduce(
     return results
 
 
+def _rows(variants: tuple[str, ...]) -> list[tuple[str, str]]:
+    """Result keys and table labels: the paper's plain autoencoders, then the denoising ones."""
+    plain = [(v, f"EPSNoDe_{v.upper()}") for v in variants]
+    return plain + [(f"{v}+denoising", f"EPSNoDe_{v.upper()}, denoising (epsnode)") for v in variants]
+
+
 def report_markdown(results: dict, variants: tuple[str, ...]) -> str:
     lines = [
         "# EPSNoDe reproduction",
@@ -127,14 +144,14 @@ def report_markdown(results: dict, variants: tuple[str, ...]) -> str:
         "| Architecture | Case A | Case B | Case C | paper: A | paper: B | paper: C |",
         "|---|---|---|---|---|---|---|",
     ]
-    for v in variants:
-        kl = results["kl"][v]
-        paper = PAPER_TABLE3[v]
+    for name, label in _rows(variants):
+        kl = results["kl"][name]
+        paper = PAPER_TABLE3[name] if name in PAPER_TABLE3 else ("", "", "")
         lines.append(
-            f"| EPSNoDe_{v.upper()} | "
+            f"| {label} | "
             + " | ".join(f"{kl[c]:.3f}" for c in CASES)
             + " | "
-            + " | ".join(f"{p:.2f}" for p in paper)
+            + " | ".join(f"{p:.2f}" if p != "" else "-" for p in paper)
             + " |"
         )
     lines += [
@@ -144,10 +161,10 @@ def report_markdown(results: dict, variants: tuple[str, ...]) -> str:
         "| Architecture | Case A | Case B | Case C |",
         "|---|---|---|---|",
     ]
-    for v in variants:
-        d = results["detection"][v]
+    for name, label in _rows(variants):
+        d = results["detection"][name]
         cells = [f"{d[c]['auroc']:.3f} / {d[c]['ap']:.3f} ({d[c]['positives']} of {d[c]['n']})" for c in CASES]
-        lines.append(f"| EPSNoDe_{v.upper()} | " + " | ".join(cells) + " |")
+        lines.append(f"| {label} | " + " | ".join(cells) + " |")
     if "kolakowski" in results:
         lines += [
             "",

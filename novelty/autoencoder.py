@@ -50,14 +50,18 @@ def train(
     patience: int,
     seed: int,
     progress: bool = False,
+    corrupt=None,
 ) -> TrainResult:
     """MSE + Adam, mini-batches shuffled by a seeded generator, early stopping on the validation loss.
 
-    The weights of the best validation epoch are restored at the end.
+    ``corrupt(x, generator) -> x'``, if given, corrupts each input batch (and the validation set,
+    once) while the target stays the clean vector: a denoising autoencoder. The weights of the best
+    validation epoch are restored at the end.
     """
     g = torch.Generator().manual_seed(seed)
     xt = torch.as_tensor(x_train, dtype=torch.float32)
     xv = torch.as_tensor(x_val, dtype=torch.float32)
+    xv_in = corrupt(xv, g) if corrupt is not None and len(xv) else xv
     opt = torch.optim.Adam(model.parameters(), lr=lr)
     loss_fn = nn.MSELoss()
     best, best_state, since = np.inf, copy.deepcopy(model.state_dict()), 0
@@ -70,13 +74,13 @@ def train(
         for i in range(0, len(xt), batch_size):
             xb = xt[perm[i : i + batch_size]]
             opt.zero_grad()
-            loss = loss_fn(model(xb), xb)
+            loss = loss_fn(model(corrupt(xb, g) if corrupt is not None else xb), xb)
             loss.backward()
             opt.step()
             total += float(loss.detach()) * len(xb)
         model.eval()
         with torch.no_grad():
-            val = float(loss_fn(model(xv), xv)) if len(xv) else total / len(xt)
+            val = float(loss_fn(model(xv_in), xv)) if len(xv) else total / len(xt)
         train_hist.append(total / len(xt))
         val_hist.append(val)
         bar.set_postfix(val=f"{val:.4g}")

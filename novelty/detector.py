@@ -21,6 +21,7 @@ import torch
 from data.atomic import atomic_file
 from data.errors import UserError
 from data.recording import Recording
+from novelty import DEFAULT_CORRUPTION
 from novelty.autoencoder import Autoencoder, TrainResult, train
 from novelty.features import VARIANTS, FeatureError, Features
 from novelty.vectors import Vectors, build_vectors
@@ -48,6 +49,8 @@ class Config:
     val_fraction: float = 0.2
     window: float = 0.5
     seed: int = 0
+    corruption: float = 0.0  # 0 in files written before denoising existed: the plain autoencoder
+    max_bias: float = 1.0
 
 
 @dataclass
@@ -98,6 +101,8 @@ class EPSNoDe:
         window: float = 0.5,
         seed: int = 0,
         progress: bool = False,
+        corruption: float = DEFAULT_CORRUPTION,
+        max_bias: float = 1.0,
     ):
         self.features = features
         self.e1 = e1
@@ -110,6 +115,8 @@ class EPSNoDe:
         self.window = window
         self.seed = seed
         self.progress = progress
+        self.corruption = corruption
+        self.max_bias = max_bias
 
     # -- fitting ---------------------------------------------------------------------------------
     def _config(self) -> Config:
@@ -127,6 +134,8 @@ class EPSNoDe:
             self.val_fraction,
             self.window,
             self.seed,
+            self.corruption,
+            self.max_bias,
         )
 
     def fit(self, nominal: list[Recording] | Recording) -> EPSNoDe:
@@ -158,6 +167,23 @@ class EPSNoDe:
         z = (x - mean) / scale
         torch.manual_seed(cfg.seed)
         model = Autoencoder(n, cfg.e1, cfg.e2)
+        corrupt = None
+        if cfg.corruption > 0:
+            cols = torch.as_tensor(feats.range_columns)
+            col_scale = torch.as_tensor(scale[feats.range_columns], dtype=torch.float32)
+
+            def corrupt(xb: torch.Tensor, g: torch.Generator) -> torch.Tensor:
+                # NLoS and multipath only lengthen ranges: one anchor per corrupted vector gets a
+                # positive bias, uniform up to max_bias metres; the target stays the clean vector.
+                n_b = len(xb)
+                hit = torch.rand(n_b, generator=g) < cfg.corruption
+                which = torch.randint(len(cols), (n_b,), generator=g)
+                bias = torch.rand(n_b, generator=g) * cfg.max_bias / col_scale[which]
+                out = xb.clone()
+                rows = torch.nonzero(hit).flatten()
+                out[rows, cols[which[rows]]] += bias[rows]
+                return out
+
         result = train(
             model,
             z[train_idx],
@@ -168,6 +194,7 @@ class EPSNoDe:
             patience=cfg.patience,
             seed=cfg.seed,
             progress=self.progress,
+            corrupt=corrupt,
         )
         self.config_, self.features_, self.model_, self.result_ = cfg, feats, model, result
         self.mean_, self.scale_ = mean, scale

@@ -74,7 +74,9 @@ def run_unit(unit: Unit) -> dict:
 
     recs = [load_recording(p) for p in unit.nominal]
     t0 = time.perf_counter()
-    det = EPSNoDe(unit.features, unit.e1, unit.e2, unit.batch_size, unit.lr, epochs=unit.epochs, seed=unit.seed)
+    det = EPSNoDe(
+        unit.features, unit.e1, unit.e2, unit.batch_size, unit.lr, epochs=unit.epochs, seed=unit.seed, corruption=0.0
+    )  # the paper's Table 1 search, on its plain autoencoder
     det.fit(recs)
     return {
         **{k: v for k, v in asdict(unit).items() if k != "nominal"},

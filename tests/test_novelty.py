@@ -31,17 +31,25 @@ def cases():
 
 @pytest.fixture(scope="module")
 def rng_model(nominal):
-    return EPSNoDe("rng", seed=0).fit(nominal)  # the paper's best: 15/30, batch 32, lr 1e-3
+    return EPSNoDe("rng", seed=0).fit(nominal)  # the paper's best: 15/30, batch 32, lr 1e-3; denoising
+
+
+@pytest.fixture(scope="module")
+def plain_rng_model(nominal):
+    return EPSNoDe("rng", seed=0, corruption=0.0).fit(nominal)  # the paper's plain autoencoder
 
 
 @pytest.mark.parametrize("case", ["case-b", "case-c"])
-def test_rng_flags_biased_ranges_and_finds_the_worst_points(rng_model, cases, case) -> None:
+def test_rng_flags_biased_ranges_and_finds_the_worst_points(rng_model, plain_rng_model, cases, case) -> None:
     rec = cases[case]
     scores = rng_model.score_recording(rec)
     d = bias_detection(rec, scores)
-    # Measured with this setting (see the README's table): case B 0.89, case C 0.81. The issue asks
-    # for 0.9; the gap comes from e_i spreading one biased anchor's error over the others.
-    assert d["auroc"] >= 0.78, d
+    # Measured (the README's table): the paper's plain autoencoder 0.89 / 0.81 in cases B / C, the
+    # denoising one 0.93 / 0.93: trained to restore a lengthened range from the others, it keeps the
+    # error on the biased anchor instead of spreading it over all of them.
+    plain = bias_detection(rec, plain_rng_model.score_recording(rec))
+    assert d["auroc"] >= 0.9 and plain["auroc"] >= 0.78, (d, plain)
+    assert d["auroc"] > plain["auroc"]
     assert d["positives"] > 100
     maps = grid_maps(rec, scores)
     top5 = np.argsort(-maps.e_total)[:5]
