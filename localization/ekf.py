@@ -342,23 +342,17 @@ class Localizer:
     def run(self, odometry: Iterable[np.ndarray], ranges: Iterable[np.ndarray]) -> Iterator[Chunk]:
         """Merge two streams of buffers (see ``kernel``) and yield the filter's output chunk by chunk."""
         odo_it, rng_it = iter(odometry), iter(ranges)
-        empty_o, empty_r = np.zeros((0, K.N_ODO)), np.zeros((0, K.N_RNG))
-        odo, rng = empty_o, empty_r
+        odo, rng = np.zeros((0, K.N_ODO)), np.zeros((0, K.N_RNG))
         odo_done = rng_done = False
         dim = self.motion.dim
         while True:
+            # Refill whichever buffer ran dry; a stream is done when its iterator is exhausted.
             if len(odo) == 0 and not odo_done:
-                odo = next(odo_it, None)
-                odo_done = odo is None
-                odo = empty_o if odo is None else np.ascontiguousarray(odo)
-                if not odo_done:
-                    continue
+                odo, odo_done = _next_buffer(odo_it, odo)
+                continue
             if len(rng) == 0 and not rng_done:
-                rng = next(rng_it, None)
-                rng_done = rng is None
-                rng = empty_r if rng is None else np.ascontiguousarray(rng)
-                if not rng_done:
-                    continue
+                rng, rng_done = _next_buffer(rng_it, rng)
+                continue
             n_events = len(odo) + len(rng)
             out = np.empty((n_events, 2 + dim + dim * dim))
             diag = np.empty((len(rng), K.N_DIAG))
@@ -397,6 +391,12 @@ class Localizer:
         return Chunk(
             out[:, 0], out[:, 1].astype(np.int8), out[:, 2 : 2 + dim], out[:, 2 + dim :].reshape(-1, dim, dim), d
         )
+
+
+def _next_buffer(it: Iterator[np.ndarray], empty: np.ndarray) -> tuple[np.ndarray, bool]:
+    """The next buffer of a stream (contiguous for the compiled loop), or an empty one and True at its end."""
+    buf = next(it, None)
+    return (empty[:0], True) if buf is None else (np.ascontiguousarray(buf), False)
 
 
 def positions(motion: DiffDrive | ConstantVelocity, x: np.ndarray, tag_height: float) -> tuple[np.ndarray, np.ndarray]:
