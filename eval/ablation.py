@@ -50,7 +50,7 @@ from novelty import DEFAULT_CORRUPTION
 from novelty.detector import EPSNoDe
 from novelty.features import VARIANTS
 
-CACHE_VERSION = 1
+CACHE_VERSION = 2
 BASELINES = ("odometry-only", "multilateration")
 # The order of tables and the demo's policy list: the plain filter, the classical tricks, novelty, bounds.
 POLICY_ORDER = (
@@ -207,7 +207,7 @@ class Unit:
     recording_digest: str
     model: str
     model_digest: str
-    alpha_residual: float
+    residual_scale: float
     simulated: bool
 
     def key(self) -> str:
@@ -218,7 +218,7 @@ class Unit:
                 self.policy,
                 self.variant,
                 self.model_digest,
-                round(self.alpha_residual, 9),
+                round(self.residual_scale, 9),
             ]
         )
         return hashlib.sha256(text.encode()).hexdigest()[:20]
@@ -252,13 +252,11 @@ def prepare(cfg: AblationConfig, out: Path, progress: bool = True) -> tuple[list
     models: dict[str, Path] = {}
     if cfg.needs_detector():
         models = train_detectors(cfg, out, progress)
-    alpha_res = 1.0
+    residual_scale = 0.0  # unused unless a policy reads the residual score
     if any(make_policy(p).score_source == "residual" for p in cfg.policies if p not in BASELINES):
-        from eval.pipeline import residual_alpha
-        from localization.ekf import range_sigma
+        from eval.pipeline import residual_q95
 
-        nominal = load_recording(_training_recordings(cfg, out)[-1])
-        alpha_res = residual_alpha(nominal, range_sigma(nominal.meta))
+        residual_scale = residual_q95(load_recording(_training_recordings(cfg, out)[-1]))
 
     units = []
     digests = {d: _digest_dir(d) for _, _, d, _ in items}
@@ -281,10 +279,19 @@ def prepare(cfg: AblationConfig, out: Path, progress: bool = True) -> tuple[list
                 model = str(models[v]) if v in models else ""
                 units.append(
                     Unit(
-                        scenario, seed, pol, v, str(d), digests[d], model, model_digest.get(v, ""), alpha_res, simulated
+                        scenario,
+                        seed,
+                        pol,
+                        v,
+                        str(d),
+                        digests[d],
+                        model,
+                        model_digest.get(v, ""),
+                        residual_scale,
+                        simulated,
                     )
                 )
-    return units, {"models": {k: str(v) for k, v in models.items()}, "alpha_residual": alpha_res}
+    return units, {"models": {k: str(v) for k, v in models.items()}, "residual_q95": residual_scale}
 
 
 def _training_recordings(cfg: AblationConfig, out: Path) -> list[Path]:
@@ -347,7 +354,7 @@ def run_unit(unit: Unit) -> dict:
         traj = Trajectory(t, p[:, :2], np.zeros(len(t)), None)
     else:
         det = EPSNoDe.load(unit.model) if unit.model else None
-        res = run(rec, unit.policy, det, alpha_residual=unit.alpha_residual)
+        res = run(rec, unit.policy, det, residual_scale=unit.residual_scale or None)
         traj = Trajectory(res.t, res.position[:, :2], res.heading, res.position_cov)
         nis = res.diagnostics["nis"][res.diagnostics["used"] == 1]
         reinit = len(res.events["reinitialisations"])
@@ -467,7 +474,7 @@ def log_rerun(stream, cfg_units: list[Unit], rows: list[dict], first_seed_only: 
             continue
         rec = seen_rec.get(u.recording)
         det = EPSNoDe.load(u.model) if u.model else None
-        res = run(rec or load_recording(u.recording), u.policy, det, alpha_residual=u.alpha_residual)
+        res = run(rec or load_recording(u.recording), u.policy, det, residual_scale=u.residual_scale or None)
         if rec is None:
             rec = load_recording(u.recording)
             seen_rec[u.recording] = rec

@@ -28,7 +28,7 @@ from localization.ekf import (
     range_sigma,
 )
 from localization.models import DiffDrive
-from localization.policies import calibrate_alpha, make_policy
+from localization.policies import calibrate_alpha, make_policy, nominal_q95
 
 if TYPE_CHECKING:  # torch loads only when a detector is really used
     from novelty.detector import EPSNoDe
@@ -39,9 +39,9 @@ def novelty_scores(det: EPSNoDe, rec: Recording) -> RangeScores:
     return RangeScores(s.score, s.residual)
 
 
-def residual_alpha(nominal: Recording, sigma: float, window: float = 0.5) -> float:
-    """Calibrate the residual policy on a nominal recording (same rule as the novelty policy)."""
-    return calibrate_alpha(range_residual_scores(nominal, window), sigma)
+def residual_q95(nominal: Recording, window: float = 0.5) -> float:
+    """The residual policy's calibration scale: q95 of its score on a nominal recording."""
+    return nominal_q95(range_residual_scores(nominal, window))
 
 
 def run(
@@ -49,12 +49,13 @@ def run(
     policy: str,
     detector: EPSNoDe | None = None,
     config: Config | None = None,
-    alpha_residual: float = 1.0,
+    residual_scale: float | None = None,
 ) -> Result:
     """Localise ``rec`` with ``policy``; the novelty policies read ``detector``'s scores.
 
-    The novelty policy's alpha follows the documented rule from the detector's nominal held-out
-    scores: alpha = sigma / p95.
+    Both score policies follow the documented rule alpha = sigma / q95 with the recording's sigma:
+    q95 of the detector's nominal held-out scores, and ``residual_scale`` (:func:`residual_q95` of
+    a nominal recording) for ``residual``; without one, the residual's alpha is 1 (R = sigma^2 + e^2).
     """
     chain = make_policy(policy)
     scores = None
@@ -63,7 +64,8 @@ def run(
         if detector is None:
             raise UserError(f"policy '{policy}' needs a novelty model (--model)")
         scores = novelty_scores(detector, rec)
-        alpha_novelty = range_sigma(rec.meta, config) / max(detector.nominal_p95_, 1e-6)
+        alpha_novelty = calibrate_alpha(range_sigma(rec.meta, config), detector.nominal_p95_)
+    alpha_residual = 1.0 if residual_scale is None else calibrate_alpha(range_sigma(rec.meta, config), residual_scale)
     return localize(rec, make_policy(policy, alpha_novelty, alpha_residual), scores, config)
 
 
@@ -108,7 +110,7 @@ def localize_files(
     if chain.score_source == "novelty":
         if detector is None:
             raise UserError(f"policy '{policy}' needs a novelty model (--model)")
-        chain = make_policy(policy, alpha_novelty=sigma / max(detector.nominal_p95_, 1e-6))
+        chain = make_policy(policy, alpha_novelty=calibrate_alpha(sigma, detector.nominal_p95_))
         cir = files.cir(mmap=True) if detector.features_.variant != "rng" else None
 
         def scorer(rows: Table) -> RangeScores:

@@ -200,16 +200,21 @@ def make_policy(name: str, alpha_novelty: float = 1.0, alpha_residual: float = 1
     return Chain(parts, name)
 
 
-def calibrate_alpha(nominal_scores: np.ndarray, sigma: float, quantile: float = 95.0) -> float:
-    """The documented rule for the score policies: alpha = sigma / q95(nominal scores).
-
-    So that on nominal data 95 % of ranges have their variance inflated by less than sigma^2 (R at
-    most doubles), while a score ten times the nominal 95th percentile makes R about 100 sigma^2.
-    Fitted on nominal data only, before any test case is seen.
-    """
+def nominal_q95(nominal_scores: np.ndarray) -> float:
+    """The 95th percentile of a score on nominal data: the scale the score policies are calibrated by."""
     s = np.asarray(nominal_scores, float)
     s = s[np.isfinite(s)]
     if len(s) == 0:
         raise UserError("cannot calibrate a score policy: no finite nominal scores")
-    q = float(np.percentile(s, quantile))
-    return sigma / max(q, 1e-6)
+    return float(np.percentile(s, 95.0))
+
+
+def calibrate_alpha(sigma: float, q95: float) -> float:
+    """The documented rule for the score policies: alpha = sigma / q95(nominal scores).
+
+    So that on nominal data 95 % of ranges have their variance inflated by less than sigma^2 (R at
+    most doubles), while a score ten times the nominal 95th percentile makes R about 100 sigma^2.
+    q95 is fitted on nominal data only, before any test case is seen; sigma is the recording's own
+    range std, so one calibration serves recordings of different noise.
+    """
+    return sigma / max(q95, 1e-6)

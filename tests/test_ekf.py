@@ -17,7 +17,7 @@ from eval.trajectory_io import read_trajectory
 from localization import kernel
 from localization.ekf import FilterpyEKF, RangeScores, choose_motion, localize
 from localization.models import OdometryInput, range_model
-from localization.policies import Context, Gating, calibrate_alpha, make_policy
+from localization.policies import Context, Gating, calibrate_alpha, make_policy, nominal_q95
 from localization.reference import filterpy_replay
 
 
@@ -196,9 +196,9 @@ def test_policies_known_answers() -> None:
     assert make_policy("oracle").decide(Context(5.0, 1.0, 0.01, 0.0025, true_bias=0.7)).bias == 0.7
     with pytest.raises(UserError, match="oracle"):
         make_policy("oracle").decide(outlier)
-    assert calibrate_alpha(np.array([0.01] * 95 + [1.0] * 5), 0.05) == pytest.approx(
-        0.05 / np.percentile(np.array([0.01] * 95 + [1.0] * 5), 95)
-    )
+    scores = np.r_[np.full(95, 0.01), np.full(5, 1.0), np.nan]  # NaN: no score, ignored
+    assert nominal_q95(scores) == pytest.approx(np.percentile(scores[:-1], 95))
+    assert calibrate_alpha(0.05, 0.02) == pytest.approx(2.5) and calibrate_alpha(0.1, 0.02) == pytest.approx(5.0)
 
 
 @pytest.mark.parametrize("policy", ["fixed", "residual"])
