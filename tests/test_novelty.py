@@ -82,6 +82,7 @@ def test_scores_follow_the_paper_definition(rng_model, cases) -> None:
 def test_model_file_round_trip_and_bad_files(rng_model, cases, tmp_path: Path, capsys) -> None:
     path = rng_model.save(tmp_path / "m.pt")
     again = EPSNoDe.load(path)
+    assert again.config_.corruption == rng_model.config_.corruption == 0.65  # how it was trained travels along
     rec = cases["case-c"]
     np.testing.assert_array_equal(again.score_recording(rec).score, rng_model.score_recording(rec).score)
     raw = path.read_bytes()
