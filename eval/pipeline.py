@@ -113,6 +113,11 @@ def localize_files(
         chain = make_policy(policy, alpha_novelty=calibrate_alpha(sigma, detector.nominal_p95_))
         cir = files.cir(mmap=True) if detector.features_.variant != "rng" else None
 
+        with open(files.root / RANGES.file) as f:
+            if "point_id" in [h.strip() for h in f.readline().split(",")]:
+                # A campaign's vectors group each grid point's rows wherever they are: score it whole.
+                chunk_rows = 1 << 62
+
         def scorer(rows: Table) -> RangeScores:
             return novelty_scores(detector, Recording(files.anchors, rows, cir=cir, meta=files.meta))
 

@@ -12,7 +12,7 @@ from data import ODOMETRY, RANGES, Recording, RecordingError, UserError, load_re
 from data.sim import simulate_trajectory
 from eval.evaluate import run_metrics
 from eval.metrics import in_band, nees
-from eval.pipeline import localize_files
+from eval.pipeline import localize_files, run
 from eval.trajectory_io import read_trajectory
 from localization import kernel
 from localization.ekf import FilterpyEKF, RangeScores, choose_motion, localize
@@ -201,12 +201,17 @@ def test_policies_known_answers() -> None:
     assert calibrate_alpha(0.05, 0.02) == pytest.approx(2.5) and calibrate_alpha(0.1, 0.02) == pytest.approx(5.0)
 
 
-@pytest.mark.parametrize("policy", ["fixed", "residual"])
+@pytest.mark.parametrize("policy", ["fixed", "residual", "novelty+bias"])
 def test_streaming_from_files_equals_the_in_memory_run(tmp_path, policy: str) -> None:
     rec = simulate_trajectory("case-c", 5, duration=60.0)
     rec.save(tmp_path / "rec")
-    res = localize(load_recording(tmp_path / "rec"), policy)
-    s = localize_files(tmp_path / "rec", policy, tmp_path / "run", chunk_rows=333)  # many chunks
+    det = None
+    if "novelty" in policy:
+        from novelty.detector import EPSNoDe
+
+        det = EPSNoDe("rng", epochs=5, seed=0).fit(simulate_trajectory("nominal", 100, duration=30.0))
+    res = run(load_recording(tmp_path / "rec"), policy, det)
+    s = localize_files(tmp_path / "rec", policy, tmp_path / "run", det, chunk_rows=333)  # many chunks
     tr = read_trajectory(tmp_path / "run")
     np.testing.assert_array_equal(tr.t, res.t)
     np.testing.assert_array_equal(tr.position, res.position[:, :2])
