@@ -63,9 +63,12 @@ def reproduce(
         "training": {},
     }
     maps: dict = {}
-    for v in variants:
-        det = EPSNoDe(v, epochs=epochs, seed=seed, corruption=0.0).fit(nominal)  # the paper's plain autoencoder
-        results["training"][v] = {
+    # The paper's plain autoencoders, then (beyond the paper) the same ones trained as denoising
+    # autoencoders, epsnode's default; the figures show the paper's.
+    runs = [(v, v, 0.0) for v in variants] + [(f"{v}+denoising", v, DEFAULT_CORRUPTION) for v in variants]
+    for name, v, corruption in runs:
+        det = EPSNoDe(v, epochs=epochs, seed=seed, corruption=corruption).fit(nominal)
+        results["training"][name] = {
             "n_features": det.n_features_in_,
             "epochs": det.result_.epochs,
             "val_loss": det.result_.best_val_loss,
@@ -73,19 +76,10 @@ def reproduce(
         steps.update()
         for c, rec in cases.items():
             scores = det.score_recording(rec)
-            results["kl"].setdefault(v, {})[c] = map_divergence(rec, scores)
-            results["detection"].setdefault(v, {})[c] = bias_detection(rec, scores)
-            maps[(v, c)] = grid_maps(rec, scores)
-            steps.update()
-    # Beyond the paper: the same architectures trained as denoising autoencoders (epsnode's default).
-    for v in variants:
-        det = EPSNoDe(v, epochs=epochs, seed=seed, corruption=DEFAULT_CORRUPTION).fit(nominal)
-        results["training"][f"{v}+denoising"] = {"epochs": det.result_.epochs, "val_loss": det.result_.best_val_loss}
-        steps.update()
-        for c, rec in cases.items():
-            scores = det.score_recording(rec)
-            results["kl"].setdefault(f"{v}+denoising", {})[c] = map_divergence(rec, scores)
-            results["detection"].setdefault(f"{v}+denoising", {})[c] = bias_detection(rec, scores)
+            results["kl"].setdefault(name, {})[c] = map_divergence(rec, scores)
+            results["detection"].setdefault(name, {})[c] = bias_detection(rec, scores)
+            if corruption == 0.0:
+                maps[(v, c)] = grid_maps(rec, scores)
             steps.update()
     if kolakowski is not None:
         results["kolakowski"] = {}

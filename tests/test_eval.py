@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import numpy as np
@@ -180,3 +181,18 @@ def test_shipped_ablation_config_is_valid() -> None:
 
     cfg = load_config(Path(__file__).resolve().parents[1] / "eval" / "configs" / "ablation-10-seeds.toml")
     assert len(cfg.seeds) == 10 and cfg.needs_detector() and set(cfg.scenarios) == {"nominal", "case-b", "case-c"}
+
+
+def test_reproduce_writes_the_tables_for_plain_and_denoising(tmp_path: Path) -> None:
+    from eval.reproduce import reproduce
+
+    res = reproduce(tmp_path / "rep", datasets=2, samples=3, epochs=3, variants=("rng",), progress=False)
+    assert set(res["detection"]) == {"rng", "rng+denoising"}
+    for name in ("rng", "rng+denoising"):
+        assert set(res["kl"][name]) == {"case-a", "case-b", "case-c"}
+        assert 0.0 <= res["detection"][name]["case-b"]["auroc"] <= 1.0
+    report = (tmp_path / "rep" / "report.md").read_text()
+    assert "| EPSNoDe_RNG |" in report and "| EPSNoDe_RNG, denoising (epsnode) |" in report
+    written = {p.name for p in (tmp_path / "rep").iterdir()}
+    assert {"report.md", "results.json", "heatmaps.png", "truth.png"} <= written
+    assert json.loads((tmp_path / "rep" / "results.json").read_text())["epochs"] == 3
