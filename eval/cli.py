@@ -232,6 +232,10 @@ def _rerun_mode(args: argparse.Namespace) -> tuple[str | None, str | None]:
     mode, *rest = args.rerun
     if mode not in ("spawn", "save", "connect") or len(rest) > 1 or (mode == "save" and not rest):
         raise UserError("--rerun takes 'spawn', 'save FILE.rrd' or 'connect [URL]'")
+    if mode == "connect":  # before any work: a missing viewer is known at once
+        from eval.rerun_log import DEFAULT_VIEWER_URL, check_viewer
+
+        check_viewer(rest[0] if rest else DEFAULT_VIEWER_URL)
     return mode, (rest[0] if rest else None)
 
 

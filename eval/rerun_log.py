@@ -50,10 +50,33 @@ def open_stream(mode: str, target: str | None = None, app: str = "epsnode") -> r
         Path(target).parent.mkdir(parents=True, exist_ok=True)
         stream.save(str(_partial(target)))
     elif mode == "connect":
-        stream.connect_grpc(target) if target else stream.connect_grpc()
+        url = target or DEFAULT_VIEWER_URL
+        check_viewer(url)
+        stream.connect_grpc(url)
     else:
         raise UserError(f"unknown --rerun mode '{mode}' (known: {', '.join(MODES)})")
     return stream
+
+
+DEFAULT_VIEWER_URL = "rerun+http://127.0.0.1:9876/proxy"  # where `rerun` listens by default
+
+
+def check_viewer(url: str) -> None:
+    """Fail now, clearly, if nothing listens at the viewer's address (rerun would only log errors)."""
+    import socket
+    from urllib.parse import urlsplit
+
+    parts = urlsplit(url.replace("rerun+", "", 1))
+    if not parts.hostname:
+        raise UserError(f"--rerun connect: '{url}' is not a viewer URL (like {DEFAULT_VIEWER_URL})")
+    try:
+        with socket.create_connection((parts.hostname, parts.port or 9876), timeout=2.0):
+            pass
+    except OSError as e:
+        raise UserError(
+            f"--rerun connect: no Rerun viewer at {url} ({e.strerror or e}); start one with `rerun`, "
+            "or use --rerun spawn / --rerun save FILE.rrd"
+        ) from None
 
 
 def close_stream(stream: rr.RecordingStream, mode: str, target: str | None = None) -> None:

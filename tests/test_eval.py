@@ -196,3 +196,11 @@ def test_reproduce_writes_the_tables_for_plain_and_denoising(tmp_path: Path) -> 
     written = {p.name for p in (tmp_path / "rep").iterdir()}
     assert {"report.md", "results.json", "heatmaps.png", "truth.png"} <= written
     assert json.loads((tmp_path / "rep" / "results.json").read_text())["epochs"] == 3
+
+
+def test_rerun_connect_without_a_viewer_fails_before_any_work(tmp_path: Path, capsys) -> None:
+    simulate_trajectory("nominal", 4, duration=10.0).save(tmp_path / "rec")
+    url = "rerun+http://127.0.0.1:1/proxy"  # nothing listens on port 1
+    rc, out, err = run_cli(capsys, "localize", tmp_path / "rec", "--out", tmp_path / "run", "--rerun", "connect", url)
+    assert rc == 2 and "no Rerun viewer at " + url in err and "Traceback" not in err
+    assert not (tmp_path / "run").exists()
