@@ -1,9 +1,11 @@
 """Covariance policies: how much the filter trusts one range, and whether it uses it at all.
 
-A policy sees a :class:`Context` - the range, its innovation ``y``, ``S0 = H P H^T`` (the innovation
-variance before measurement noise), the anchor's score at that epoch and, in simulation, the truth -
-and transforms a :class:`Decision` (R, use, bias). Policies compose left to right: ``novelty+gating``
-first inflates R by the novelty score, then gates with S = S0 + R. Names:
+A chain of policies sees a :class:`Context` - the range, its innovation ``y``, ``S0 = H P H^T`` (the
+innovation variance before measurement noise), the anchor's score at that epoch and, in simulation,
+the truth - and returns a :class:`Decision` (R, use, bias). Policies compose left to right:
+``novelty+gating`` first inflates R by the novelty score, then gates with S = S0 + R. Each policy is
+a stage (a code and its parameters) that the compiled filter loop runs (``kernel.apply_policy``);
+:meth:`Chain.decide` runs the same code for one range. Names:
 
 ==============  =========================================================================================
 fixed           R = sigma^2
