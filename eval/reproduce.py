@@ -20,7 +20,7 @@ from tqdm import tqdm
 
 from data.atomic import atomic_dir
 from data.sim import load_scenario, simulate_campaign
-from data.sim.paper import CASE_SEED
+from data.sim.paper import CASE_SEED, CASES
 from eval import figures
 from novelty import DEFAULT_CORRUPTION
 from novelty.detector import EPSNoDe
@@ -28,7 +28,6 @@ from novelty.evaluation import bias_detection, link_split_detection, map_diverge
 from novelty.features import VARIANTS
 from novelty.maps import grid_maps
 
-CASES = ("case-a", "case-b", "case-c")
 PAPER_TABLE3 = {"rng": (0.15, 0.19, 0.14), "ma": (0.50, 0.46, 0.31), "pca": (0.83, 1.36, 2.15)}
 
 

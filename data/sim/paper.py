@@ -18,6 +18,7 @@ from data.atomic import atomic_dir
 from data.sim.scenario import BUILTIN, load_scenario
 from data.sim.simulate import simulate_campaign, simulate_trajectory
 
+CASES = BUILTIN[1:]  # the paper's cases A, B and C
 CASE_SEED = 1000  # test days are never among the nominal training days
 TRAJECTORY_SEED = 2000
 
@@ -33,7 +34,7 @@ def write_paper_set(
 ) -> dict:
     """Simulate the whole set into ``out`` (atomically) and return its manifest."""
     jobs = [("nominal", "campaign", s, f"nominal/campaign-seed{s}") for s in range(datasets)]
-    jobs += [(c, "campaign", CASE_SEED, f"{c}/campaign") for c in BUILTIN[1:]]
+    jobs += [(c, "campaign", CASE_SEED, f"{c}/campaign") for c in CASES]
     jobs += [
         (sc, "trajectory", TRAJECTORY_SEED + k, f"{sc}/trajectory-{path}-seed{TRAJECTORY_SEED + k}")
         for sc in BUILTIN
