@@ -507,6 +507,11 @@ class RecordingFiles:
         if self.grid is not None:
             check_rows(self.grid)
 
+    def head(self) -> Recording:
+        """The small part as a recording without ranges: anchors, grid and meta."""
+        empty = Table(RANGES, {"t": np.zeros(0), "anchor_id": np.zeros(0, np.int64), "range": np.zeros(0)})
+        return Recording(self.anchors, empty, grid=self.grid, meta=self.meta)
+
     def has(self, schema: Schema) -> bool:
         return (self.root / schema.file).is_file()
 

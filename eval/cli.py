@@ -241,7 +241,7 @@ def _rerun_mode(args: argparse.Namespace) -> tuple[str | None, str | None]:
 
 @command("localize")
 def _localize(args: argparse.Namespace) -> None:
-    from eval.pipeline import localize_files
+    from eval.pipeline import localize_files, localize_in_memory
     from localization.ekf import Config
     from localization.policies import make_policy
 
@@ -256,7 +256,10 @@ def _localize(args: argparse.Namespace) -> None:
     config = Config(sigma=args.sigma, motion=args.motion)
     mode, target = _rerun_mode(args)
     # The run streams from the files to the files; only the Rerun view needs it all in memory.
-    s = localize_files(args.recording, args.policy, args.out, det, config)
+    if mode:
+        rec, res, s = localize_in_memory(args.recording, args.policy, args.out, det, config)
+    else:
+        s = localize_files(args.recording, args.policy, args.out, det, config)
     used = f"{s.used} of {s.ranges} ranges used"
     ev = s.events
     msg = (
@@ -268,13 +271,9 @@ def _localize(args: argparse.Namespace) -> None:
     if s.ate is not None:
         print(f"ATE RMSE {s.ate['rmse']:.3f} m (p95 {s.ate['p95']:.3f} m) against the recording's ground truth")
     if mode:
-        from data import load_recording
         from data.sim import load_scenario
-        from eval.pipeline import run
         from eval.rerun_log import blueprint, close_stream, log_recording, log_run, log_scene, open_stream
 
-        rec = load_recording(args.recording)
-        res = run(rec, args.policy, det, config)
         stream = open_stream(mode, target)
         scenario = load_scenario(rec.meta["scenario"]) if rec.meta.get("scenario") else None
         log_scene(stream, scenario, rec)

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -10,10 +10,10 @@ import numpy as np
 
 from data.atomic import atomic_dir
 from data.errors import UserError
-from data.recording import GROUND_TRUTH, ODOMETRY, RANGES, Recording, RecordingFiles, Table
+from data.recording import GROUND_TRUTH, ODOMETRY, RANGES, Recording, RecordingFiles, Table, load_recording
 from eval.association import associate
 from eval.metrics import error_statistics
-from eval.trajectory_io import RunWriter
+from eval.trajectory_io import RunWriter, write_run
 from localization.ekf import (
     Config,
     Localizer,
@@ -23,12 +23,11 @@ from localization.ekf import (
     choose_motion,
     localize,
     odometry_buffer,
-    positions,
     range_residual_scores,
     range_sigma,
 )
 from localization.models import DiffDrive
-from localization.policies import calibrate_alpha, make_policy, nominal_q95
+from localization.policies import Chain, calibrate_alpha, make_policy, nominal_q95
 
 if TYPE_CHECKING:  # torch loads only when a detector is really used
     from novelty.detector import EPSNoDe
@@ -57,16 +56,23 @@ def run(
     q95 of the detector's nominal held-out scores, and ``residual_scale`` (:func:`residual_q95` of
     a nominal recording) for ``residual``; without one, the residual's alpha is 1 (R = sigma^2 + e^2).
     """
+    chain = calibrated_policy(policy, range_sigma(rec.meta, config), detector, residual_scale)
+    scores = novelty_scores(detector, rec) if chain.score_source == "novelty" else None
+    return localize(rec, chain, scores, config)
+
+
+def calibrated_policy(
+    policy: str, sigma: float, detector: EPSNoDe | None = None, residual_scale: float | None = None
+) -> Chain:
+    """The policy ``policy`` with its score policies calibrated by alpha = sigma / q95 (see :func:`run`)."""
     chain = make_policy(policy)
-    scores = None
     alpha_novelty = 1.0
     if chain.score_source == "novelty":
         if detector is None:
             raise UserError(f"policy '{policy}' needs a novelty model (--model)")
-        scores = novelty_scores(detector, rec)
-        alpha_novelty = calibrate_alpha(range_sigma(rec.meta, config), detector.nominal_p95_)
-    alpha_residual = 1.0 if residual_scale is None else calibrate_alpha(range_sigma(rec.meta, config), residual_scale)
-    return localize(rec, make_policy(policy, alpha_novelty, alpha_residual), scores, config)
+        alpha_novelty = calibrate_alpha(sigma, detector.nominal_p95_)
+    alpha_residual = 1.0 if residual_scale is None else calibrate_alpha(sigma, residual_scale)
+    return make_policy(policy, alpha_novelty, alpha_residual)
 
 
 CHUNK_ROWS = 10_000  # rows of ranges.csv / odometry.csv read at a time by the streaming localiser
@@ -101,16 +107,12 @@ def localize_files(
     files = RecordingFiles(recording)
     has_odo = files.has(ODOMETRY)
     motion = choose_motion(cfg.motion, has_odo, cfg.q_cv)
-    chain = make_policy(policy)
     sigma = range_sigma(files.meta, cfg)
-    anchors = np.column_stack([files.anchors.x, files.anchors.y, files.anchors.z])
-    ids = files.anchors.anchor_id
-    tag_h = float(files.meta.get("tag_height", 0.0))
+    chain = calibrated_policy(policy, sigma, detector)
+    head = files.head()
+    anchors, ids, tag_h = head.anchor_positions, head.anchor_ids, head.tag_height
     scorer = None
     if chain.score_source == "novelty":
-        if detector is None:
-            raise UserError(f"policy '{policy}' needs a novelty model (--model)")
-        chain = make_policy(policy, alpha_novelty=calibrate_alpha(sigma, detector.nominal_p95_))
         cir = files.cir(mmap=True) if detector.features_.variant != "rng" else None
 
         with open(files.root / RANGES.file) as f:
@@ -119,7 +121,7 @@ def localize_files(
                 chunk_rows = 1 << 62
 
         def scorer(rows: Table) -> RangeScores:
-            return novelty_scores(detector, Recording(files.anchors, rows, cir=cir, meta=files.meta))
+            return novelty_scores(detector, replace(head, ranges=rows, cir=cir))
 
     ctx = RangeContext(anchors, ids, tag_h, cfg.window, chain, scorer)
     loc = Localizer(anchors, ids, tag_h, motion, chain, sigma, cfg)
@@ -134,8 +136,8 @@ def localize_files(
         writer = RunWriter(tmp, motion.name)
         try:
             for chunk in loc.run(odo_chunks, rng_chunks):
-                pos, heading = positions(motion, chunk.x, tag_h)
-                writer.write(chunk.t, pos, heading, chunk.P, chunk.diagnostics)
+                pos = motion.position(chunk.x, tag_h)
+                writer.write(chunk.t, pos, motion.heading(chunk.x), chunk.P, chunk.diagnostics)
                 states += len(chunk.t)
                 n_ranges += len(chunk.diagnostics["used"])
                 n_used += int(np.sum(chunk.diagnostics["used"]))
@@ -143,13 +145,32 @@ def localize_files(
                     errors.append(truth.errors(chunk.t, pos[:, :2]))
         finally:
             writer.close()
-        if loc.initialised_at is None:
-            raise UserError(
-                "the filter never initialised: no epoch had ranges from three anchors"
-                + (" and enough motion" if has_odo else "")
-            )
+        loc.require_initialised()
     ate = error_statistics(np.concatenate(errors)) if truth is not None and errors else None
     return StreamSummary(Path(out), motion.name, states, n_ranges, n_used, loc.events, ate)
+
+
+def localize_in_memory(
+    recording: str | Path,
+    policy: str,
+    out: str | Path,
+    detector: EPSNoDe | None = None,
+    config: Config | None = None,
+) -> tuple[Recording, Result, StreamSummary]:
+    """:func:`localize_files` for a caller that needs the whole run too (the Rerun view): the
+    recording is loaded, run once, and its files written from the result."""
+    rec = load_recording(recording)
+    res = run(rec, policy, detector, config)
+    with atomic_dir(out) as tmp:
+        write_run(tmp, res)
+    used = res.diagnostics["used"]
+    ate = None
+    if rec.ground_truth is not None:
+        gt = rec.ground_truth
+        pairs = associate(res.t, res.position[:, :2], gt.t, np.column_stack([gt.x, gt.y]))
+        ate = error_statistics(np.linalg.norm(pairs.estimate - pairs.truth, axis=1))
+    summary = StreamSummary(Path(out), res.motion, len(res.t), len(used), int(np.sum(used)), res.events, ate)
+    return rec, res, summary
 
 
 class _TruthCursor:

@@ -295,8 +295,6 @@ class Localizer:
         self.anchor_ids = np.asarray(anchor_ids)
         self.tag_height = float(tag_height)
         self.motion = motion
-        self.chain = chain
-        self.sigma = sigma
         if isinstance(motion, DiffDrive):
             self._motion_code = K.MOTION_ODOMETRY
             mp = (motion.k_d, motion.k_turn, motion.k_drift, motion.q_position, motion.q_heading, 0.0)
@@ -326,6 +324,14 @@ class Localizer:
     def initialised_at(self) -> float | None:
         t = self._state[K.S_INITIALISED_AT]
         return None if np.isnan(t) else float(t)
+
+    def require_initialised(self) -> None:
+        """Raise the user's error if the run ended before the filter could start."""
+        if self.initialised_at is None:
+            raise UserError(
+                "the filter never initialised: no epoch had ranges from three anchors"
+                + (" and enough motion" if isinstance(self.motion, DiffDrive) else "")
+            )
 
     @property
     def events(self) -> dict:
@@ -399,16 +405,6 @@ def _next_buffer(it: Iterator[np.ndarray], empty: np.ndarray) -> tuple[np.ndarra
     return (empty[:0], True) if buf is None else (np.ascontiguousarray(buf), False)
 
 
-def positions(motion: DiffDrive | ConstantVelocity, x: np.ndarray, tag_height: float) -> tuple[np.ndarray, np.ndarray]:
-    """(n, 3) positions and (n,) headings of states ``x`` (n, dim)."""
-    n = len(x)
-    if isinstance(motion, ConstantVelocity):
-        z = x[:, 2] if motion.dims == 3 else np.full(n, tag_height)
-        d = motion.dims
-        return np.column_stack([x[:, 0], x[:, 1], z]), np.arctan2(x[:, d + 1], x[:, d])
-    return np.column_stack([x[:, 0], x[:, 1], np.full(n, tag_height)]), x[:, 2].copy()
-
-
 def range_residual_scores(rec: Recording, window: float = 0.5) -> np.ndarray:
     """The ``residual`` policy's score of every range row: its leave-one-anchor-out residual."""
     ctx = RangeContext(rec.anchor_positions, rec.anchor_ids, rec.tag_height, window, make_policy("residual"))
@@ -431,26 +427,19 @@ def localize(
     chain = policy if isinstance(policy, Chain) else make_policy(policy, alpha_novelty, alpha_residual)
     has_odo = rec.odometry is not None and len(rec.odometry) > 0
     motion = choose_motion(cfg.motion, has_odo, cfg.q_cv)
-    if chain.score_source == "novelty" and scores is None:
-        raise UserError(f"policy '{chain.name}' needs novelty scores: pass --model")
-    if chain.needs_truth and "bias" not in rec.ranges:
-        raise UserError("the oracle policy needs the truth: a recording with a 'bias' column (simulated)")
     ctx = RangeContext(rec.anchor_positions, rec.anchor_ids, rec.tag_height, cfg.window, chain)
     rng = ctx.buffer(rec.ranges, scores if chain.score_source == "novelty" else None)
     odo = [odometry_buffer(rec.odometry)] if isinstance(motion, DiffDrive) else []
     sigma = range_sigma(rec.meta, cfg)
     loc = Localizer(rec.anchor_positions, rec.anchor_ids, rec.tag_height, motion, chain, sigma, cfg)
     chunks = list(loc.run(odo, [rng]))
-    if loc.initialised_at is None:
-        raise UserError(
-            "the filter never initialised: no epoch had ranges from three anchors"
-            + (" and enough motion" if isinstance(motion, DiffDrive) else "")
-        )
+    loc.require_initialised()
     dim = motion.dim
     t = np.concatenate([c.t for c in chunks])
     x = np.concatenate([c.x for c in chunks]).reshape(-1, dim)
     P = np.concatenate([c.P for c in chunks]).reshape(-1, dim, dim)
     kind = np.concatenate([c.kind for c in chunks])
     diagnostics = {k: np.concatenate([c.diagnostics[k] for c in chunks]) for k in DIAGNOSTIC_COLUMNS}
-    pos, heading = positions(motion, x, rec.tag_height)
-    return Result(t, x, P, pos, heading, motion.name, diagnostics, loc.events, kind)
+    return Result(
+        t, x, P, motion.position(x, rec.tag_height), motion.heading(x), motion.name, diagnostics, loc.events, kind
+    )

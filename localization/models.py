@@ -70,11 +70,13 @@ class DiffDrive:
 
     @staticmethod
     def position(x: np.ndarray, tag_height: float) -> np.ndarray:
-        return np.array([x[0], x[1], tag_height])
+        """The tag's 3-D position of a state (dim,) or of states (n, dim)."""
+        x = np.asarray(x)
+        return np.stack([x[..., 0], x[..., 1], np.full(x.shape[:-1], tag_height)], axis=-1)
 
     @staticmethod
-    def heading(x: np.ndarray) -> float:
-        return float(x[2])
+    def heading(x: np.ndarray) -> np.ndarray:
+        return np.array(np.asarray(x)[..., 2])
 
 
 class ConstantVelocity:
@@ -96,11 +98,16 @@ class ConstantVelocity:
         return F @ x, F, Q
 
     def position(self, x: np.ndarray, tag_height: float) -> np.ndarray:
-        return np.array([x[0], x[1], x[2] if self.dims == 3 else tag_height])
+        """The tag's 3-D position of a state (dim,) or of states (n, dim)."""
+        x = np.asarray(x)
+        z = x[..., 2] if self.dims == 3 else np.full(x.shape[:-1], tag_height)
+        return np.stack([x[..., 0], x[..., 1], z], axis=-1)
 
-    def heading(self, x: np.ndarray) -> float:
+    def heading(self, x: np.ndarray) -> np.ndarray:
+        """The direction of travel: the velocity's angle (the state holds no heading of its own)."""
+        x = np.asarray(x)
         n = self.dims
-        return float(np.arctan2(x[n + 1], x[n]))
+        return np.arctan2(x[..., n + 1], x[..., n])
 
 
 def range_model(x: np.ndarray, anchor: np.ndarray, motion, tag_height: float) -> tuple[float, np.ndarray]:

@@ -204,3 +204,17 @@ def test_rerun_connect_without_a_viewer_fails_before_any_work(tmp_path: Path, ca
     rc, out, err = run_cli(capsys, "localize", tmp_path / "rec", "--out", tmp_path / "run", "--rerun", "connect", url)
     assert rc == 2 and "no Rerun viewer at " + url in err and "Traceback" not in err
     assert not (tmp_path / "run").exists()
+
+
+def test_localize_with_rerun_writes_what_the_streamed_run_writes(tmp_path: Path, capsys) -> None:
+    simulate_trajectory("case-b", 4, duration=20.0).save(tmp_path / "rec")
+    rc, streamed, _ = run_cli(capsys, "localize", tmp_path / "rec", "--policy", "gating", "--out", tmp_path / "a")
+    assert rc == 0
+    rrd = tmp_path / "view.rrd"
+    rc, viewed, _ = run_cli(
+        capsys, "localize", tmp_path / "rec", "--policy", "gating", "--out", tmp_path / "b", "--rerun", "save", rrd
+    )
+    assert rc == 0 and rrd.is_file() and entity_counts(rrd)
+    assert viewed.replace(str(tmp_path / "b"), "OUT") == streamed.replace(str(tmp_path / "a"), "OUT")
+    for name in ("trajectory.csv", "diagnostics.csv", "trajectory.tum"):
+        assert (tmp_path / "a" / name).read_bytes() == (tmp_path / "b" / name).read_bytes(), name
