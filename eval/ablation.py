@@ -472,12 +472,13 @@ def log_rerun(stream, cfg_units: list[Unit], rows: list[dict], first_seed_only: 
     for u in cfg_units:
         if u.policy in BASELINES or (first_seed_only and u.seed != first_seed[u.scenario]):
             continue
-        rec = seen_rec.get(u.recording)
+        first = u.recording not in seen_rec
+        if first:
+            seen_rec[u.recording] = load_recording(u.recording)
+        rec = seen_rec[u.recording]
         det = EPSNoDe.load(u.model) if u.model else None
-        res = run(rec or load_recording(u.recording), u.policy, det, residual_scale=u.residual_scale or None)
-        if rec is None:
-            rec = load_recording(u.recording)
-            seen_rec[u.recording] = rec
+        res = run(rec, u.policy, det, residual_scale=u.residual_scale or None)
+        if first:
             scenario = load_scenario(rec.meta["scenario"]) if rec.meta.get("scenario") else None
             if not logged_scene and scenario is not None:
                 log_scene(stream, scenario, rec)
