@@ -178,8 +178,7 @@ class Recording:
 
     def anchor_index(self, anchor_id: np.ndarray) -> np.ndarray:
         """Position of each id in ``anchor_ids`` (ids are validated to be known)."""
-        order = np.argsort(self.anchor_ids)
-        return order[np.searchsorted(self.anchor_ids[order], anchor_id)]
+        return anchor_slots(self.anchor_ids, anchor_id)
 
     @property
     def tag_height(self) -> float:
@@ -217,6 +216,14 @@ class Recording:
             if self.cir is not None:
                 np.save(tmp / "cir.npy", np.ascontiguousarray(self.cir, dtype=np.float32))
         return Path(path)
+
+
+def anchor_slots(anchor_ids: np.ndarray, ids: np.ndarray) -> np.ndarray:
+    """Position of each of ``ids`` in ``anchor_ids``; -1 for an id that is not there."""
+    anchor_ids = np.asarray(anchor_ids)
+    order = np.argsort(anchor_ids)
+    slot = order[np.clip(np.searchsorted(anchor_ids[order], ids), 0, len(order) - 1)]
+    return np.where(anchor_ids[slot] == ids, slot, -1)
 
 
 # -- CSV -----------------------------------------------------------------------------------------------

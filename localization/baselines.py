@@ -5,9 +5,9 @@ from __future__ import annotations
 import numpy as np
 
 from data.recording import Recording
-from localization.ekf import odometry_buffer
-from localization.kernel import O_OK, O_T, O_V, O_W
-from localization.multilateration import epoch_matrix, gauss_newton
+from localization.ekf import RangeContext, odometry_buffer
+from localization.kernel import O_OK, O_T, O_V, O_W, R_ENOUGH, R_FIX_X, R_FIX_Y, R_T
+from localization.policies import make_policy
 
 
 def dead_reckoning(rec: Recording, x0: np.ndarray, t0: float) -> tuple[np.ndarray, np.ndarray]:
@@ -36,12 +36,12 @@ def dead_reckoning(rec: Recording, x0: np.ndarray, t0: float) -> tuple[np.ndarra
 
 
 def multilateration_track(rec: Recording, window: float = 0.5) -> tuple[np.ndarray, np.ndarray]:
-    """A Gauss-Newton fix at every range row with three or more fresh anchors: times and (n, 2)."""
-    r = rec.ranges
-    known = np.isin(r.anchor_id, rec.anchor_ids) & np.isfinite(r.range)
-    idx = np.flatnonzero(known)
-    m = epoch_matrix(r.t[idx], rec.anchor_index(r.anchor_id[idx]), r.range[idx], len(rec.anchor_ids), window)
-    ok = np.sum(np.isfinite(m), axis=1) >= 3
-    x0 = np.tile(rec.anchor_positions[:, :2].mean(axis=0), (int(ok.sum()), 1))
-    p, _ = gauss_newton(rec.anchor_positions, m[ok], rec.tag_height, x0)
-    return r.t[idx][ok], p
+    """A Gauss-Newton fix at every range row with three or more fresh anchors: times and (n, 2).
+
+    The fixes the filter initialises from (``RangeContext``), on their own.
+    """
+    buf = RangeContext(rec.anchor_positions, rec.anchor_ids, rec.tag_height, window, make_policy("fixed")).buffer(
+        rec.ranges
+    )
+    ok = buf[:, R_ENOUGH] > 0
+    return buf[ok, R_T], buf[ok][:, [R_FIX_X, R_FIX_Y]]

@@ -26,7 +26,7 @@ import numpy as np
 from scipy.stats import chi2
 
 from data.errors import UserError
-from data.recording import Recording, Table
+from data.recording import Recording, Table, anchor_slots
 from localization import kernel as K
 from localization.models import ConstantVelocity, DiffDrive
 from localization.multilateration import epoch_matrix, gauss_newton, leave_one_out_residuals
@@ -199,17 +199,11 @@ class RangeContext:
         self.scorer = scorer
         self.tail: Table | None = None
 
-    def slots(self, ids: np.ndarray) -> np.ndarray:
-        order = np.argsort(self.anchor_ids)
-        pos = np.clip(np.searchsorted(self.anchor_ids[order], ids), 0, len(order) - 1)
-        slot = order[pos]
-        return np.where(self.anchor_ids[slot] == ids, slot, -1)
-
     def buffer(self, chunk: Table, scores: RangeScores | None = None) -> np.ndarray:
         """Range rows for ``chunk``; ``scores`` (per row of the chunk) overrides the scorer."""
         n_tail = len(self.tail) if self.tail is not None else 0
         rows = chunk if not n_tail else _concat(self.tail, chunk)
-        slot = self.slots(rows.anchor_id)
+        slot = anchor_slots(self.anchor_ids, rows.anchor_id)
         finite = (slot >= 0) & np.isfinite(rows.range)
         n = len(rows)
         m = np.full((n, len(self.anchors)), np.nan)
