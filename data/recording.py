@@ -526,14 +526,15 @@ class RecordingFiles:
         return read_table(self.root / schema.file, schema) if self.has(schema) else None
 
     def cir(self, mmap: bool = False) -> np.ndarray | None:
-        """The CIR array (memory-mapped if ``mmap``, and then only its shape is checked here)."""
+        """The CIR array (memory-mapped if ``mmap``); its shape and type are checked here, its values
+        by :func:`validate` when the whole recording is loaded."""
         if not (self.root / "cir.npy").is_file():
             return None
         try:
             cir = np.load(self.root / "cir.npy", allow_pickle=False, mmap_mode="r" if mmap else None)
         except (ValueError, OSError) as e:
             raise RecordingError(f"cir.npy: cannot be read ({e})") from None
-        check_cir_array(cir, self.meta, finite=not mmap)
+        check_cir_array(cir, self.meta, finite=False)
         return cir
 
     def chunks(self, schema: Schema, chunk_rows: int) -> Iterator[Table]:
