@@ -282,7 +282,9 @@ def run_chunk(
                     st[S_TRAVELLED] += abs(st[S_U_V]) * dt
                     st[S_TURNED] += st[S_U_W] * dt
                 st[S_T_NOW] = t
-                if not enough:
+                # Start, as a restart does, only from a self-consistent fix: four ranges of which one
+                # is an NLoS range give a fix metres off, and a heading from it that never recovers.
+                if not (enough and rms < 3 * cfg[C_SIGMA]):
                     continue
                 if st[S_HAVE_START] == 0:
                     st[S_HAVE_START], st[S_START_X], st[S_START_Y], st[S_T_FIRST_FIX] = 1.0, fx, fy, t

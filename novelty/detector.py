@@ -67,6 +67,15 @@ class Scores:
     vectors: Vectors = field(repr=False)
 
 
+def _dense(h: np.ndarray, w: np.ndarray) -> np.ndarray:
+    """h @ w, each row summed in the same order however many rows come with it.
+
+    A BLAS matmul tiles by the number of rows, so a row's float32 result would depend on the batch it
+    is scored in, and a recording streamed in chunks would not give the bytes of one scored whole.
+    """
+    return np.einsum("ij,jk->ik", h, w, optimize=False)
+
+
 class EPSNoDe:
     """Semi-supervised novelty detector for UWB fingerprints (Albertin et al.).
 
@@ -225,10 +234,10 @@ class EPSNoDe:
     def reconstruct_standardised(self, z: np.ndarray) -> np.ndarray:
         h = np.asarray(z, np.float32)
         (w1, b1), (w2, b2), (w3, b3), (w4, b4) = self._w
-        h = np.maximum(h @ w1 + b1, 0)
-        h = np.maximum(h @ w2 + b2, 0)
-        h = np.maximum(h @ w3 + b3, 0)
-        h = h @ w4 + b4
+        h = np.maximum(_dense(h, w1) + b1, 0)
+        h = np.maximum(_dense(h, w2) + b2, 0)
+        h = np.maximum(_dense(h, w3) + b3, 0)
+        h = _dense(h, w4) + b4
         return np.where(h >= 0, h, self._slope * h)
 
     def anchor_scores(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -73,8 +73,9 @@ def test_scores_follow_the_paper_definition(rng_model, cases) -> None:
     with torch.no_grad():
         y_hat = rng_model.model_(torch.as_tensor(z, dtype=torch.float32)).numpy()
     e = np.abs(y_hat - z) * rng_model.scale_  # e_i = |y_hat_i - y_i| in metres
-    np.testing.assert_allclose(s.anchor, e, rtol=1e-4, atol=1e-6)
-    np.testing.assert_allclose(s.total, np.sqrt(np.sum(e**2, axis=1)), rtol=1e-4, atol=1e-6)
+    # float32 either way, summed in another order: agreement to 10 micrometres on centimetre scores
+    np.testing.assert_allclose(s.anchor, e, rtol=1e-4, atol=1e-5)
+    np.testing.assert_allclose(s.total, np.sqrt(np.sum(e**2, axis=1)), rtol=1e-4, atol=1e-5)
     # every range row carries the e_i of its own anchor in its own vector
     np.testing.assert_allclose(s.score, s.anchor[vec.owner, vec.slot_of_row])
 

@@ -8,13 +8,9 @@ import numpy as np
 import pytest
 
 from data.sim import load_scenario, simulate_campaign, simulate_trajectory
-from data.sim.channel import BoxSet, specular_paths
-from data.sim.simulate import Day, Simulator
+from data.sim.channel import BoxSet
 from data.truth import grid_means
 from tests.helpers import run_cli
-
-ECHO_EXCESS = 0.6  # [m] an echo this little longer than the direct path overlaps its pulse (c T / 2)
-ECHO_GAIN = 0.3  # ... and moves the leading edge when at least this strong
 
 
 @pytest.fixture(scope="module")
@@ -31,30 +27,17 @@ def test_nominal_grid_is_clean(campaigns) -> None:
     assert all(np.all(r.ranges.los == 1) for r in campaigns["nominal"])
 
 
-def _obstruction(case: str) -> tuple[np.ndarray, np.ndarray]:
-    """Per (point, anchor): the direct path blocked by a heavy case obstacle (metal, or > 20 dB of
-    concrete); and an obstacle's echo arriving within the pulse (ECHO_EXCESS) at ECHO_GAIN or more."""
+def _blocked(case: str) -> np.ndarray:
+    """Per (point, anchor): the direct path is blocked by a heavy case obstacle (metal, or > 20 dB of
+    concrete) - the grid points "behind the obstacles" for that anchor."""
     sc = load_scenario(case)
     pts = sc.tag_points()
-    sim = Simulator(sc, Day(0, np.zeros(len(sc.anchors)), 0.0, None))
     heavy = BoxSet(tuple(b for b in sc.obstacles if b.material.name in ("metal", "concrete")))
-    obstacle_faces = [
-        i
-        for i, f in enumerate(["direct"] + [f.name for f in sim.faces])
-        if any(f.startswith(o.name + ".") for o in sc.obstacles)
-    ]
     blocked = np.zeros((len(pts), len(sc.anchors)), bool)
-    echoed = np.zeros_like(blocked)
     for k, anchor in enumerate(sc.anchors):
-        a = np.tile(anchor, (len(pts), 1))
-        hard, loss, _, _ = heavy.transmission(a, pts)
+        hard, loss, _, _ = heavy.transmission(np.tile(anchor, (len(pts), 1)), pts)
         blocked[:, k] = hard | (loss > 20)
-        paths = specular_paths(a, pts, sim.boxes, sim.faces, sc.robot.shield_db)
-        excess = paths.length[:, obstacle_faces] - paths.length[:, :1]
-        with np.errstate(divide="ignore", invalid="ignore"):  # a blocked direct path has gain 0
-            gain = np.abs(paths.gain[:, obstacle_faces]) / np.abs(paths.gain[:, :1])
-        echoed[:, k] = np.any((excess < ECHO_EXCESS) & (gain >= ECHO_GAIN), axis=1)
-    return blocked, echoed
+    return blocked
 
 
 @pytest.mark.parametrize("case", ["case-b", "case-c"])
@@ -62,18 +45,12 @@ def test_obstacles_bias_the_obstructed_anchors_only(campaigns, case: str) -> Non
     rec = campaigns[case]
     mean_bias = grid_means(rec, rec.ranges.bias)
     los = grid_means(rec, rec.ranges.los.astype(float))
-    blocked, echoed = _obstruction(case)
+    blocked = _blocked(case)
     assert blocked.sum() >= 8  # "NLoS at several grid points"
-    # Behind the obstacles: the obstructed anchors' ranges are biased. A few pairs only graze an
-    # obstacle's edge, where the CIR's diffuse onset still arrives with the direct path.
-    behind = mean_bias[blocked]
-    assert np.mean(behind >= 0.20) >= 0.85, np.sort(behind)
-    assert np.mean(behind) >= 0.5
-    # Everywhere else the ranges stay as good as in the nominal room - except where a strong echo
-    # from the new obstacle arrives within the pulse and so moves its leading edge (a link passing
-    # beside a metal cabinet): such pairs are changed too, without being obstructed.
-    clear = (los == 1) & ~echoed
-    assert clear.sum() >= 100
+    assert np.all(mean_bias[blocked] >= 0.20), np.sort(mean_bias[blocked])
+    # Every unobstructed pair stays as good as in the nominal room.
+    clear = los == 1
+    assert clear.sum() >= 140
     assert np.all(np.abs(mean_bias[clear]) <= 0.05), np.abs(mean_bias[clear]).max()
 
 
@@ -152,6 +129,10 @@ BAD = {
     "grid in obstacle": (
         'extends = "nominal"\n[[obstacles]]\nname="box"\nmaterial="wood"\nmin=[2.9,1.9,0]\nmax=[3.1,2.1,1]\n',
         "grid point (3, 2) lies inside 'box'",
+    ),
+    "robot does not fit": (
+        'extends = "nominal"\n[[obstacles]]\nname="post"\nmaterial="metal"\nmin=[3.1,2.1,0]\nmax=[3.2,2.2,1]\n',
+        "the robot (radius 0.175 m) does not fit at grid point (3, 2): 'post' is 0.141 m away",
     ),
     "typo": ('extends = "nominal"\n[robot]\ntag_hieght = 0.3\n', "unknown key 'robot.tag_hieght'"),
     "not toml": ("[room\n", "not valid TOML"),

@@ -7,7 +7,8 @@ import dataclasses
 import numpy as np
 import pytest
 
-from data.sim.geometry import Box
+from data.sim.channel import WAVELENGTH
+from data.sim.geometry import Box, fresnel_coverage, reflection_points
 from data.sim.materials import MATERIALS
 from data.sim.receiver import FULL_OFFSET
 from data.sim.scenario import Grid, Radio, Robot, Scenario
@@ -53,12 +54,15 @@ def test_free_space_los_range_error(distance: float) -> None:
     np.testing.assert_allclose(m["bias"], err)
 
 
-def test_metal_plate_hides_the_direct_path_and_the_bias_is_the_reflections_excess_path() -> None:
+@pytest.mark.parametrize("diffuse", [False, True])
+def test_metal_plate_hides_the_direct_path_and_the_bias_is_the_reflections_excess_path(diffuse: bool) -> None:
+    # With the diffuse tail too: the 802.15.4a tail counts from the first arriving path (here the
+    # echo), so it brings no energy from the blocked direct path's delay.
     c = BIG / 2
     anchor, tag = np.array([c, c, c]), np.array([c + 4.0, c, c])
     plate = Box("plate", (c + 2.0, c - 0.5, c - 0.5), (c + 2.01, c + 0.5, c + 0.5), MATERIALS["metal"])
     wall = Box("wall", (c - 1, c + 1.5, c - 3), (c + 6, c + 1.7, c + 3), MATERIALS["concrete"])
-    sim = scene(plate, wall)
+    sim = scene(plate, wall, diffuse=diffuse)
     m = measure(sim, tag)
     # The image method by hand: mirror the anchor in the wall's face y = c + 1.5.
     image = anchor.copy()
@@ -134,3 +138,22 @@ def test_radio_defaults_are_dataclass_fields() -> None:
     # Scenario files may override exactly these keys (documented in the README).
     names = {f.name for f in dataclasses.fields(Radio)}
     assert {"snr_1m_db", "threshold", "range_noise_std", "diffuse"} <= names
+
+
+def test_a_face_smaller_than_the_fresnel_zone_reflects_in_proportion_to_its_area() -> None:
+    # Anchor and tag 2 m in front of a face, 1 m apart: the specular point is at the face's centre.
+    a, b = np.array([[0.0, -0.5, 2.0]]), np.array([[0.0, 0.5, 2.0]])
+    d = np.hypot(0.5, 2.0)
+    r = np.sqrt(WAVELENGTH * d * d / (2 * d))  # first Fresnel zone radius at the specular point
+    cos_theta = 2.0 / d
+
+    def share(half: float) -> float:
+        face = Box("f", (-half, -half, -0.1), (half, half, 0.0), MATERIALS["metal"]).faces()[5]  # z+
+        p, ok = reflection_points(face, a, b)
+        assert ok.all()
+        return float(fresnel_coverage(face, a, b, p, WAVELENGTH)[0])
+
+    assert share(5.0) == 1.0  # a wall covers the zone: the image method as it is
+    # A small plate: the zone's extent is r across the plane of incidence, r / cos(theta) along it.
+    assert share(0.02) == pytest.approx((0.04 / (2 * r)) * (0.04 / (2 * r / cos_theta)), rel=1e-9)
+    assert share(0.02) < share(0.05) < share(0.2) < 1.0

@@ -4,8 +4,9 @@ Specular paths
     The direct path, free or crossing boxes (attenuated and delayed by each material it crosses,
     or blocked by metal), and first-order reflections on the room's six surfaces and on every face
     of every box, found by the image method. Amplitudes follow free-space (Friis) path loss on the
-    unfolded length, the surface's normal-incidence reflection coefficient, and the losses of
-    whatever boxes each leg crosses.
+    unfolded length, the surface's normal-incidence reflection coefficient, the share of the first
+    Fresnel zone that the face covers (a 30 cm cabinet side is no mirror for a grazing ray), and
+    the losses of whatever boxes each leg crosses.
 
 Diffuse tail
     The IEEE 802.15.4a channel model's Saleh-Valenzuela clusters (Molisch et al., "IEEE 802.15.4a
@@ -23,7 +24,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from data.sim.geometry import Box, Face, reflection_points, segment_box_lengths
+from data.sim.geometry import Box, Face, fresnel_coverage, reflection_points, segment_box_lengths
 from data.sim.materials import CARRIER_HZ, C
 from data.sim.scenario import Radio
 
@@ -117,7 +118,10 @@ def specular_paths(
             unfolded = np.linalg.norm(q - a, axis=1) + np.linalg.norm(t - q, axis=1)
             length[idx] = unfolded + e1 + e2
             shield = np.where(q[:, 2] < t[:, 2], below_loss_db, 0.0)
-            g[idx] = np.where(b1 | b2, 0.0, face.material.reflection * 10 ** (-(l1 + l2 + shield) / 20) / unfolded)
+            share = fresnel_coverage(face, a, t, q, WAVELENGTH)
+            g[idx] = np.where(
+                b1 | b2, 0.0, share * face.material.reflection * 10 ** (-(l1 + l2 + shield) / 20) / unfolded
+            )
         lengths.append(length)
         gains.append(g)
         names.append(face.name)
@@ -164,7 +168,7 @@ def diffuse_taps(
     day_weight: float,
     rng: np.random.Generator,
 ) -> np.ndarray:
-    """Complex diffuse taps (M, n) on the sample grid, tap 0 at the geometric direct-path delay."""
+    """Complex diffuse taps (M, n), one per sample; the receiver puts tap 0 at the first arriving path."""
     m = len(tags)
     out = np.zeros((m, n), complex)
     if not radio.diffuse or m == 0:

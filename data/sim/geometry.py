@@ -22,6 +22,11 @@ class Box:
         p = np.atleast_2d(p)
         return np.all((p >= np.array(self.lo)) & (p <= np.array(self.hi)), axis=1)
 
+    def horizontal_gap(self, xy: np.ndarray) -> np.ndarray:
+        """Distance in the floor plane from each point (n, 2) to the box's footprint (0 above it)."""
+        lo, hi = np.array(self.lo[:2]), np.array(self.hi[:2])
+        return np.linalg.norm(np.maximum(0.0, np.maximum(lo - xy, xy - hi)), axis=1)
+
     def faces(self) -> list[Face]:
         lo, hi = np.array(self.lo, float), np.array(self.hi, float)
         out = []
@@ -102,3 +107,36 @@ def reflection_points(face: Face, a: np.ndarray, b: np.ndarray) -> tuple[np.ndar
     for i in others:
         ok &= (p[:, i] >= face.lo[i]) & (p[:, i] <= face.hi[i])
     return p, ok
+
+
+def fresnel_coverage(face: Face, a: np.ndarray, b: np.ndarray, p: np.ndarray, wavelength: float) -> np.ndarray:
+    """Share of the first Fresnel zone of the reflection a→p→b that lies on ``face`` (0..1), per ray.
+
+    The image method treats a face as an infinite mirror; a face smaller than the first Fresnel zone
+    (radius sqrt(lambda d1 d2 / (d1 + d2)) across the ray, stretched by 1/cos(theta) along the plane
+    of incidence on the face) reflects, to first order in physical optics, in proportion to the
+    part of the zone it covers. The zone is the ellipse's bounding extent along the face's two
+    axes, and the share is the product of the two one-dimensional overlaps.
+    """
+    ax = face.axis
+    d1 = np.linalg.norm(p - a, axis=1)
+    d2 = np.linalg.norm(b - p, axis=1)
+    r = np.sqrt(wavelength * d1 * d2 / np.maximum(d1 + d2, 1e-9))
+    ray = (b - p) / np.maximum(d2, 1e-9)[:, None]  # outgoing direction; its normal part is cos(theta)
+    cos_theta = np.maximum(np.abs(ray[:, ax]), 1e-3)
+    along = ray.copy()
+    along[:, ax] = 0.0  # the plane of incidence meets the face along this direction
+    norm = np.linalg.norm(along, axis=1)
+    # At normal incidence the zone is a circle: any in-face direction will do.
+    along = np.where(norm[:, None] > 1e-9, along / np.maximum(norm, 1e-9)[:, None], 0.0)
+    share = np.ones(len(p))
+    for i in (k for k in range(3) if k != ax):
+        j = 3 - ax - i  # the face's other in-plane axis
+        e1 = along[:, i]
+        e2 = along[:, j]  # the in-face direction perpendicular to 'along' has component +-e_j on axis i
+        half = np.sqrt((r / cos_theta * e1) ** 2 + (r * e2) ** 2)
+        half = np.where(norm > 1e-9, half, r)
+        lo = np.maximum(p[:, i] - half, face.lo[i])
+        hi = np.minimum(p[:, i] + half, face.hi[i])
+        share *= np.clip((hi - lo) / np.maximum(2 * half, 1e-12), 0.0, 1.0)
+    return share

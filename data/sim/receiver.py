@@ -52,6 +52,16 @@ def pulse_period_ns(radio: Radio) -> float:
     return (1.0 + radio.rolloff) / radio.bandwidth_hz * 1e9
 
 
+def first_arrival(lengths: np.ndarray, gains: np.ndarray, distance: np.ndarray) -> np.ndarray:
+    """Length [m] of each link's first arriving specular path; the geometric distance if none arrives.
+
+    The 802.15.4a model counts the diffuse tail's delays from the first arriving path, so behind a
+    metal plate the tail follows the earliest reflection, not the blocked direct path.
+    """
+    arriving = np.where(gains != 0, lengths, np.inf).min(axis=1)
+    return np.where(np.isfinite(arriving), arriving, distance)
+
+
 @dataclass(frozen=True)
 class Receiver:
     radio: Radio
@@ -92,19 +102,31 @@ class Receiver:
             size = (sl.stop - sl.start) * WINDOW
             h[sl] = (np.bincount(flat, w[ok].real, size) + 1j * np.bincount(flat, w[ok].imag, size)).reshape(-1, WINDOW)
         if diffuse.shape[1]:
-            kernel = pulse(offsets * self.radio.sample_ns, self.radio)
-            tail = np.zeros((m, WINDOW), complex)
-            n = min(diffuse.shape[1], WINDOW - LEAD)
-            tail[:, LEAD : LEAD + n] = diffuse[:, :n]
-            # Band-limit the per-sample diffuse taps with the same pulse.
-            from scipy.ndimage import convolve1d
-
-            h += convolve1d(tail.real, kernel, axis=1, mode="constant") + 1j * convolve1d(
-                tail.imag, kernel, axis=1, mode="constant"
-            )
+            h += self._diffuse(diffuse, first_arrival(lengths, gains, distance) / mps - start)
         h = h / sigma[:, None]
         h += (rng.standard_normal((m, WINDOW)) + 1j * rng.standard_normal((m, WINDOW))) / np.sqrt(2)
         return h, start
+
+    def _diffuse(self, taps: np.ndarray, onset: np.ndarray) -> np.ndarray:
+        """The diffuse taps band-limited by the pulse, tap 0 at window position ``onset`` [samples].
+
+        Each tap is a pulse at onset + k; the onset's fractional part is kept, because a tail
+        rounded down to the sample grid would start up to a sample (30 cm) before the path it follows.
+        """
+        m = len(taps)
+        whole = np.floor(onset).astype(np.int64)
+        frac = onset - whole
+        n = taps.shape[1]
+        placed = np.zeros((m, WINDOW + 2 * _HALF), complex)  # padded by the pulse's support
+        cols = _HALF + whole[:, None] + np.arange(n)
+        keep = cols < WINDOW + _HALF
+        placed[np.broadcast_to(np.arange(m)[:, None], cols.shape)[keep], cols[keep]] = taps[keep]
+        out = np.zeros((m, WINDOW), complex)
+        for o in range(-_HALF, _HALF + 1):
+            # the pulse of tap j, centred at j + frac, seen at sample j + o
+            weight = pulse((o - frac) * self.radio.sample_ns, self.radio)
+            out += weight[:, None] * placed[:, _HALF - o : _HALF - o + WINDOW]
+        return out
 
     # -- detection -------------------------------------------------------------------------------
     def _edge_correction(self) -> tuple[np.ndarray, np.ndarray]:

@@ -71,6 +71,7 @@ class Robot:
     tag_height: float = 0.35
     speed: float = 0.3  # cruise speed [m/s]
     wheel_base: float = 0.30  # nominal wheel base [m]
+    radius: float = 0.175  # the chassis around the tag [m]: no box lower than the tag may come closer
     shield_db: float = 15.0  # loss of paths reaching the tag from below (the chassis under it)
 
 
@@ -326,6 +327,15 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
         if inside.any():
             x, y, _ = pts[np.flatnonzero(inside)[0]]
             raise ScenarioError(f"{file}: grid point ({x:g}, {y:g}) lies inside '{box.name}'")
+        # The robot stands at every grid point: its chassis must fit beside anything it cannot pass under.
+        if box.lo[2] < robot.tag_height:
+            gap = box.horizontal_gap(pts[:, :2])
+            if np.any(gap < robot.radius - 1e-9):
+                x, y, _ = pts[np.argmin(gap)]
+                raise ScenarioError(
+                    f"{file}: the robot (radius {robot.radius:g} m) does not fit at grid point ({x:g}, {y:g}): "
+                    f"'{box.name}' is {gap.min():.3f} m away"
+                )
         if box.contains(scenario.anchors).any():
             raise ScenarioError(f"{file}: an anchor lies inside '{box.name}'")
     return scenario

@@ -21,7 +21,7 @@ from data.sim.materials import MATERIALS
 from data.sim.receiver import CIR_PRE, CIR_WINDOW, FULL_LENGTH, FULL_OFFSET, LEAD, WINDOW, Receiver
 from data.sim.scenario import Scenario, load_scenario
 
-SIMULATOR_VERSION = 1
+SIMULATOR_VERSION = 2
 NOMINAL_RANGE_STD = 0.05  # [m]
 PATHS = ("lawnmower", "loop", "random")
 
