@@ -107,6 +107,19 @@ def test_initialisation_does_not_use_ground_truth(nominal_runs) -> None:
     assert abs(np.angle(np.exp(1j * (a.heading[0] - yaw0)))) < np.radians(20)
 
 
+def test_initialisation_waits_for_a_self_consistent_fix() -> None:
+    # Case C, seed 4: the robot starts behind the metal column for one anchor (its ranges 2 m long).
+    rec = simulate_trajectory("case-c", 4, duration=30.0)
+    first = rec.ranges.t[np.abs(rec.ranges.bias) < 0.1]
+    blocked_until = rec.ranges.t[(np.abs(rec.ranges.bias) > 1.0) & (rec.ranges.t < 5.0)].max()
+    res = localize(rec, "gating")
+    # A start from the inconsistent fix (1.2 m off) gave a heading 1.9 rad wrong and a lost filter.
+    assert res.events["initialised_at"] > blocked_until > first[0]
+    gt = rec.ground_truth
+    err = np.hypot(res.position[:, 0] - np.interp(res.t, gt.t, gt.x), res.position[:, 1] - np.interp(res.t, gt.t, gt.y))
+    assert np.sqrt(np.mean(err**2)) < 0.05
+
+
 def test_faults_are_handled(nominal_runs) -> None:
     rec = nominal_runs[1]
     r, o = rec.ranges, rec.odometry
