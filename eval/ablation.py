@@ -46,9 +46,8 @@ from data.errors import UserError
 from data.recording import load_recording
 from data.sim import PATHS, load_scenario, simulate_trajectory
 from localization.policies import make_policy
-from novelty import DEFAULT_CORRUPTION
+from novelty import DEFAULT_CORRUPTION, VARIANTS
 from novelty.detector import EPSNoDe
-from novelty.features import VARIANTS
 
 CACHE_VERSION = 2
 BASELINES = ("odometry-only", "multilateration")

@@ -13,7 +13,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 from data.errors import UserError
-from novelty import DEFAULT_CORRUPTION
+from novelty import DEFAULT_CORRUPTION, VARIANTS
 
 COMMANDS: dict[str, Callable[[argparse.Namespace], int | None]] = {}
 
@@ -203,12 +203,20 @@ def _reproduce(args: argparse.Namespace) -> None:
         from data.importers import import_kolakowski
 
         kolakowski = import_kolakowski(args.kolakowski)
+    variants = tuple(v.strip() for v in args.variants.split(","))
+    unknown = [v for v in variants if v not in VARIANTS]
+    if unknown or not variants:
+        raise UserError(f"--variants: unknown variant '{(unknown or [''])[0]}' (known: {', '.join(VARIANTS)})")
+    if not 0.0 < args.corruption <= 1.0:
+        raise UserError(f"--corruption must be in (0, 1] (the denoising rows' share), not {args.corruption:g}")
     reproduce(
         args.out,
         datasets=args.datasets,
         samples=args.samples,
         epochs=args.epochs,
         seed=args.seed,
+        variants=variants,
+        corruption=args.corruption,
         kolakowski=kolakowski,
     )
     print((Path(args.out) / "report.md").read_text())
@@ -440,6 +448,13 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--samples", type=int, default=20)
     s.add_argument("--epochs", type=int, default=300)
     s.add_argument("--seed", type=int, default=0)
+    s.add_argument("--variants", default=",".join(VARIANTS), help="comma-separated feature variants")
+    s.add_argument(
+        "--corruption",
+        type=float,
+        default=DEFAULT_CORRUPTION,
+        help=f"the denoising rows' corruption share (default {DEFAULT_CORRUPTION})",
+    )
     s.add_argument(
         "--kolakowski",
         type=Path,

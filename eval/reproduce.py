@@ -22,10 +22,9 @@ from data.atomic import atomic_dir
 from data.sim import load_scenario, simulate_campaign
 from data.sim.paper import CASE_SEED, CASES
 from eval import figures
-from novelty import DEFAULT_CORRUPTION
+from novelty import DEFAULT_CORRUPTION, VARIANTS
 from novelty.detector import EPSNoDe
 from novelty.evaluation import bias_detection, link_split_detection, map_divergence
-from novelty.features import VARIANTS
 from novelty.maps import grid_maps
 
 PAPER_TABLE3 = {"rng": (0.15, 0.19, 0.14), "ma": (0.50, 0.46, 0.31), "pca": (0.83, 1.36, 2.15)}
@@ -38,6 +37,7 @@ def reproduce(
     epochs: int = 300,
     seed: int = 0,
     variants: tuple[str, ...] = VARIANTS,
+    corruption: float = DEFAULT_CORRUPTION,
     kolakowski=None,
     kolakowski_splits: int = 3,
     progress: bool = True,
@@ -57,6 +57,7 @@ def reproduce(
         "samples_per_anchor": samples,
         "epochs": epochs,
         "seed": seed,
+        "corruption": corruption,
         "kl": {},
         "detection": {},
         "training": {},
@@ -64,7 +65,7 @@ def reproduce(
     maps: dict = {}
     # The paper's plain autoencoders, then (beyond the paper) the same ones trained as denoising
     # autoencoders, epsnode's default; the figures show the paper's.
-    runs = [(v, v, 0.0) for v in variants] + [(f"{v}+denoising", v, DEFAULT_CORRUPTION) for v in variants]
+    runs = [(v, v, 0.0) for v in variants] + [(f"{v}+denoising", v, corruption) for v in variants]
     for name, v, corruption in runs:
         det = EPSNoDe(v, epochs=epochs, seed=seed, corruption=corruption).fit(nominal)
         results["training"][name] = {

@@ -21,9 +21,9 @@ import torch
 from data.atomic import atomic_file
 from data.errors import UserError
 from data.recording import Recording
-from novelty import DEFAULT_CORRUPTION
+from novelty import DEFAULT_CORRUPTION, VARIANTS
 from novelty.autoencoder import Autoencoder, TrainResult, train
-from novelty.features import VARIANTS, FeatureError, Features
+from novelty.features import FeatureError, Features
 from novelty.vectors import Vectors, build_vectors
 
 MODEL_FORMAT = "epsnode-model"

@@ -17,9 +17,9 @@ from sklearn.decomposition import PCA
 
 from data.errors import UserError
 from data.recording import Recording
+from novelty import VARIANTS
 from novelty.vectors import Vectors
 
-VARIANTS = ("rng", "ma", "pca")
 CIR_LENGTH = 152  # the paper's CIR window
 CIR_PRE = 8  # samples of the window before the first path
 PEAKS = 6

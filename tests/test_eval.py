@@ -198,6 +198,19 @@ def test_reproduce_writes_the_tables_for_plain_and_denoising(tmp_path: Path) -> 
     assert json.loads((tmp_path / "rep" / "results.json").read_text())["epochs"] == 3
 
 
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["--variants", "rng,cir"], "--variants: unknown variant 'cir' (known: rng, ma, pca)"),
+        (["--corruption", "0"], "--corruption must be in (0, 1]"),
+    ],
+)
+def test_reproduce_refuses_bad_options_before_any_work(tmp_path: Path, capsys, args, message) -> None:
+    rc, out, err = run_cli(capsys, "reproduce", *args, "--out", tmp_path / "rep")
+    assert rc == 2 and out == "" and message in err and err.count("\n") == 1
+    assert not (tmp_path / "rep").exists()
+
+
 def test_rerun_connect_without_a_viewer_fails_before_any_work(tmp_path: Path, capsys) -> None:
     simulate_trajectory("nominal", 4, duration=10.0).save(tmp_path / "rec")
     url = "rerun+http://127.0.0.1:1/proxy"  # nothing listens on port 1
