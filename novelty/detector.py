@@ -17,6 +17,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from numba import njit
 
 from data.atomic import atomic_file
 from data.errors import UserError
@@ -67,13 +68,27 @@ class Scores:
     vectors: Vectors = field(repr=False)
 
 
-def _dense(h: np.ndarray, w: np.ndarray) -> np.ndarray:
-    """h @ w, each row summed in the same order however many rows come with it.
+@njit(cache=True)
+def _dense(h: np.ndarray, w: np.ndarray, b: np.ndarray, relu: bool) -> np.ndarray:
+    """h @ w + b (then ReLU), each row summed in the same order however many rows come with it.
 
-    A BLAS matmul tiles by the number of rows, so a row's float32 result would depend on the batch it
-    is scored in, and a recording streamed in chunks would not give the bytes of one scored whole.
+    A BLAS matmul tiles by the number of rows, so a row's float32 result would depend on the batch
+    it is scored in, and a recording streamed in chunks would not give the bytes of one scored
+    whole. Here every output sums its inputs in index order; the loop over outputs vectorises.
     """
-    return np.einsum("ij,jk->ik", h, w, optimize=False)
+    n, k = h.shape
+    m = w.shape[1]
+    out = np.empty((n, m), np.float32)
+    acc = np.empty(m, np.float32)
+    for i in range(n):
+        acc[:] = b
+        for q in range(k):
+            hq = h[i, q]
+            for j in range(m):
+                acc[j] += hq * w[q, j]
+        for j in range(m):
+            out[i, j] = max(acc[j], np.float32(0.0)) if relu else acc[j]
+    return out
 
 
 class EPSNoDe:
@@ -221,7 +236,10 @@ class EPSNoDe:
         # Inference in numpy: the same maths as the torch module, without its per-call overhead.
         layers = [m for m in self.model_.modules() if isinstance(m, torch.nn.Linear)]
         self._w = [
-            (lay.weight.detach().numpy().T.astype(np.float32), lay.bias.detach().numpy().astype(np.float32))
+            (
+                np.ascontiguousarray(lay.weight.detach().numpy().T, np.float32),
+                np.ascontiguousarray(lay.bias.detach().numpy(), np.float32),
+            )
             for lay in layers
         ]
         self._slope = float(self.model_.decoder[-1].negative_slope)
@@ -232,12 +250,12 @@ class EPSNoDe:
             raise FeatureError("this EPSNoDe is not fitted yet: call fit() or load a model")
 
     def reconstruct_standardised(self, z: np.ndarray) -> np.ndarray:
-        h = np.asarray(z, np.float32)
+        h = np.ascontiguousarray(z, np.float32)
         (w1, b1), (w2, b2), (w3, b3), (w4, b4) = self._w
-        h = np.maximum(_dense(h, w1) + b1, 0)
-        h = np.maximum(_dense(h, w2) + b2, 0)
-        h = np.maximum(_dense(h, w3) + b3, 0)
-        h = _dense(h, w4) + b4
+        h = _dense(h, w1, b1, True)
+        h = _dense(h, w2, b2, True)
+        h = _dense(h, w3, b3, True)
+        h = _dense(h, w4, b4, False)
         return np.where(h >= 0, h, self._slope * h)
 
     def anchor_scores(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
