@@ -204,9 +204,9 @@ def _reproduce(args: argparse.Namespace) -> None:
 
         kolakowski = import_kolakowski(args.kolakowski)
     variants = tuple(v.strip() for v in args.variants.split(","))
-    unknown = [v for v in variants if v not in VARIANTS]
-    if unknown or not variants:
-        raise UserError(f"--variants: unknown variant '{(unknown or [''])[0]}' (known: {', '.join(VARIANTS)})")
+    unknown = [v for v in variants if v not in VARIANTS]  # an empty --variants gives [''], unknown too
+    if unknown:
+        raise UserError(f"--variants: unknown variant '{unknown[0]}' (known: {', '.join(VARIANTS)})")
     if not 0.0 < args.corruption <= 1.0:
         raise UserError(f"--corruption must be in (0, 1] (the denoising rows' share), not {args.corruption:g}")
     reproduce(
