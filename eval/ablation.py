@@ -42,6 +42,7 @@ import numpy as np
 from tqdm import tqdm
 
 from data.atomic import atomic_file
+from data.calibration import ScoreScale
 from data.errors import UserError
 from data.recording import load_recording
 from data.sim import PATHS, load_scenario, simulate_trajectory
@@ -49,7 +50,7 @@ from localization.policies import make_policy
 from novelty import DEFAULT_CORRUPTION, VARIANTS
 from novelty.detector import EPSNoDe
 
-CACHE_VERSION = 2
+CACHE_VERSION = 3
 BASELINES = ("odometry-only", "multilateration")
 # The order of tables and the demo's policy list: the plain filter, the classical tricks, novelty, bounds.
 POLICY_ORDER = (
@@ -206,8 +207,12 @@ class Unit:
     recording_digest: str
     model: str
     model_digest: str
-    residual_scale: float
+    residual_scale: tuple[float, float]  # the residual policy's (alpha, offset); (0, 0) when unused
     simulated: bool
+
+    @property
+    def residual_calibration(self) -> ScoreScale | None:
+        return ScoreScale(*self.residual_scale) if any(self.residual_scale) else None
 
     def key(self) -> str:
         text = json.dumps(
@@ -217,7 +222,7 @@ class Unit:
                 self.policy,
                 self.variant,
                 self.model_digest,
-                round(self.residual_scale, 9),
+                [round(v, 9) for v in self.residual_scale],
             ]
         )
         return hashlib.sha256(text.encode()).hexdigest()[:20]
@@ -251,11 +256,12 @@ def prepare(cfg: AblationConfig, out: Path, progress: bool = True) -> tuple[list
     models: dict[str, Path] = {}
     if cfg.needs_detector():
         models = train_detectors(cfg, out, progress)
-    residual_scale = 0.0  # unused unless a policy reads the residual score
+    residual_scale = (0.0, 0.0)  # unused unless a policy reads the residual score
     if any(make_policy(p).score_source == "residual" for p in cfg.policies if p not in BASELINES):
-        from eval.pipeline import residual_q95
+        from localization.ekf import residual_calibration
 
-        residual_scale = residual_q95(load_recording(_training_recordings(cfg, out)[-1]))
+        cal = residual_calibration(load_recording(_training_recordings(cfg, out)[-1]))
+        residual_scale = (cal.alpha, cal.offset)
 
     units = []
     digests = {d: _digest_dir(d) for _, _, d, _ in items}
@@ -290,7 +296,10 @@ def prepare(cfg: AblationConfig, out: Path, progress: bool = True) -> tuple[list
                         simulated,
                     )
                 )
-    return units, {"models": {k: str(v) for k, v in models.items()}, "residual_q95": residual_scale}
+    return units, {
+        "models": {k: str(v) for k, v in models.items()},
+        "residual_calibration": {"alpha": residual_scale[0], "offset": residual_scale[1]},
+    }
 
 
 def _training_recordings(cfg: AblationConfig, out: Path) -> list[Path]:
@@ -353,7 +362,7 @@ def run_unit(unit: Unit) -> dict:
         traj = Trajectory(t, p[:, :2], np.zeros(len(t)), None)
     else:
         det = EPSNoDe.load(unit.model) if unit.model else None
-        res = run(rec, unit.policy, det, residual_scale=unit.residual_scale or None)
+        res = run(rec, unit.policy, det, residual_scale=unit.residual_calibration)
         traj = Trajectory(res.t, res.position[:, :2], res.heading, res.position_cov)
         nis = res.diagnostics["nis"][res.diagnostics["used"] == 1]
         reinit = len(res.events["reinitialisations"])
@@ -476,7 +485,7 @@ def log_rerun(stream, cfg_units: list[Unit], rows: list[dict], first_seed_only: 
             seen_rec[u.recording] = load_recording(u.recording)
         rec = seen_rec[u.recording]
         det = EPSNoDe.load(u.model) if u.model else None
-        res = run(rec, u.policy, det, residual_scale=u.residual_scale or None)
+        res = run(rec, u.policy, det, residual_scale=u.residual_calibration)
         if first:
             scenario = load_scenario(rec.meta["scenario"]) if rec.meta.get("scenario") else None
             if not logged_scene and scenario is not None:

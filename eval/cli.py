@@ -403,7 +403,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     s = sub.add_parser("train", help="train an EPSNoDe detector on nominal recordings")
     s.add_argument("nominal", nargs="+", type=Path, help="nominal recordings (campaigns or trajectories)")
-    s.add_argument("--features", choices=["rng", "ma", "pca"], default="rng")
+    s.add_argument("--features", choices=list(VARIANTS), default="rng")
     s.add_argument("--e1", type=int, help="E1 = D1 width (default: the paper's best for the variant)")
     s.add_argument("--e2", type=int, help="E2 (latent) width")
     s.add_argument("--batch-size", type=int)
@@ -433,7 +433,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     s = sub.add_parser("search", help="the paper's hyperparameter search (Table 1), resumable")
     s.add_argument("nominal", nargs="+", type=Path)
-    s.add_argument("--features", nargs="+", choices=["rng", "ma", "pca"], default=["rng", "ma", "pca"])
+    s.add_argument("--features", nargs="+", choices=list(VARIANTS), default=["rng", "ma", "pca"])
     s.add_argument("--epochs", type=int, default=300)
     s.add_argument("--seed", type=int, default=0)
     s.add_argument("--limit", type=int, help="only the first N configurations per variant")

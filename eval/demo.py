@@ -1,6 +1,6 @@
 """``epsnode demo``: the embedded default, end to end, in about two minutes.
 
-Simulates the paper's room (small and seeded), trains the ``rng`` and ``ma`` detectors on nominal
+Simulates the paper's room (small and seeded), trains the ``rng`` and ``rng-fp`` detectors on nominal
 trajectories, runs the ablation on ``case-b`` and ``case-c`` trajectories (and ``nominal``, to show
 what novelty weighting costs when nothing changed), adds the real Labyrinth recording when
 ``../shared/data`` is present, prints the table and writes ``report.md``, its figures and
@@ -24,7 +24,7 @@ def demo_config(labyrinth: Path | None, seeds: int = 2, duration: float = 60.0) 
         "# Written by `epsnode demo`; run it again with `epsnode ablate demo.toml --out DIR`.",
         f"seeds = {list(range(seeds))}",
         f"policies = {POLICIES!r}".replace("'", '"'),
-        'variants = ["rng", "ma"]',
+        'variants = ["rng", "rng-fp"]',
         f"duration = {duration}",
         'path = "lawnmower"',
         "",
@@ -36,7 +36,7 @@ def demo_config(labyrinth: Path | None, seeds: int = 2, duration: float = 60.0) 
         'scenario = "nominal"',
         "trajectories = 3",
         f"duration = {duration}",
-        "epochs = 100",
+        "epochs = 300",
     ]
     if labyrinth is not None:
         lines += ["", "[[recordings]]", 'name = "labyrinth"', f'path = "{labyrinth}"', 'import = "labyrinth"']

@@ -9,6 +9,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from data.atomic import atomic_dir
+from data.calibration import ScoreScale
 from data.errors import UserError
 from data.recording import GROUND_TRUTH, ODOMETRY, RANGES, Recording, RecordingFiles, Table, load_recording
 from eval.association import associate
@@ -23,11 +24,10 @@ from localization.ekf import (
     choose_motion,
     localize,
     odometry_buffer,
-    range_residual_scores,
     range_sigma,
 )
 from localization.models import DiffDrive
-from localization.policies import Chain, calibrate_alpha, make_policy, nominal_q95
+from localization.policies import Chain, make_policy
 
 if TYPE_CHECKING:  # torch loads only when a detector is really used
     from novelty.detector import EPSNoDe
@@ -38,41 +38,34 @@ def novelty_scores(det: EPSNoDe, rec: Recording) -> RangeScores:
     return RangeScores(s.score, s.residual)
 
 
-def residual_q95(nominal: Recording, window: float = 0.5) -> float:
-    """The residual policy's calibration scale: q95 of its score on a nominal recording."""
-    return nominal_q95(range_residual_scores(nominal, window))
-
-
 def run(
     rec: Recording,
     policy: str,
     detector: EPSNoDe | None = None,
     config: Config | None = None,
-    residual_scale: float | None = None,
+    residual_scale: ScoreScale | None = None,
 ) -> Result:
     """Localise ``rec`` with ``policy``; the novelty policies read ``detector``'s scores.
 
-    Both score policies follow the documented rule alpha = sigma / q95 with the recording's sigma:
-    q95 of the detector's nominal held-out scores, and ``residual_scale`` (:func:`residual_q95` of
-    a nominal recording) for ``residual``; without one, the residual's alpha is 1 (R = sigma^2 + e^2).
+    Both score policies follow the rule of :func:`data.calibration.calibrate`: the novelty policy
+    with the scale the detector fitted on its held-out nominal vectors, ``residual`` with
+    ``residual_scale`` (:func:`localization.ekf.residual_calibration` of a nominal recording);
+    without one, the residual's score counts as a range error in metres (alpha 1, offset 0).
     """
-    chain = calibrated_policy(policy, range_sigma(rec.meta, config), detector, residual_scale)
+    chain = calibrated_policy(policy, detector, residual_scale)
     scores = novelty_scores(detector, rec) if chain.score_source == "novelty" else None
     return localize(rec, chain, scores, config)
 
 
-def calibrated_policy(
-    policy: str, sigma: float, detector: EPSNoDe | None = None, residual_scale: float | None = None
-) -> Chain:
-    """The policy ``policy`` with its score policies calibrated by alpha = sigma / q95 (see :func:`run`)."""
+def calibrated_policy(policy: str, detector: EPSNoDe | None = None, residual_scale: ScoreScale | None = None) -> Chain:
+    """The policy ``policy`` with its score policies calibrated (see :func:`run`)."""
     chain = make_policy(policy)
-    alpha_novelty = 1.0
+    novelty_scale = None
     if chain.score_source == "novelty":
         if detector is None:
             raise UserError(f"policy '{policy}' needs a novelty model (--model)")
-        alpha_novelty = calibrate_alpha(sigma, detector.nominal_p95_)
-    alpha_residual = 1.0 if residual_scale is None else calibrate_alpha(sigma, residual_scale)
-    return make_policy(policy, alpha_novelty, alpha_residual)
+        novelty_scale = detector.score_scale_
+    return make_policy(policy, novelty_scale, residual_scale)
 
 
 CHUNK_ROWS = 10_000  # rows of ranges.csv / odometry.csv read at a time by the streaming localiser
@@ -108,7 +101,7 @@ def localize_files(
     has_odo = files.has(ODOMETRY)
     motion = choose_motion(cfg.motion, has_odo, cfg.q_cv)
     sigma = range_sigma(files.meta, cfg)
-    chain = calibrated_policy(policy, sigma, detector)
+    chain = calibrated_policy(policy, detector)
     head = files.head()
     anchors, ids, tag_h = head.anchor_positions, head.anchor_ids, head.tag_height
     scorer = None

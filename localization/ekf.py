@@ -20,11 +20,12 @@ Faults are handled, counted in ``Result.events`` and never crash the run:
 from __future__ import annotations
 
 from collections.abc import Callable, Iterable, Iterator
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 from scipy.stats import chi2
 
+from data.calibration import ScoreScale, calibrate, synthetic_biases
 from data.errors import UserError
 from data.recording import Recording, Table, anchor_slots
 from localization import kernel as K
@@ -405,20 +406,36 @@ def range_residual_scores(rec: Recording, window: float = 0.5) -> np.ndarray:
     return ctx.buffer(rec.ranges)[:, K.R_SCORE]
 
 
+# Share of a nominal recording's ranges given a synthetic bias to calibrate the residual policy:
+# the share of anchor entries the detector's training corruption hits (0.65 of the vectors, on
+# average 2.5 of 4 anchors in each), so both score policies are calibrated on the same mix.
+RESIDUAL_CALIBRATION_SHARE = 0.4
+
+
+def residual_calibration(nominal: Recording, window: float = 0.5, seed: int = 0) -> ScoreScale:
+    """The ``residual`` policy's score scale, fitted on a nominal recording by the rule of
+    :func:`data.calibration.calibrate`: q95 of its clean scores, and the slope of known synthetic
+    biases on the excess scores of the same recording with those biases added."""
+    clean = range_residual_scores(nominal, window)
+    bias = synthetic_biases(np.random.default_rng(seed), len(nominal.ranges), RESIDUAL_CALIBRATION_SHARE)
+    biased = replace(nominal, ranges=nominal.ranges.with_columns(range=nominal.ranges.range + bias))
+    return calibrate(clean, range_residual_scores(biased, window), bias)
+
+
 def localize(
     rec: Recording,
     policy: str | Chain = "fixed",
     scores: RangeScores | None = None,
     config: Config | None = None,
-    alpha_novelty: float = 1.0,
-    alpha_residual: float = 1.0,
+    novelty_scale: ScoreScale | None = None,
+    residual_scale: ScoreScale | None = None,
 ) -> Result:
     """Run the EKF over an in-memory recording with a covariance policy; see the module docstring.
 
     The novelty policies read ``scores`` (one per range row); ``residual`` computes its own.
     """
     cfg = config or Config()
-    chain = policy if isinstance(policy, Chain) else make_policy(policy, alpha_novelty, alpha_residual)
+    chain = policy if isinstance(policy, Chain) else make_policy(policy, novelty_scale, residual_scale)
     has_odo = rec.odometry is not None and len(rec.odometry) > 0
     motion = choose_motion(cfg.motion, has_odo, cfg.q_cv)
     ctx = RangeContext(rec.anchor_positions, rec.anchor_ids, rec.tag_height, cfg.window, chain)

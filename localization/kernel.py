@@ -105,7 +105,7 @@ def apply_policy(stages, y, S0, sigma2, score, residual, true_bias):
                 R = R0 / max(w, 1e-6)
         elif code == STAGE_INFLATE:
             if np.isfinite(score):
-                R = R + (stages[k, 1] * score) ** 2
+                R = R + (stages[k, 1] * max(score - stages[k, 2], 0.0)) ** 2
         elif code == STAGE_BIAS:
             if np.isfinite(residual):
                 bias = bias + max(0.0, residual)

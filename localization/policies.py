@@ -11,8 +11,8 @@ a stage (a code and its parameters) that the compiled filter loop runs (``kernel
 fixed           R = sigma^2
 gating          reject when the NIS y^2 / S exceeds the chi^2(1) quantile at ``gate_probability``
 robust          iterated M-estimator on the normalised post-fit residual (Huber, or Geman-McClure)
-residual        R = sigma^2 + (alpha e)^2 with e the leave-one-anchor-out multilateration residual
-novelty         R = sigma^2 + (alpha e_i)^2 with e_i the EPSNoDe score; alpha calibrated on nominal data
+residual        R = sigma^2 + (alpha (e - q)+)^2, e the leave-one-anchor-out multilateration residual
+novelty         R = sigma^2 + (alpha (e_i - q)+)^2, e_i the EPSNoDe score; q and alpha from nominal data
 novelty+bias    novelty, and the range is corrected by max(0, y_i - y_hat_i): the reconstruction's excess
 oracle          the simulator's truth: the true bias is removed and R = sigma^2
 ==============  =========================================================================================
@@ -25,6 +25,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.stats import chi2
 
+from data.calibration import ScoreScale
 from data.errors import UserError
 from localization import kernel as compiled
 
@@ -107,13 +108,19 @@ class Robust(Policy):
 
 @dataclass
 class ScoreInflation(Policy):
-    """R = sigma^2 + (alpha * score)^2. A NaN score (no complete vector) leaves R as it is."""
+    """R = sigma^2 + (alpha * max(score - offset, 0))^2. A NaN score (no complete vector) leaves R.
+
+    ``offset`` is how large the score gets on nominal data (its 95th percentile): a score inside
+    that range says nothing a nominal range would not; its excess, times ``alpha``, estimates the
+    range's error in metres (see :func:`calibrate`).
+    """
 
     alpha: float
+    offset: float = 0.0
     name: str = "novelty"
 
     def stage(self) -> tuple[int, float, float]:
-        return (compiled.STAGE_INFLATE, float(self.alpha), 0.0)
+        return (compiled.STAGE_INFLATE, float(self.alpha), float(self.offset))
 
 
 class BiasFromReconstruction(Policy):
@@ -174,8 +181,10 @@ BASE_POLICIES = ("fixed", "gating", "robust", "residual", "novelty", "bias", "or
 POLICIES = ("fixed", "gating", "robust", "residual", "novelty", "novelty+bias", "oracle")
 
 
-def make_policy(name: str, alpha_novelty: float = 1.0, alpha_residual: float = 1.0) -> Chain:
+def make_policy(name: str, novelty: ScoreScale | None = None, residual: ScoreScale | None = None) -> Chain:
     """A policy by name; ``a+b`` composes (``novelty+gating``, ``residual+robust``, ...)."""
+    novelty = novelty or ScoreScale()
+    residual = residual or ScoreScale()
     parts: list[Policy] = []
     for part in name.split("+"):
         if part == "fixed":
@@ -187,9 +196,9 @@ def make_policy(name: str, alpha_novelty: float = 1.0, alpha_residual: float = 1
         elif part == "robust-gm":
             parts.append(Robust(kernel="geman-mcclure"))
         elif part == "residual":
-            parts.append(ScoreInflation(alpha_residual, name="residual"))
+            parts.append(ScoreInflation(residual.alpha, residual.offset, name="residual"))
         elif part == "novelty":
-            parts.append(ScoreInflation(alpha_novelty, name="novelty"))
+            parts.append(ScoreInflation(novelty.alpha, novelty.offset, name="novelty"))
         elif part == "bias":
             if not any(isinstance(p, ScoreInflation) and p.name == "novelty" for p in parts):
                 raise UserError("'bias' corrects ranges from the novelty model: write it as 'novelty+bias'")
@@ -200,23 +209,3 @@ def make_policy(name: str, alpha_novelty: float = 1.0, alpha_residual: float = 1
             known = ", ".join(POLICIES)
             raise UserError(f"unknown policy '{name}' (known: {known}, robust-gm; compose with '+')")
     return Chain(parts, name)
-
-
-def nominal_q95(nominal_scores: np.ndarray) -> float:
-    """The 95th percentile of a score on nominal data: the scale the score policies are calibrated by."""
-    s = np.asarray(nominal_scores, float)
-    s = s[np.isfinite(s)]
-    if len(s) == 0:
-        raise UserError("cannot calibrate a score policy: no finite nominal scores")
-    return float(np.percentile(s, 95.0))
-
-
-def calibrate_alpha(sigma: float, q95: float) -> float:
-    """The documented rule for the score policies: alpha = sigma / q95(nominal scores).
-
-    So that on nominal data 95 % of ranges have their variance inflated by less than sigma^2 (R at
-    most doubles), while a score ten times the nominal 95th percentile makes R about 100 sigma^2.
-    q95 is fitted on nominal data only, before any test case is seen; sigma is the recording's own
-    range std, so one calibration serves recordings of different noise.
-    """
-    return sigma / max(q95, 1e-6)

@@ -1,7 +1,8 @@
 """EPSNoDe: features, the autoencoder, training, scores, maps, KDE/KL."""
 
-# The paper's feature variants: ranges; ranges + moving-average CIR peaks; ranges + CIR PCA.
-VARIANTS = ("rng", "ma", "pca")
+# The paper's feature variants: ranges; ranges + moving-average CIR peaks; ranges + CIR PCA; and
+# epsnode's ranges + each anchor's first-path power deficit.
+VARIANTS = ("rng", "ma", "pca", "rng-fp")
 
 # Share of training vectors whose input gets one anchor's range lengthened by up to 1 m while the
 # target stays clean - a denoising autoencoder, epsnode's extension of the paper (0 trains the

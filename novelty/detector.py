@@ -20,6 +20,7 @@ import torch
 from numba import njit
 
 from data.atomic import atomic_file
+from data.calibration import MAX_BIAS, MIN_BIAS, ScoreScale, calibrate
 from data.errors import UserError
 from data.recording import Recording
 from novelty import DEFAULT_CORRUPTION, VARIANTS
@@ -28,10 +29,17 @@ from novelty.features import FeatureError, Features
 from novelty.vectors import Vectors, build_vectors
 
 MODEL_FORMAT = "epsnode-model"
-MODEL_VERSION = 1
+MODEL_VERSION = 2  # 2: the novelty policy's score scale (alpha, offset) is part of the model
 
 # The paper's Table 2: the best (E1 = D1, E2, batch size, learning rate) per variant.
-PAPER_BEST = {"rng": (15, 30, 32, 1e-3), "ma": (70, 90, 64, 1e-3), "pca": (120, 165, 32, 1e-3)}
+# rng-fp is epsnode's (not in the paper): rng's widths per input (2 N = 8 inputs: 30 / 60), and
+# batches of 128 at lr 3e-3, which train as well as 32 at 1e-3 in a third of the time (measured).
+PAPER_BEST = {
+    "rng": (15, 30, 32, 1e-3),
+    "ma": (70, 90, 64, 1e-3),
+    "pca": (120, 165, 32, 1e-3),
+    "rng-fp": (30, 60, 128, 3e-3),
+}
 
 
 class ModelError(UserError):
@@ -51,7 +59,7 @@ class Config:
     window: float = 0.5
     seed: int = 0
     corruption: float = 0.0  # 0 in files written before denoising existed: the plain autoencoder
-    max_bias: float = 1.0
+    max_bias: float = MAX_BIAS
 
 
 @dataclass
@@ -91,12 +99,52 @@ def _dense(h: np.ndarray, w: np.ndarray, b: np.ndarray, relu: bool) -> np.ndarra
     return out
 
 
+# [dB] how much a blocked first path's deficit (rx - fp power) grows in the synthetic NLoS of rng-fp:
+# Decawave's rule of thumb reads < 6 dB as LoS and > 10 dB as likely NLoS; Kolakowski's real NLOS
+# links have per-link medians of 3-21 dB against 3-7 dB for LOS.
+POWER_DEFICIT_RANGE = (3.0, 15.0)
+
+
+def nlos_corruption(feats: Features, scale: np.ndarray, share: float, max_bias: float):
+    """The denoising autoencoder's input corruption: synthetic NLoS on nominal vectors.
+
+    In a share ``share`` of the vectors, k anchors (k uniform in 1..n) are taken as blocked: each
+    one's range gets a positive bias (NLoS and multipath only lengthen ranges), log-uniform in
+    [MIN_BIAS, max_bias] m so that centimetres and metres are both seen, and, where the variant has
+    it, its first-path power deficit grows by U(POWER_DEFICIT_RANGE) dB. The target stays the
+    clean vector. Several anchors at once because one obstacle can hide several (case B's plate
+    hides all four): trained on single-anchor errors only, the network blames the wrong anchors then.
+    """
+    cols = torch.as_tensor(feats.range_columns)
+    range_scale = torch.as_tensor(scale[feats.range_columns], dtype=torch.float32)
+    power_cols = torch.as_tensor(feats.power_columns)
+    power_scale = torch.as_tensor(scale[feats.power_columns], dtype=torch.float32)
+    n = len(cols)
+    log_lo, log_hi = float(np.log(MIN_BIAS)), float(np.log(max(max_bias, MIN_BIAS)))
+
+    def corrupt(xb: torch.Tensor, g: torch.Generator) -> torch.Tensor:
+        n_b = len(xb)
+        hit_vec = torch.rand(n_b, generator=g) < share
+        k = torch.randint(1, n + 1, (n_b, 1), generator=g)
+        rank = torch.argsort(torch.rand(n_b, n, generator=g), dim=1)
+        hit = (rank < k) & hit_vec[:, None]  # k random anchors of each corrupted vector
+        bias = torch.exp(log_lo + torch.rand(n_b, n, generator=g) * (log_hi - log_lo))
+        out = xb.clone()
+        out[:, cols] += hit * bias / range_scale
+        if len(power_cols):
+            lo, hi = POWER_DEFICIT_RANGE
+            out[:, power_cols] += hit * (lo + torch.rand(n_b, n, generator=g) * (hi - lo)) / power_scale
+        return out
+
+    return corrupt
+
+
 class EPSNoDe:
     """Semi-supervised novelty detector for UWB fingerprints (Albertin et al.).
 
     Parameters
     ----------
-    features : {"rng", "ma", "pca"}
+    features : {"rng", "ma", "pca", "rng-fp"}
         Feature variant.
     e1, e2 : int, optional
         Widths of the encoder's layers (D1 = E1); N < E1 < E2. Default: the paper's best (Table 2).
@@ -126,7 +174,7 @@ class EPSNoDe:
         seed: int = 0,
         progress: bool = False,
         corruption: float = DEFAULT_CORRUPTION,
-        max_bias: float = 1.0,
+        max_bias: float = MAX_BIAS,
     ):
         self.features = features
         self.e1 = e1
@@ -193,20 +241,7 @@ class EPSNoDe:
         model = Autoencoder(n, cfg.e1, cfg.e2)
         corrupt = None
         if cfg.corruption > 0:
-            cols = torch.as_tensor(feats.range_columns)
-            col_scale = torch.as_tensor(scale[feats.range_columns], dtype=torch.float32)
-
-            def corrupt(xb: torch.Tensor, g: torch.Generator) -> torch.Tensor:
-                # NLoS and multipath only lengthen ranges: one anchor per corrupted vector gets a
-                # positive bias, uniform up to max_bias metres; the target stays the clean vector.
-                n_b = len(xb)
-                hit = torch.rand(n_b, generator=g) < cfg.corruption
-                which = torch.randint(len(cols), (n_b,), generator=g)
-                bias = torch.rand(n_b, generator=g) * cfg.max_bias / col_scale[which]
-                out = xb.clone()
-                rows = torch.nonzero(hit).flatten()
-                out[rows, cols[which[rows]]] += bias[rows]
-                return out
+            corrupt = nlos_corruption(feats, scale, cfg.corruption, cfg.max_bias)
 
         result = train(
             model,
@@ -225,11 +260,20 @@ class EPSNoDe:
         self.anchor_ids_ = np.array(ids)
         self.n_features_in_ = n
         self._cache_weights()
-        # How large e_i gets on nominal vectors the weights never trained on: the scale that the
-        # localiser's novelty policy is calibrated with (R = sigma^2 + (alpha e_i)^2, alpha = sigma / p95).
+        # The novelty policy's calibration, on nominal vectors the weights never trained on: how
+        # large e_i gets on clean ones (q95), and how its excess relates to a known error - the
+        # same vectors with the training corruption (synthetic NLoS) added.
         held_out = x[val_idx] if len(val_idx) else x
         e, _ = self.anchor_scores(held_out)
         self.nominal_p95_ = float(np.percentile(e, 95))
+        g = torch.Generator().manual_seed(cfg.seed + 1)
+        share = cfg.corruption if cfg.corruption > 0 else DEFAULT_CORRUPTION
+        z_held = torch.as_tensor((held_out - mean) / scale, dtype=torch.float32)
+        z_bad = nlos_corruption(feats, scale, share, cfg.max_bias)(z_held, g).numpy().astype(np.float64)
+        cols = feats.range_columns
+        injected = (z_bad[:, cols] - z_held.numpy()[:, cols]) * scale[cols]
+        e_bad, _ = self.anchor_scores(z_bad * scale + mean)
+        self.score_scale_ = calibrate(e.ravel(), e_bad.ravel(), injected.ravel())
         return self
 
     def _cache_weights(self) -> None:
@@ -320,6 +364,7 @@ class EPSNoDe:
             "anchor_ids": torch.as_tensor(self.anchor_ids_),
             "n_features": int(self.n_features_in_),
             "nominal_p95": float(self.nominal_p95_),
+            "score_scale": {"alpha": float(self.score_scale_.alpha), "offset": float(self.score_scale_.offset)},
             "training": {
                 "epochs": self.result_.epochs,
                 "best_epoch": self.result_.best_epoch,
@@ -404,6 +449,7 @@ class EPSNoDe:
         det.anchor_ids_ = payload["anchor_ids"].numpy()
         det.n_features_in_ = n
         det.nominal_p95_ = float(payload["nominal_p95"])
+        det.score_scale_ = ScoreScale(float(payload["score_scale"]["alpha"]), float(payload["score_scale"]["offset"]))
         t = payload["training"]
         det.result_ = TrainResult(t["epochs"], t["best_epoch"], [], list(t["val_loss"]))
         det._cache_weights()

@@ -5,6 +5,10 @@
   CIR magnitude: each peak's amplitude and its delay after the first path [samples].
 - ``pca``: the ranges plus a PCA of the anchors' concatenated CIR windows keeping 90 % of the
   variance (the paper: 4 x 152 = 608 -> 68 components).
+- ``rng-fp`` (epsnode's, beyond the paper): per anchor, its range and its first-path power deficit
+  ``rx_power - fp_power`` [dB], the summary of the CIR that every DW1000/DW3000 reports. A blocked
+  direct path weakens the first path against the total (Decawave's NLoS indicator), so this column
+  tells *which* anchor is off even when every range of a vector is.
 
 Each anchor's range is one column; ``blocks[i]`` lists every column that belongs to anchor i (for
 ``pca`` the shared components belong to no anchor). Standardisation is done by the detector.
@@ -45,6 +49,18 @@ def cir_windows(rec: Recording, rows: np.ndarray) -> np.ndarray:
     return rec.cir[cir_row[:, None], start[:, None] + np.arange(CIR_LENGTH)].astype(np.float64)
 
 
+def first_path_deficit(rec: Recording) -> np.ndarray:
+    """Per range row: received minus first-path power [dB] (large when the direct path is blocked)."""
+    r = rec.ranges
+    if "rx_power" not in r or "fp_power" not in r:
+        raise FeatureError("the rng-fp variant needs the rx_power and fp_power columns in ranges.csv")
+    deficit = np.asarray(r.rx_power, float) - np.asarray(r.fp_power, float)
+    bad = np.flatnonzero(~np.isfinite(deficit))
+    if len(bad):
+        raise FeatureError(f"ranges.csv line {bad[0] + 2}: rx_power or fp_power is not finite (rng-fp needs both)")
+    return deficit
+
+
 def ma_peaks(windows: np.ndarray) -> np.ndarray:
     """First PEAKS peaks of the 2-period moving average: (n, 2*PEAKS) = amplitudes then delays.
 
@@ -83,7 +99,7 @@ class Features:
     # -- layout -------------------------------------------------------------------------------------
     @property
     def per_slot(self) -> int:
-        return 1 + 2 * PEAKS if self.variant == "ma" else 1
+        return {"ma": 1 + 2 * PEAKS, "rng-fp": 2}.get(self.variant, 1)
 
     @property
     def n_features(self) -> int:
@@ -93,6 +109,11 @@ class Features:
     @property
     def range_columns(self) -> np.ndarray:
         return np.arange(self.n_slots) * self.per_slot
+
+    @property
+    def power_columns(self) -> np.ndarray:
+        """The first-path power deficit columns (``rng-fp``; empty for the others)."""
+        return self.range_columns + 1 if self.variant == "rng-fp" else np.zeros(0, np.int64)
 
     def blocks(self) -> list[np.ndarray]:
         return [np.arange(i * self.per_slot, (i + 1) * self.per_slot) for i in range(self.n_slots)]
@@ -117,6 +138,9 @@ class Features:
         ranges = rec.ranges.range[rows]
         if self.variant == "rng":
             return ranges, keep
+        if self.variant == "rng-fp":
+            deficit = first_path_deficit(rec)[rows]
+            return np.stack([ranges, deficit], axis=2).reshape(len(rows), -1), keep
         if self.variant == "ma":
             parts = []
             for s in range(self.n_slots):

@@ -9,6 +9,7 @@ from hypothesis import strategies as st
 from scipy.stats import chi2
 
 from data import ODOMETRY, RANGES, Recording, RecordingError, UserError, load_recording, make_table
+from data.calibration import ScoreScale, calibrate, nominal_q95
 from data.sim import simulate_trajectory
 from eval.evaluate import run_metrics
 from eval.metrics import in_band, nees
@@ -17,7 +18,7 @@ from eval.trajectory_io import read_trajectory
 from localization import kernel
 from localization.ekf import FilterpyEKF, RangeScores, choose_motion, localize
 from localization.models import OdometryInput, range_model
-from localization.policies import Context, Gating, calibrate_alpha, make_policy, nominal_q95
+from localization.policies import Context, Gating, make_policy
 from localization.reference import filterpy_replay
 
 
@@ -75,7 +76,7 @@ def test_localize_matches_a_plain_filterpy_loop_on_a_recording(policy: str) -> N
     rec = simulate_trajectory("case-b", 7, duration=40.0)
     noise = np.random.default_rng(7).normal(0, 0.05, len(rec.ranges))
     scores = RangeScores(np.abs(noise), noise)  # any scores: the replay takes the decisions as they were
-    a = localize(rec, policy, scores if "novelty" in policy else None, alpha_novelty=3.0)
+    a = localize(rec, policy, scores if "novelty" in policy else None, novelty_scale=ScoreScale(3.0, 0.01))
     x, P = filterpy_replay(rec, a)
     assert len(a.t) > 1000 and np.sum(a.diagnostics["used"]) > 500
     if policy == "gating":
@@ -200,9 +201,10 @@ def test_policies_known_answers() -> None:
         R = 0.0025 / min(1.0, 1.345 / u)
     assert robust.decide(outlier).R == pytest.approx(R, rel=1e-12)
     assert make_policy("robust-gm").decide(outlier).R > robust.decide(outlier).R  # redescending: harder
-    nov = make_policy("novelty+gating", alpha_novelty=2.0)
-    d = nov.decide(Context(5.0, 1.0, 0.01, 0.0025, score=0.5))
+    nov = make_policy("novelty+gating", ScoreScale(alpha=2.0, offset=0.1))
+    d = nov.decide(Context(5.0, 1.0, 0.01, 0.0025, score=0.6))
     assert d.R == pytest.approx(0.0025 + 1.0) and d.use  # inflated first, so the gate lets it through
+    assert nov.decide(Context(5.0, 0.01, 0.01, 0.0025, score=0.09)).R == 0.0025  # within nominal: as it is
     assert nov.decide(Context(5.0, 1.0, 0.01, 0.0025)).R == 0.0025  # no score: no information
     assert make_policy("novelty+bias").decide(Context(5.0, 1.0, 0.01, 0.0025, score=0.5, residual=0.4)).bias == 0.4
     assert make_policy("novelty+bias").decide(Context(5.0, 1.0, 0.01, 0.0025, score=0.5, residual=-0.4)).bias == 0
@@ -211,7 +213,16 @@ def test_policies_known_answers() -> None:
         make_policy("oracle").decide(outlier)
     scores = np.r_[np.full(95, 0.01), np.full(5, 1.0), np.nan]  # NaN: no score, ignored
     assert nominal_q95(scores) == pytest.approx(np.percentile(scores[:-1], 95))
-    assert calibrate_alpha(0.05, 0.02) == pytest.approx(2.5) and calibrate_alpha(0.1, 0.02) == pytest.approx(5.0)
+    # The rule by hand: offset = nominal q95; alpha = sum(excess * error) / sum(excess^2).
+    nominal = np.linspace(0.0, 0.1, 101)
+    q = nominal_q95(nominal)
+    assert q == pytest.approx(0.095)
+    biased = q + np.array([-0.05, 0.2, 0.5, np.nan, 1.0])  # excess 0, 0.2, 0.5, (NaN: ignored), 1.0
+    errors = np.array([0.0, 0.4, 1.0, 5.0, 2.0])
+    cal = calibrate(nominal, biased, errors)
+    assert cal.offset == pytest.approx(q) and cal.alpha == pytest.approx(2.58 / 1.29)
+    with pytest.raises(UserError, match="no synthetic error scores above"):
+        calibrate(nominal, np.full(5, 0.01), errors)
 
 
 @pytest.mark.parametrize("policy", ["fixed", "residual", "novelty+bias"])

@@ -143,7 +143,7 @@ def test_demo_writes_report_figures_and_a_complete_rrd(tmp_path: Path) -> None:
     from eval.demo import run_demo
 
     table = run_demo(tmp_path / "demo", seeds=1, duration=30.0, workers=2, progress=False)
-    assert "| case-b | novelty | rng |" in table
+    assert "| case-b | novelty | rng |" in table and "| case-b | novelty | rng-fp |" in table
     out = tmp_path / "demo"
     for name in ("report.md", "ate_boxplots.png", "results.csv", "summary.md", "demo.rrd"):
         assert (out / name).is_file(), name
@@ -159,7 +159,7 @@ def test_demo_writes_report_figures_and_a_complete_rrd(tmp_path: Path) -> None:
         "/case-b/novelty-rng/estimate/covariance",
         "/case-b/novelty-rng/ranges",
         "/maps/e_total/rng",
-        "/maps/e_total/ma",
+        "/maps/e_total/rng-fp",
         "/maps/truth",
         "/maps/e_i/rng/anchor_1",
     ]
@@ -201,7 +201,7 @@ def test_reproduce_writes_the_tables_for_plain_and_denoising(tmp_path: Path) -> 
 @pytest.mark.parametrize(
     "args, message",
     [
-        (["--variants", "rng,cir"], "--variants: unknown variant 'cir' (known: rng, ma, pca)"),
+        (["--variants", "rng,cir"], "--variants: unknown variant 'cir' (known: rng, ma, pca, rng-fp)"),
         (["--corruption", "0"], "--corruption must be in (0, 1]"),
     ],
 )

@@ -3,16 +3,19 @@
 from __future__ import annotations
 
 import json
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
 
+from data.calibration import MIN_BIAS
+from data.recording import Table
 from data.sim import simulate_campaign, simulate_trajectory
-from novelty.detector import EPSNoDe, ModelError
+from novelty.detector import POWER_DEFICIT_RANGE, EPSNoDe, ModelError, nlos_corruption
 from novelty.evaluation import bias_detection, detection, link_split_detection, map_divergence
-from novelty.features import CIR_LENGTH, CIR_PRE, Features, ma_peaks
+from novelty.features import CIR_LENGTH, CIR_PRE, FeatureError, Features, ma_peaks
 from novelty.kde import kl_divergence, map_kl, map_pdf
 from novelty.maps import grid_maps
 from novelty.vectors import build_vectors
@@ -60,7 +63,10 @@ def test_rng_flags_biased_ranges_and_finds_the_worst_points(rng_model, plain_rng
 def test_nominal_scores_stay_low(rng_model) -> None:
     rec = simulate_campaign("nominal", 77)
     s = rng_model.score_recording(rec)
-    assert np.nanpercentile(s.score, 95) < 0.1
+    # Another nominal day scores like the held-out nominal vectors the policy was calibrated on
+    # (so R stays sigma^2 for ~95 % of its ranges), and stays at centimetres.
+    q95 = np.nanpercentile(s.score, 95)
+    assert q95 < 1.2 * rng_model.score_scale_.offset and q95 < 0.15, (q95, rng_model.score_scale_)
     assert np.all(np.isfinite(s.score))
 
 
@@ -143,6 +149,65 @@ def test_ma_and_pca_features(nominal) -> None:
     x, _ = pca.transform(rec, vec)
     k = len(pca.pca_components)
     assert x.shape[1] == 4 + k and 2 <= k < 4 * CIR_LENGTH
+
+
+def test_rng_fp_features_and_missing_power_columns(nominal) -> None:
+    rec = nominal[0]
+    vec = build_vectors(rec)
+    f = Features("rng-fp", 4)
+    x, keep = f.transform(rec, vec)
+    rows = vec.rows[keep]
+    assert x.shape == (len(keep), 8) and f.n_features == 8
+    np.testing.assert_array_equal(x[:, f.range_columns], rec.ranges.range[rows])
+    np.testing.assert_array_equal(x[:, f.power_columns], (rec.ranges.rx_power - rec.ranges.fp_power)[rows])
+    assert [list(b) for b in f.blocks()] == [[0, 1], [2, 3], [4, 5], [6, 7]]
+    cols = {k: v for k, v in rec.ranges.columns.items() if k != "fp_power"}
+    bare = replace(rec, ranges=Table(rec.ranges.schema, cols))
+    with pytest.raises(FeatureError, match="rng-fp variant needs the rx_power and fp_power"):
+        f.transform(bare, vec)
+
+
+def test_synthetic_nlos_only_lengthens_ranges_and_weakens_first_paths() -> None:
+    f = Features("rng-fp", 4)
+    scale = np.array([2.0, 1.5] * 4)
+    corrupt = nlos_corruption(f, scale, share=0.5, max_bias=3.0)
+    x = torch.zeros(20_000, 8)
+    out = corrupt(x, torch.Generator().manual_seed(0))
+    bias = out[:, f.range_columns].numpy() * 2.0  # back to metres
+    deficit = out[:, f.power_columns].numpy() * 1.5  # dB
+    hit = bias > 0
+    assert np.all(bias >= 0) and torch.equal(x, torch.zeros(20_000, 8))  # the input is not modified
+    assert bias[hit].min() >= MIN_BIAS - 1e-6 and bias[hit].max() <= 3.0 + 1e-5
+    # Log-uniform: the median bias is the geometric mean of the range.
+    assert np.median(bias[hit]) == pytest.approx(np.sqrt(MIN_BIAS * 3.0), rel=0.05)
+    np.testing.assert_array_equal(hit, deficit > 0)  # a blocked range's first path weakens with it
+    assert deficit[hit].min() >= POWER_DEFICIT_RANGE[0] - 1e-5 and deficit[hit].max() <= POWER_DEFICIT_RANGE[1] + 1e-5
+    per_vector = hit.sum(axis=1)
+    assert np.mean(per_vector > 0) == pytest.approx(0.5, abs=0.02)  # the share of corrupted vectors
+    # 1..4 anchors per corrupted vector, each count equally often.
+    counts = np.bincount(per_vector[per_vector > 0], minlength=5)[1:] / np.sum(per_vector > 0)
+    np.testing.assert_allclose(counts, 0.25, atol=0.02)
+
+
+def test_rng_fp_finds_the_blocked_ranges_of_a_trajectory() -> None:
+    # Case B's plate hides all four anchors at once: ranges alone cannot say which are off or by how
+    # much, the first-path power deficit can. "Missed": a range biased by > 0.5 m whose calibrated
+    # error estimate alpha (e_i - q95)+ is under half its bias (so the filter would trust it).
+    paths = ("lawnmower", "loop")
+    train = [simulate_trajectory("nominal", 100 + k, path=p, duration=60.0) for k, p in enumerate(paths)]
+    rec = simulate_trajectory("case-b", 3, duration=60.0)
+    bias = rec.ranges.bias
+    blocked = bias > 0.5
+    auroc, missed = {}, {}
+    for v, epochs in (("rng", 100), ("rng-fp", 300)):  # measured: 0.975 / 60 of 96 and 0.997 / 1 of 96
+        det = EPSNoDe(v, epochs=epochs, seed=0).fit(train)
+        s = det.score_recording(rec)
+        estimate = det.score_scale_.alpha * np.maximum(s.score - det.score_scale_.offset, 0.0)
+        auroc[v] = bias_detection(rec, s)["auroc"]
+        missed[v] = int(np.sum(blocked & (estimate < 0.5 * bias)))
+    assert blocked.sum() > 50
+    assert auroc["rng-fp"] >= 0.98 and auroc["rng-fp"] > auroc["rng"], auroc
+    assert missed["rng-fp"] <= 0.1 * blocked.sum() and missed["rng"] >= 0.3 * blocked.sum(), missed
 
 
 def test_ma_peaks_known_answer() -> None:
