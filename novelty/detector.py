@@ -265,7 +265,6 @@ class EPSNoDe:
         # same vectors with the training corruption (synthetic NLoS) added.
         held_out = x[val_idx] if len(val_idx) else x
         e, _ = self.anchor_scores(held_out)
-        self.nominal_p95_ = float(np.percentile(e, 95))
         g = torch.Generator().manual_seed(cfg.seed + 1)
         share = cfg.corruption if cfg.corruption > 0 else DEFAULT_CORRUPTION
         z_held = torch.as_tensor((held_out - mean) / scale, dtype=torch.float32)
@@ -363,7 +362,6 @@ class EPSNoDe:
             "scaler": {"mean": torch.as_tensor(self.mean_), "scale": torch.as_tensor(self.scale_)},
             "anchor_ids": torch.as_tensor(self.anchor_ids_),
             "n_features": int(self.n_features_in_),
-            "nominal_p95": float(self.nominal_p95_),
             "score_scale": {"alpha": float(self.score_scale_.alpha), "offset": float(self.score_scale_.offset)},
             "training": {
                 "epochs": self.result_.epochs,
@@ -448,7 +446,6 @@ class EPSNoDe:
             raise ModelError(f"{name}: scaler has {len(det.mean_)} features, the model {n}")
         det.anchor_ids_ = payload["anchor_ids"].numpy()
         det.n_features_in_ = n
-        det.nominal_p95_ = float(payload["nominal_p95"])
         det.score_scale_ = ScoreScale(float(payload["score_scale"]["alpha"]), float(payload["score_scale"]["offset"]))
         t = payload["training"]
         det.result_ = TrainResult(t["epochs"], t["best_epoch"], [], list(t["val_loss"]))

@@ -114,10 +114,10 @@ def test_model_file_round_trip_and_bad_files(rng_model, cases, tmp_path: Path, c
         EPSNoDe.load(tmp_path / "mismatch.pt")
 
     blob = torch.load(path, weights_only=True)
-    del blob["nominal_p95"]  # a file from another version: consistent checksum, a field missing
+    del blob["score_scale"]  # a file from another version: consistent checksum, a field missing
     blob["sha256"] = _digest({k: v for k, v in blob.items() if k not in ("format", "version", "sha256")})
     torch.save(blob, tmp_path / "old.pt")
-    with pytest.raises(ModelError, match="lacks 'nominal_p95'"):
+    with pytest.raises(ModelError, match="lacks 'score_scale'"):
         EPSNoDe.load(tmp_path / "old.pt")
 
     torch.save({"format": "something-else"}, tmp_path / "other.pt")
