@@ -35,7 +35,7 @@ import hashlib
 import json
 import time
 import tomllib
-from dataclasses import dataclass, field
+from dataclasses import asdict, astuple, dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -207,12 +207,8 @@ class Unit:
     recording_digest: str
     model: str
     model_digest: str
-    residual_scale: tuple[float, float]  # the residual policy's (alpha, offset); (0, 0) when unused
+    residual_scale: ScoreScale | None  # the residual policy's calibration; None when no policy reads it
     simulated: bool
-
-    @property
-    def residual_calibration(self) -> ScoreScale | None:
-        return ScoreScale(*self.residual_scale) if any(self.residual_scale) else None
 
     def key(self) -> str:
         text = json.dumps(
@@ -222,7 +218,7 @@ class Unit:
                 self.policy,
                 self.variant,
                 self.model_digest,
-                [round(v, 9) for v in self.residual_scale],
+                None if self.residual_scale is None else [round(v, 9) for v in astuple(self.residual_scale)],
             ]
         )
         return hashlib.sha256(text.encode()).hexdigest()[:20]
@@ -256,12 +252,11 @@ def prepare(cfg: AblationConfig, out: Path, progress: bool = True) -> tuple[list
     models: dict[str, Path] = {}
     if cfg.needs_detector():
         models = train_detectors(cfg, out, progress)
-    residual_scale = (0.0, 0.0)  # unused unless a policy reads the residual score
+    residual_scale = None
     if any(make_policy(p).score_source == "residual" for p in cfg.policies if p not in BASELINES):
         from localization.ekf import residual_calibration
 
-        cal = residual_calibration(load_recording(_training_recordings(cfg, out)[-1]))
-        residual_scale = (cal.alpha, cal.offset)
+        residual_scale = residual_calibration(load_recording(_training_recordings(cfg, out)[-1]))
 
     units = []
     digests = {d: _digest_dir(d) for _, _, d, _ in items}
@@ -298,7 +293,7 @@ def prepare(cfg: AblationConfig, out: Path, progress: bool = True) -> tuple[list
                 )
     return units, {
         "models": {k: str(v) for k, v in models.items()},
-        "residual_calibration": {"alpha": residual_scale[0], "offset": residual_scale[1]},
+        "residual_calibration": None if residual_scale is None else asdict(residual_scale),
     }
 
 
@@ -362,7 +357,7 @@ def run_unit(unit: Unit) -> dict:
         traj = Trajectory(t, p[:, :2], np.zeros(len(t)), None)
     else:
         det = EPSNoDe.load(unit.model) if unit.model else None
-        res = run(rec, unit.policy, det, residual_scale=unit.residual_calibration)
+        res = run(rec, unit.policy, det, residual_scale=unit.residual_scale)
         traj = Trajectory(res.t, res.position[:, :2], res.heading, res.position_cov)
         nis = res.diagnostics["nis"][res.diagnostics["used"] == 1]
         reinit = len(res.events["reinitialisations"])
@@ -485,7 +480,7 @@ def log_rerun(stream, cfg_units: list[Unit], rows: list[dict], first_seed_only: 
             seen_rec[u.recording] = load_recording(u.recording)
         rec = seen_rec[u.recording]
         det = EPSNoDe.load(u.model) if u.model else None
-        res = run(rec, u.policy, det, residual_scale=u.residual_calibration)
+        res = run(rec, u.policy, det, residual_scale=u.residual_scale)
         if first:
             scenario = load_scenario(rec.meta["scenario"]) if rec.meta.get("scenario") else None
             if not logged_scene and scenario is not None:

@@ -14,6 +14,7 @@ from pathlib import Path
 
 from data.errors import UserError
 from novelty import DEFAULT_CORRUPTION, VARIANTS
+from novelty.search import PAPER_GRID  # stdlib only: keeps --help instant
 
 COMMANDS: dict[str, Callable[[argparse.Namespace], int | None]] = {}
 
@@ -433,7 +434,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     s = sub.add_parser("search", help="the paper's hyperparameter search (Table 1), resumable")
     s.add_argument("nominal", nargs="+", type=Path)
-    s.add_argument("--features", nargs="+", choices=list(VARIANTS), default=["rng", "ma", "pca"])
+    s.add_argument("--features", nargs="+", choices=list(PAPER_GRID), default=list(PAPER_GRID))
     s.add_argument("--epochs", type=int, default=300)
     s.add_argument("--seed", type=int, default=0)
     s.add_argument("--limit", type=int, help="only the first N configurations per variant")

@@ -55,9 +55,11 @@ def first_path_deficit(rec: Recording) -> np.ndarray:
     if "rx_power" not in r or "fp_power" not in r:
         raise FeatureError("the rng-fp variant needs the rx_power and fp_power columns in ranges.csv")
     deficit = np.asarray(r.rx_power, float) - np.asarray(r.fp_power, float)
+    # Files never get here with non-finite values (the loader names their line); an in-memory
+    # recording or a streamed chunk might, where a file line number would be wrong: name the row.
     bad = np.flatnonzero(~np.isfinite(deficit))
     if len(bad):
-        raise FeatureError(f"ranges.csv line {bad[0] + 2}: rx_power or fp_power is not finite (rng-fp needs both)")
+        raise FeatureError(f"range row {bad[0]}: rx_power or fp_power is not finite (rng-fp needs both)")
     return deficit
 
 

@@ -141,7 +141,7 @@ def table2(best: dict[str, dict]) -> str:
         "| Architecture | E1,D1 | E2 | Batch size | Learning rate | nominal val. loss |",
         "|---|---|---|---|---|---|",
     ]
-    for v in ("rng", "ma", "pca"):
+    for v in PAPER_GRID:
         if v in best:
             b = best[v]
             lines.append(
