@@ -128,8 +128,8 @@ def _score(args: argparse.Namespace) -> None:
     with atomic_dir(args.out) as tmp:
         write_columns(
             tmp / "scores.csv",
-            ["t", "anchor_id", "score", "e_total"],
-            [rec.ranges.t, rec.ranges.anchor_id, s.score, s.e_total],
+            ["t", "anchor_id", "score", "e_total", "error"],
+            [rec.ranges.t, rec.ranges.anchor_id, s.score, s.e_total, s.error],
         )
     scored = np.isfinite(s.score)
     print(

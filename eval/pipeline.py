@@ -35,7 +35,7 @@ if TYPE_CHECKING:  # torch loads only when a detector is really used
 
 def novelty_scores(det: EPSNoDe, rec: Recording) -> RangeScores:
     s = det.score_recording(rec)
-    return RangeScores(s.score, s.residual)
+    return RangeScores(s.error, s.residual)
 
 
 def run(
@@ -47,9 +47,9 @@ def run(
 ) -> Result:
     """Localise ``rec`` with ``policy``; the novelty policies read ``detector``'s scores.
 
-    Both score policies follow the rule of :func:`data.calibration.calibrate`: the novelty policy
-    with the scale the detector fitted on its held-out nominal vectors, ``residual`` with
-    ``residual_scale`` (:func:`localization.ekf.residual_calibration` of a nominal recording);
+    Both score policies follow the rule of :func:`data.calibration.calibrate_scores`: the novelty
+    policy reads the error estimate the detector fitted on its held-out nominal vectors, ``residual``
+    the scale ``residual_scale`` (:func:`localization.ekf.residual_calibration` of a nominal recording);
     without one, the residual's score counts as a range error in metres (alpha 1, offset 0).
     """
     chain = calibrated_policy(policy, detector, residual_scale)
@@ -59,13 +59,10 @@ def run(
 
 def calibrated_policy(policy: str, detector: EPSNoDe | None = None, residual_scale: ScoreScale | None = None) -> Chain:
     """The policy ``policy`` with its score policies calibrated (see :func:`run`)."""
-    chain = make_policy(policy)
-    novelty_scale = None
-    if chain.score_source == "novelty":
-        if detector is None:
-            raise UserError(f"policy '{policy}' needs a novelty model (--model)")
-        novelty_scale = detector.score_scale_
-    return make_policy(policy, novelty_scale, residual_scale)
+    chain = make_policy(policy, residual_scale)
+    if chain.score_source == "novelty" and detector is None:
+        raise UserError(f"policy '{policy}' needs a novelty model (--model)")
+    return chain
 
 
 CHUNK_ROWS = 10_000  # rows of ranges.csv / odometry.csv read at a time by the streaming localiser

@@ -91,7 +91,7 @@ class FilterpyEKF:
 class RangeScores:
     """Per-range-row scores handed to the localiser (the small interface to any detector)."""
 
-    score: np.ndarray  # e_i >= 0 [m], NaN = no score
+    score: np.ndarray  # the range's estimated error >= 0 [m] (the policy's R = sigma^2 + score^2), NaN = none
     residual: np.ndarray | None = None  # signed range - reconstruction [m]
 
 
@@ -427,7 +427,6 @@ def localize(
     policy: str | Chain = "fixed",
     scores: RangeScores | None = None,
     config: Config | None = None,
-    novelty_scale: ScoreScale | None = None,
     residual_scale: ScoreScale | None = None,
 ) -> Result:
     """Run the EKF over an in-memory recording with a covariance policy; see the module docstring.
@@ -435,7 +434,7 @@ def localize(
     The novelty policies read ``scores`` (one per range row); ``residual`` computes its own.
     """
     cfg = config or Config()
-    chain = policy if isinstance(policy, Chain) else make_policy(policy, novelty_scale, residual_scale)
+    chain = policy if isinstance(policy, Chain) else make_policy(policy, residual_scale)
     has_odo = rec.odometry is not None and len(rec.odometry) > 0
     motion = choose_motion(cfg.motion, has_odo, cfg.q_cv)
     ctx = RangeContext(rec.anchor_positions, rec.anchor_ids, rec.tag_height, cfg.window, chain)

@@ -12,7 +12,8 @@ fixed           R = sigma^2
 gating          reject when the NIS y^2 / S exceeds the chi^2(1) quantile at ``gate_probability``
 robust          iterated M-estimator on the normalised post-fit residual (Huber, or Geman-McClure)
 residual        R = sigma^2 + (alpha (e - q)+)^2, e the leave-one-anchor-out multilateration residual
-novelty         R = sigma^2 + (alpha (e_i - q)+)^2, e_i the EPSNoDe score; q and alpha from nominal data
+novelty         R = sigma^2 + err_i^2, err_i = sum_k alpha_k (s_k - q_k)+ over the detector's scores of the
+                range's anchor (e_i and its block score), q_k and alpha_k fitted on nominal data
 novelty+bias    novelty, and the range is corrected by max(0, y_i - y_hat_i): the reconstruction's excess
 oracle          the simulator's truth: the true bias is removed and R = sigma^2
 ==============  =========================================================================================
@@ -181,9 +182,11 @@ BASE_POLICIES = ("fixed", "gating", "robust", "residual", "novelty", "bias", "or
 POLICIES = ("fixed", "gating", "robust", "residual", "novelty", "novelty+bias", "oracle")
 
 
-def make_policy(name: str, novelty: ScoreScale | None = None, residual: ScoreScale | None = None) -> Chain:
-    """A policy by name; ``a+b`` composes (``novelty+gating``, ``residual+robust``, ...)."""
-    novelty = novelty or ScoreScale()
+def make_policy(name: str, residual: ScoreScale | None = None) -> Chain:
+    """A policy by name; ``a+b`` composes (``novelty+gating``, ``residual+robust``, ...).
+
+    ``residual`` is the residual policy's calibration; the novelty policies read a detector's error
+    estimate, calibrated already (in metres: alpha 1, offset 0)."""
     residual = residual or ScoreScale()
     parts: list[Policy] = []
     for part in name.split("+"):
@@ -198,7 +201,7 @@ def make_policy(name: str, novelty: ScoreScale | None = None, residual: ScoreSca
         elif part == "residual":
             parts.append(ScoreInflation(residual.alpha, residual.offset, name="residual"))
         elif part == "novelty":
-            parts.append(ScoreInflation(novelty.alpha, novelty.offset, name="novelty"))
+            parts.append(ScoreInflation(1.0, 0.0, name="novelty"))
         elif part == "bias":
             if not any(isinstance(p, ScoreInflation) and p.name == "novelty" for p in parts):
                 raise UserError("'bias' corrects ranges from the novelty model: write it as 'novelty+bias'")

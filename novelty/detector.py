@@ -3,7 +3,15 @@
 Scores follow the paper: per anchor e_i = |y_hat_i - y_i| on anchor i's range feature (reported in
 metres: the standardised error times that feature's nominal standard deviation), and
 e_total = sqrt(sum_i e_i^2). ``block`` scores use each anchor's whole feature block (the range and,
-for ``ma``, its CIR peaks): the root of the summed squared standardised errors of the block.
+for ``ma``, its CIR peaks; for ``rng-fp``, its first-path power deficit): the root of the summed
+squared standardised errors of the block.
+
+What the localiser reads is ``error``: the range error [m] the scores account for,
+sum_k alpha_k (score_k - q95_k)+ over e_i and (where the block holds more than the range) the block
+score, fitted when the detector is (:func:`data.calibration.calibrate_scores`). Both are needed:
+e_i says by how much a range is off when the network can tell, the block score says that a range
+is off when only its CIR or power can tell (a range 30 cm long behind a pillar reconstructs as
+plausible, its first-path deficit does not).
 """
 
 from __future__ import annotations
@@ -20,7 +28,7 @@ import torch
 from numba import njit
 
 from data.atomic import atomic_file
-from data.calibration import MAX_BIAS, MIN_BIAS, ScoreScale, calibrate
+from data.calibration import MAX_BIAS, MIN_BIAS, ScoreScale, calibrate_scores, estimated_error
 from data.errors import UserError
 from data.recording import Recording
 from novelty import DEFAULT_CORRUPTION, VARIANTS
@@ -29,7 +37,7 @@ from novelty.features import FeatureError, Features
 from novelty.vectors import Vectors, build_vectors
 
 MODEL_FORMAT = "epsnode-model"
-MODEL_VERSION = 2  # 2: the novelty policy's score scale (alpha, offset) is part of the model
+MODEL_VERSION = 3  # 2: the novelty policy's score scale is part of the model; 3: one scale per score
 
 # The paper's Table 2: the best (E1 = D1, E2, batch size, learning rate) per variant.
 # rng-fp is epsnode's (not in the paper): rng's widths per input (2 N = 8 inputs: 30 / 60), and
@@ -65,9 +73,11 @@ class Config:
 @dataclass
 class Scores:
     """Scores of one recording. Per range row: ``score`` (e_i of the row's anchor in the vector that
-    holds the row) and ``e_total``; NaN for rows in no complete vector."""
+    holds the row), ``error`` (the range error [m] its scores account for: what the novelty policy
+    reads) and ``e_total``; NaN for rows in no complete vector."""
 
     score: np.ndarray
+    error: np.ndarray
     e_total: np.ndarray
     residual: np.ndarray  # per range row: signed range - reconstruction [m] (novelty+bias)
     anchor: np.ndarray  # (V, n_anchors) e_i per vector [m], NaN for incomplete vectors
@@ -261,19 +271,24 @@ class EPSNoDe:
         self.n_features_in_ = n
         self._cache_weights()
         # The novelty policy's calibration, on nominal vectors the weights never trained on: how
-        # large e_i gets on clean ones (q95), and how its excess relates to a known error - the
-        # same vectors with the training corruption (synthetic NLoS) added.
+        # large each score gets on clean ones (q95), and how their excesses relate to a known
+        # error - the same vectors with the training corruption (synthetic NLoS) added.
         held_out = x[val_idx] if len(val_idx) else x
-        e, _ = self.anchor_scores(held_out)
+        clean = self._policy_scores(*self.anchor_scores(held_out))
         g = torch.Generator().manual_seed(cfg.seed + 1)
         share = cfg.corruption if cfg.corruption > 0 else DEFAULT_CORRUPTION
         z_held = torch.as_tensor((held_out - mean) / scale, dtype=torch.float32)
         z_bad = nlos_corruption(feats, scale, share, cfg.max_bias)(z_held, g).numpy().astype(np.float64)
         cols = feats.range_columns
         injected = (z_bad[:, cols] - z_held.numpy()[:, cols]) * scale[cols]
-        e_bad, _ = self.anchor_scores(z_bad * scale + mean)
-        self.score_scale_ = calibrate(e.ravel(), e_bad.ravel(), injected.ravel())
+        bad = self._policy_scores(*self.anchor_scores(z_bad * scale + mean))
+        self.error_scales_ = calibrate_scores([c.ravel() for c in clean], [b.ravel() for b in bad], injected.ravel())
         return self
+
+    def _policy_scores(self, e: np.ndarray, block: np.ndarray) -> list[np.ndarray]:
+        """The scores the error estimate is fitted on: e_i, and the block score where the block
+        holds more than the range (for ``rng`` it is e_i again, standardised)."""
+        return [e, block] if self.features_.per_slot > 1 else [e]
 
     def _cache_weights(self) -> None:
         # Inference in numpy: the same maths as the torch module, without its per-call overhead.
@@ -300,6 +315,10 @@ class EPSNoDe:
         h = _dense(h, w3, b3, True)
         h = _dense(h, w4, b4, False)
         return np.where(h >= 0, h, self._slope * h)
+
+    def anchor_errors(self, x: np.ndarray) -> np.ndarray:
+        """Per-anchor range error estimates [m] for feature rows ``x`` (V, N): what the policy reads."""
+        return estimated_error(self.error_scales_, self._policy_scores(*self.anchor_scores(x)))
 
     def anchor_scores(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Per-anchor e_i [m] and block scores for feature rows ``x`` (V, N)."""
@@ -342,15 +361,18 @@ class EPSNoDe:
             block[keep[:, None], slot_map[None, :]] = b
         anchor = np.abs(signed)
         total = np.sqrt(np.sum(anchor**2, axis=1))
+        error = estimated_error(self.error_scales_, self._policy_scores(anchor, block))
         owner = vec.owner
         ok = owner >= 0
         score = np.full(len(owner), np.nan)
+        row_error = np.full(len(owner), np.nan)
         e_total = np.full(len(owner), np.nan)
         residual = np.full(len(owner), np.nan)
         score[ok] = anchor[owner[ok], vec.slot_of_row[ok]]
+        row_error[ok] = error[owner[ok], vec.slot_of_row[ok]]
         residual[ok] = signed[owner[ok], vec.slot_of_row[ok]]
         e_total[ok] = total[owner[ok]]
-        return Scores(score, e_total, residual, anchor, block, total, vec)
+        return Scores(score, row_error, e_total, residual, anchor, block, total, vec)
 
     # -- persistence -----------------------------------------------------------------------------
     def _payload(self) -> dict:
@@ -362,7 +384,7 @@ class EPSNoDe:
             "scaler": {"mean": torch.as_tensor(self.mean_), "scale": torch.as_tensor(self.scale_)},
             "anchor_ids": torch.as_tensor(self.anchor_ids_),
             "n_features": int(self.n_features_in_),
-            "score_scale": {"alpha": float(self.score_scale_.alpha), "offset": float(self.score_scale_.offset)},
+            "error_scales": [{"alpha": float(s.alpha), "offset": float(s.offset)} for s in self.error_scales_],
             "training": {
                 "epochs": self.result_.epochs,
                 "best_epoch": self.result_.best_epoch,
@@ -446,7 +468,9 @@ class EPSNoDe:
             raise ModelError(f"{name}: scaler has {len(det.mean_)} features, the model {n}")
         det.anchor_ids_ = payload["anchor_ids"].numpy()
         det.n_features_in_ = n
-        det.score_scale_ = ScoreScale(float(payload["score_scale"]["alpha"]), float(payload["score_scale"]["offset"]))
+        det.error_scales_ = tuple(ScoreScale(float(s["alpha"]), float(s["offset"])) for s in payload["error_scales"])
+        if len(det.error_scales_) != len(det._policy_scores(np.zeros(1), np.zeros(1))):
+            raise ModelError(f"{name}: {len(det.error_scales_)} error scales for the {cfg.features} variant's scores")
         t = payload["training"]
         det.result_ = TrainResult(t["epochs"], t["best_epoch"], [], list(t["val_loss"]))
         det._cache_weights()

@@ -9,7 +9,7 @@ from hypothesis import strategies as st
 from scipy.stats import chi2
 
 from data import ODOMETRY, RANGES, Recording, RecordingError, UserError, load_recording, make_table
-from data.calibration import ScoreScale, calibrate, nominal_q95
+from data.calibration import ScoreScale, calibrate, calibrate_scores, estimated_error, nominal_q95
 from data.sim import simulate_trajectory
 from eval.evaluate import run_metrics
 from eval.metrics import in_band, nees
@@ -75,8 +75,8 @@ def test_compiled_steps_match_the_numpy_models_and_filterpy(seed: int, steps: in
 def test_localize_matches_a_plain_filterpy_loop_on_a_recording(policy: str) -> None:
     rec = simulate_trajectory("case-b", 7, duration=40.0)
     noise = np.random.default_rng(7).normal(0, 0.05, len(rec.ranges))
-    scores = RangeScores(np.abs(noise), noise)  # any scores: the replay takes the decisions as they were
-    a = localize(rec, policy, scores if "novelty" in policy else None, novelty_scale=ScoreScale(3.0, 0.01))
+    scores = RangeScores(3.0 * np.abs(noise), noise)  # any scores: the replay takes the decisions as they were
+    a = localize(rec, policy, scores if "novelty" in policy else None)
     x, P = filterpy_replay(rec, a)
     assert len(a.t) > 1000 and np.sum(a.diagnostics["used"]) > 500
     if policy == "gating":
@@ -201,11 +201,15 @@ def test_policies_known_answers() -> None:
         R = 0.0025 / min(1.0, 1.345 / u)
     assert robust.decide(outlier).R == pytest.approx(R, rel=1e-12)
     assert make_policy("robust-gm").decide(outlier).R > robust.decide(outlier).R  # redescending: harder
-    nov = make_policy("novelty+gating", ScoreScale(alpha=2.0, offset=0.1))
-    d = nov.decide(Context(5.0, 1.0, 0.01, 0.0025, score=0.6))
+    nov = make_policy("novelty+gating")  # the detector's score is its error estimate [m] already
+    d = nov.decide(Context(5.0, 1.0, 0.01, 0.0025, score=1.0))
     assert d.R == pytest.approx(0.0025 + 1.0) and d.use  # inflated first, so the gate lets it through
-    assert nov.decide(Context(5.0, 0.01, 0.01, 0.0025, score=0.09)).R == 0.0025  # within nominal: as it is
+    assert nov.decide(Context(5.0, 0.01, 0.01, 0.0025, score=0.0)).R == 0.0025  # nothing unexplained: as it is
     assert nov.decide(Context(5.0, 1.0, 0.01, 0.0025)).R == 0.0025  # no score: no information
+    res = make_policy("residual+gating", ScoreScale(alpha=2.0, offset=0.1))
+    d = res.decide(Context(5.0, 1.0, 0.01, 0.0025, score=0.6))
+    assert d.R == pytest.approx(0.0025 + 1.0) and d.use
+    assert res.decide(Context(5.0, 0.01, 0.01, 0.0025, score=0.09)).R == 0.0025  # within nominal: as it is
     assert make_policy("novelty+bias").decide(Context(5.0, 1.0, 0.01, 0.0025, score=0.5, residual=0.4)).bias == 0.4
     assert make_policy("novelty+bias").decide(Context(5.0, 1.0, 0.01, 0.0025, score=0.5, residual=-0.4)).bias == 0
     assert make_policy("oracle").decide(Context(5.0, 1.0, 0.01, 0.0025, true_bias=0.7)).bias == 0.7
@@ -223,6 +227,19 @@ def test_policies_known_answers() -> None:
     assert cal.offset == pytest.approx(q) and cal.alpha == pytest.approx(2.58 / 1.29)
     with pytest.raises(UserError, match="no synthetic error scores above"):
         calibrate(nominal, np.full(5, 0.01), errors)
+    # Two scores (the detector's e_i and block score): the non-negative least-squares answer. Errors
+    # made as 2 x excess_1 + 0.5 x excess_2 give back those slopes; a score that only adds noise to
+    # the fit gets alpha 0, never a negative one that would shrink R below sigma^2.
+    rng = np.random.default_rng(3)
+    s1, s2 = rng.uniform(0, 1, 200), rng.uniform(0, 10, 200)
+    x1, x2 = np.maximum(s1 - q, 0), np.maximum(s2 - 10 * q, 0)
+    e1, e2 = calibrate_scores([nominal, nominal * 10], [s1, s2], 2.0 * x1 + 0.5 * x2)
+    assert (e1.alpha, e1.offset, e2.alpha, e2.offset) == pytest.approx((2.0, q, 0.5, 10 * q))
+    errors = 2.0 * x1 - 0.3 * x2  # plain least squares would give the second score alpha -0.3
+    f1, f2 = calibrate_scores([nominal, nominal * 10], [s1, s2], errors)
+    assert f2.alpha == 0.0 and f1.alpha == pytest.approx(calibrate(nominal, s1, errors).alpha)
+    both = estimated_error((e1, e2), (np.array([q + 0.1, np.nan]), np.array([10 * q + 1.0, 0.0])))
+    np.testing.assert_allclose(both, [0.2 + 0.5, np.nan])
 
 
 @pytest.mark.parametrize("policy", ["fixed", "residual", "novelty+bias"])

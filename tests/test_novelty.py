@@ -66,7 +66,7 @@ def test_nominal_scores_stay_low(rng_model) -> None:
     # Another nominal day scores like the held-out nominal vectors the policy was calibrated on
     # (so R stays sigma^2 for ~95 % of its ranges), and stays at centimetres.
     q95 = np.nanpercentile(s.score, 95)
-    assert q95 < 1.2 * rng_model.score_scale_.offset and q95 < 0.15, (q95, rng_model.score_scale_)
+    assert q95 < 1.2 * rng_model.error_scales_[0].offset and q95 < 0.15, (q95, rng_model.error_scales_)
     assert np.all(np.isfinite(s.score))
 
 
@@ -84,6 +84,10 @@ def test_scores_follow_the_paper_definition(rng_model, cases) -> None:
     np.testing.assert_allclose(s.total, np.sqrt(np.sum(e**2, axis=1)), rtol=1e-4, atol=1e-5)
     # every range row carries the e_i of its own anchor in its own vector
     np.testing.assert_allclose(s.score, s.anchor[vec.owner, vec.slot_of_row])
+    # and the error estimate the policy reads: rng has one score, alpha (e_i - q95)+
+    (scale,) = rng_model.error_scales_
+    np.testing.assert_allclose(s.error, scale.alpha * np.maximum(s.score - scale.offset, 0.0))
+    assert 0.5 < scale.alpha < 2.0 and np.nanmax(s.error) > 0.5
 
 
 def test_model_file_round_trip_and_bad_files(rng_model, cases, tmp_path: Path, capsys) -> None:
@@ -114,11 +118,18 @@ def test_model_file_round_trip_and_bad_files(rng_model, cases, tmp_path: Path, c
         EPSNoDe.load(tmp_path / "mismatch.pt")
 
     blob = torch.load(path, weights_only=True)
-    del blob["score_scale"]  # a file from another version: consistent checksum, a field missing
+    del blob["error_scales"]  # a file from another version: consistent checksum, a field missing
     blob["sha256"] = _digest({k: v for k, v in blob.items() if k not in ("format", "version", "sha256")})
     torch.save(blob, tmp_path / "old.pt")
-    with pytest.raises(ModelError, match="lacks 'score_scale'"):
+    with pytest.raises(ModelError, match="lacks 'error_scales'"):
         EPSNoDe.load(tmp_path / "old.pt")
+
+    blob = torch.load(path, weights_only=True)
+    blob["error_scales"].append({"alpha": 1.0, "offset": 0.0})  # rng has one score, not two
+    blob["sha256"] = _digest({k: v for k, v in blob.items() if k not in ("format", "version", "sha256")})
+    torch.save(blob, tmp_path / "scales.pt")
+    with pytest.raises(ModelError, match="2 error scales for the rng variant"):
+        EPSNoDe.load(tmp_path / "scales.pt")
 
     torch.save({"format": "something-else"}, tmp_path / "other.pt")
     with pytest.raises(ModelError, match="not an epsnode model"):
@@ -192,17 +203,17 @@ def test_synthetic_nlos_only_lengthens_ranges_and_weakens_first_paths() -> None:
 def test_rng_fp_finds_the_blocked_ranges_of_a_trajectory() -> None:
     # Case B's plate hides all four anchors at once: ranges alone cannot say which are off or by how
     # much, the first-path power deficit can. "Missed": a range biased by > 0.5 m whose calibrated
-    # error estimate alpha (e_i - q95)+ is under half its bias (so the filter would trust it).
+    # error estimate (what the novelty policy reads) is under half its bias (so the filter would trust it).
     paths = ("lawnmower", "loop")
     train = [simulate_trajectory("nominal", 100 + k, path=p, duration=60.0) for k, p in enumerate(paths)]
     rec = simulate_trajectory("case-b", 3, duration=60.0)
     bias = rec.ranges.bias
     blocked = bias > 0.5
     auroc, missed = {}, {}
-    for v, epochs in (("rng", 100), ("rng-fp", 300)):  # measured: 0.975 / 60 of 96 and 0.997 / 1 of 96
+    for v, epochs in (("rng", 100), ("rng-fp", 300)):  # measured: 0.975 / 60 of 96 and 0.997 / 0 of 96
         det = EPSNoDe(v, epochs=epochs, seed=0).fit(train)
         s = det.score_recording(rec)
-        estimate = det.score_scale_.alpha * np.maximum(s.score - det.score_scale_.offset, 0.0)
+        estimate = s.error
         auroc[v] = bias_detection(rec, s)["auroc"]
         missed[v] = int(np.sum(blocked & (estimate < 0.5 * bias)))
     assert blocked.sum() > 50
