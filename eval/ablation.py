@@ -62,6 +62,7 @@ POLICY_ORDER = (
     "novelty+bias",
     "novelty+gating",
     "oracle",
+    "oracle-r",
     *BASELINES,
 )
 RESULT_COLUMNS = (

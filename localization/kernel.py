@@ -60,8 +60,17 @@ M_KD, M_KTURN, M_KDRIFT, M_QPOS, M_QHEAD, M_QCV = range(6)
 
 # -- policy stages -----------------------------------------------------------------------------------
 # Each stage is (code, p0, p1): gating (threshold), huber (k, iterations), geman-mcclure (c,
-# iterations), inflate (alpha), bias, oracle.
-STAGE_FIXED, STAGE_GATING, STAGE_HUBER, STAGE_GEMAN_MCCLURE, STAGE_INFLATE, STAGE_BIAS, STAGE_ORACLE = range(7)
+# iterations), inflate (alpha, offset), bias, oracle, oracle-r.
+(
+    STAGE_FIXED,
+    STAGE_GATING,
+    STAGE_HUBER,
+    STAGE_GEMAN_MCCLURE,
+    STAGE_INFLATE,
+    STAGE_BIAS,
+    STAGE_ORACLE,
+    STAGE_ORACLE_R,
+) = range(8)
 
 # config: init_distance, init_timeout, divergence_window, divergence_fraction, nis_bound, sigma
 C_INIT_DISTANCE, C_INIT_TIMEOUT, C_DIV_WINDOW, C_DIV_FRACTION, C_NIS_BOUND, C_SIGMA = range(6)
@@ -111,6 +120,8 @@ def apply_policy(stages, y, S0, sigma2, score, residual, true_bias):
                 bias = bias + max(0.0, residual)
         elif code == STAGE_ORACLE:
             bias = bias + true_bias
+        elif code == STAGE_ORACLE_R:
+            R = R + true_bias * true_bias
     return R, use, bias, gate_nis, gate_thr
 
 

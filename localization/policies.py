@@ -16,6 +16,7 @@ novelty         R = sigma^2 + err_i^2, err_i = sum_k alpha_k (s_k - q_k)+ over t
                 range's anchor (e_i and its block score), q_k and alpha_k fitted on nominal data
 novelty+bias    novelty, and the range is corrected by max(0, y_i - y_hat_i): the reconstruction's excess
 oracle          the simulator's truth: the true bias is removed and R = sigma^2
+oracle-r        the novelty rule fed the truth: R = sigma^2 + b^2, b the range's true error (not removed)
 ==============  =========================================================================================
 """
 
@@ -142,6 +143,17 @@ class Oracle(Policy):
         return (compiled.STAGE_ORACLE, 0.0, 0.0)
 
 
+class OracleWeight(Policy):
+    """R = sigma^2 + b^2 with b the simulator's true range error, which stays in the range: the
+    novelty rule with a perfect error estimate. A reference for policies that only re-weight
+    ranges (``oracle`` also removes the error, which re-weighting cannot)."""
+
+    name = "oracle-r"
+
+    def stage(self) -> tuple[int, float, float]:
+        return (compiled.STAGE_ORACLE_R, 0.0, 0.0)
+
+
 class Chain:
     """Policies applied left to right; what the filter calls for every range."""
 
@@ -175,11 +187,11 @@ class Chain:
 
     @property
     def needs_truth(self) -> bool:
-        return any(isinstance(p, Oracle) for p in self.parts)
+        return any(isinstance(p, (Oracle, OracleWeight)) for p in self.parts)
 
 
-BASE_POLICIES = ("fixed", "gating", "robust", "residual", "novelty", "bias", "oracle")
-POLICIES = ("fixed", "gating", "robust", "residual", "novelty", "novelty+bias", "oracle")
+BASE_POLICIES = ("fixed", "gating", "robust", "residual", "novelty", "bias", "oracle", "oracle-r")
+POLICIES = ("fixed", "gating", "robust", "residual", "novelty", "novelty+bias", "oracle", "oracle-r")
 
 
 def make_policy(name: str, residual: ScoreScale | None = None) -> Chain:
@@ -208,6 +220,8 @@ def make_policy(name: str, residual: ScoreScale | None = None) -> Chain:
             parts.append(BiasFromReconstruction())
         elif part == "oracle":
             parts.append(Oracle())
+        elif part == "oracle-r":
+            parts.append(OracleWeight())
         else:
             known = ", ".join(POLICIES)
             raise UserError(f"unknown policy '{name}' (known: {known}, robust-gm; compose with '+')")

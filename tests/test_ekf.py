@@ -215,6 +215,10 @@ def test_policies_known_answers() -> None:
     assert make_policy("oracle").decide(Context(5.0, 1.0, 0.01, 0.0025, true_bias=0.7)).bias == 0.7
     with pytest.raises(UserError, match="oracle"):
         make_policy("oracle").decide(outlier)
+    weighted = make_policy("oracle-r").decide(Context(5.0, 1.0, 0.01, 0.0025, true_bias=0.7))
+    assert weighted.R == pytest.approx(0.0025 + 0.49) and weighted.bias == 0.0 and weighted.use
+    with pytest.raises(UserError, match="oracle"):
+        make_policy("oracle-r").decide(outlier)
     scores = np.r_[np.full(95, 0.01), np.full(5, 1.0), np.nan]  # NaN: no score, ignored
     assert nominal_q95(scores) == pytest.approx(np.percentile(scores[:-1], 95))
     # The rule by hand: offset = nominal q95; alpha = sum(excess * error) / sum(excess^2).
