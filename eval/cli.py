@@ -416,7 +416,8 @@ def build_parser() -> argparse.ArgumentParser:
         "--corruption",
         type=float,
         default=DEFAULT_CORRUPTION,
-        help="share of training vectors with one range lengthened by up to 1 m, target clean: a denoising "
+        help="share of training vectors with synthetic NLoS (1..n ranges lengthened by 5 cm - 3 m), target "
+        "clean: a denoising "
         f"autoencoder (default {DEFAULT_CORRUPTION}; 0 trains the paper's plain autoencoder)",
     )
     s.add_argument("--out", type=Path, required=True, help="model file to write")

@@ -288,7 +288,11 @@ class EPSNoDe:
     def _policy_scores(self, e: np.ndarray, block: np.ndarray) -> list[np.ndarray]:
         """The scores the error estimate is fitted on: e_i, and the block score where the block
         holds more than the range (for ``rng`` it is e_i again, standardised)."""
-        return [e, block] if self.features_.per_slot > 1 else [e]
+        return [e, block][: self._n_policy_scores]
+
+    @property
+    def _n_policy_scores(self) -> int:
+        return 2 if self.features_.per_slot > 1 else 1
 
     def _cache_weights(self) -> None:
         # Inference in numpy: the same maths as the torch module, without its per-call overhead.
@@ -469,7 +473,7 @@ class EPSNoDe:
         det.anchor_ids_ = payload["anchor_ids"].numpy()
         det.n_features_in_ = n
         det.error_scales_ = tuple(ScoreScale(float(s["alpha"]), float(s["offset"])) for s in payload["error_scales"])
-        if len(det.error_scales_) != len(det._policy_scores(np.zeros(1), np.zeros(1))):
+        if len(det.error_scales_) != det._n_policy_scores:
             raise ModelError(f"{name}: {len(det.error_scales_)} error scales for the {cfg.features} variant's scores")
         t = payload["training"]
         det.result_ = TrainResult(t["epochs"], t["best_epoch"], [], list(t["val_loss"]))
