@@ -50,7 +50,7 @@ from localization.policies import make_policy
 from novelty import DEFAULT_CORRUPTION, VARIANTS
 from novelty.detector import EPSNoDe
 
-CACHE_VERSION = 4
+CACHE_VERSION = 5
 BASELINES = ("odometry-only", "multilateration")
 # The order of tables and the demo's policy list: the plain filter, the classical tricks, novelty, bounds.
 POLICY_ORDER = (

@@ -378,7 +378,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument(
         "--policy",
         default="fixed",
-        help="fixed, gating, robust, residual, novelty, novelty+bias, oracle; compose with '+'",
+        help="fixed, gating, robust, residual, novelty, novelty+bias, oracle, oracle-r; compose with '+'",
     )
     s.add_argument("--model", type=Path, help="EPSNoDe model for the novelty policies")
     s.add_argument("--motion", default="auto", choices=["auto", "odometry", "cv2d", "cv3d"])

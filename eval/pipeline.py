@@ -35,7 +35,7 @@ if TYPE_CHECKING:  # torch loads only when a detector is really used
 
 def novelty_scores(det: EPSNoDe, rec: Recording) -> RangeScores:
     s = det.score_recording(rec)
-    return RangeScores(s.error, s.residual)
+    return RangeScores(s.error)
 
 
 def run(

@@ -31,7 +31,7 @@ from data.recording import Recording, Table, anchor_slots
 from localization import kernel as K
 from localization.models import ConstantVelocity, DiffDrive
 from localization.multilateration import epoch_matrix, gauss_newton, leave_one_out_residuals
-from localization.policies import Chain, gate_reason, make_policy
+from localization.policies import ORACLE_NEEDS_TRUTH, Chain, gate_reason, make_policy, oracle_truth
 
 MOTIONS = ("auto", "odometry", "cv2d", "cv3d")
 # What the filter records for every range (``Result.diagnostics``, ``diagnostics.csv``).
@@ -92,7 +92,6 @@ class RangeScores:
     """Per-range-row scores handed to the localiser (the small interface to any detector)."""
 
     score: np.ndarray  # the range's estimated error >= 0 [m] (the policy's R = sigma^2 + score^2), NaN = none
-    residual: np.ndarray | None = None  # signed range - reconstruction [m]
 
 
 @dataclass
@@ -218,12 +217,9 @@ class RangeContext:
             x0 = np.tile(self.anchors[:, :2].mean(axis=0), (int(enough.sum()), 1))
             fixes[enough], fix_rms[enough] = gauss_newton(self.anchors, m[enough], self.tag_height, x0)
         score = np.full(n, np.nan)
-        residual = np.full(n, np.nan)
         source = self.chain.score_source
         if scores is not None:
             score[n_tail:] = scores.score
-            if scores.residual is not None:
-                residual[n_tail:] = scores.residual
         elif source == "residual" and enough.any():
             # The classical score: the leave-one-anchor-out residual of the row's own range.
             e = np.flatnonzero(enough)
@@ -232,17 +228,15 @@ class RangeContext:
         elif source == "novelty":
             if self.scorer is None:
                 raise UserError(f"policy '{self.chain.name}' needs novelty scores: pass --model")
-            s = self.scorer(rows)
-            score, residual = s.score, s.residual if s.residual is not None else residual
-        true_bias = rows.bias if "bias" in rows else np.full(n, np.nan)
+            score = self.scorer(rows).score
+        true_bias = oracle_truth(rows)
         if self.chain.needs_truth and not np.all(np.isfinite(true_bias[finite])):
-            raise UserError("the oracle policy needs the truth: a recording with a 'bias' column (simulated)")
+            raise UserError(ORACLE_NEEDS_TRUTH)
         buf = np.empty((n, K.N_RNG))
         buf[:, K.R_T] = rows.t
         buf[:, K.R_SLOT] = slot
         buf[:, K.R_RANGE] = rows.range
         buf[:, K.R_SCORE] = score
-        buf[:, K.R_RESID] = residual
         buf[:, K.R_TRUE_BIAS] = true_bias
         buf[:, K.R_FIX_X : K.R_FIX_Y + 1] = fixes
         buf[:, K.R_FIX_RMS] = fix_rms

@@ -9,7 +9,7 @@ does); ``tests/test_ekf.py`` holds the two to 1e-12 and the whole run to filterp
 Layouts (column indices are the constants below):
 
 - odometry buffer ``odo`` (n, 7): t, v, omega, var_v, var_omega, cov_v_omega, ok (1 = finite row);
-- range buffer ``rng`` (n, 10): t, slot (-1 = unknown anchor), range, score, residual, true bias,
+- range buffer ``rng`` (n, 9): t, slot (-1 = unknown anchor), range, score, true bias,
   fix x, fix y, fix RMS, enough (1 = a multilateration fix from three or more anchors);
 - ``state`` (N_STATE,): the scalars that carry over from one chunk to the next;
 - output rows ``out``: t, event kind (0 odometry, 1 range), x (dim), P (dim * dim, row-major).
@@ -23,8 +23,8 @@ from numba import njit
 # -- buffers -----------------------------------------------------------------------------------------
 O_T, O_V, O_W, O_VAR_V, O_VAR_W, O_COV, O_OK = range(7)
 N_ODO = 7
-R_T, R_SLOT, R_RANGE, R_SCORE, R_RESID, R_TRUE_BIAS, R_FIX_X, R_FIX_Y, R_FIX_RMS, R_ENOUGH = range(10)
-N_RNG = 10
+R_T, R_SLOT, R_RANGE, R_SCORE, R_TRUE_BIAS, R_FIX_X, R_FIX_Y, R_FIX_RMS, R_ENOUGH = range(9)
+N_RNG = 9
 # Diagnostics per range update.
 D_T, D_SLOT, D_RANGE, D_PRED, D_INNOV, D_S, D_NIS, D_R, D_SCORE, D_USED, D_BIAS, D_GATE_NIS, D_GATE_THR = range(13)
 N_DIAG = 13
@@ -85,7 +85,7 @@ def new_state() -> np.ndarray:
 
 
 @njit(cache=True)
-def apply_policy(stages, y, S0, sigma2, score, residual, true_bias):
+def apply_policy(stages, y, S0, sigma2, score, true_bias):
     """Run the policy stages on one range; returns (R, use, bias, gate_nis, gate_threshold)."""
     R = sigma2
     use = True
@@ -116,8 +116,8 @@ def apply_policy(stages, y, S0, sigma2, score, residual, true_bias):
             if np.isfinite(score):
                 R = R + (stages[k, 1] * max(score - stages[k, 2], 0.0)) ** 2
         elif code == STAGE_BIAS:
-            if np.isfinite(residual):
-                bias = bias + max(0.0, residual)
+            if np.isfinite(score):
+                bias = bias + max(0.0, score)
         elif code == STAGE_ORACLE:
             bias = bias + true_bias
         elif code == STAGE_ORACLE_R:
@@ -322,7 +322,7 @@ def run_chunk(
             S0 = H @ P @ H
             y0 = z - h
             R, use, bias, gate_nis, gate_thr = apply_policy(
-                stages, y0, S0, sigma2, rng[k, R_SCORE], rng[k, R_RESID], rng[k, R_TRUE_BIAS]
+                stages, y0, S0, sigma2, rng[k, R_SCORE], rng[k, R_TRUE_BIAS]
             )
             y = y0 - bias
             S = S0 + R

@@ -14,9 +14,11 @@ robust          iterated M-estimator on the normalised post-fit residual (Huber,
 residual        R = sigma^2 + (alpha (e - q)+)^2, e the leave-one-anchor-out multilateration residual
 novelty         R = sigma^2 + err_i^2, err_i = sum_k alpha_k (s_k - q_k)+ over the detector's scores of the
                 range's anchor (e_i and its block score), q_k and alpha_k fitted on nominal data
-novelty+bias    novelty, and the range is corrected by max(0, y_i - y_hat_i): the reconstruction's excess
-oracle          the simulator's truth: the true bias is removed and R = sigma^2
-oracle-r        the novelty rule fed the truth: R = sigma^2 + b^2, b the range's true error (not removed)
+novelty+bias    novelty, and the range is corrected by that error estimate: z - err_i
+oracle          the simulator's truth: the true error of every range whose line of sight is blocked
+                is removed, R = sigma^2 (a perfect detector and bias estimate)
+oracle-r        the novelty rule fed that truth: R = sigma^2 + b^2, b the true error of a blocked
+                range (not removed), 0 for a line-of-sight range
 ==============  =========================================================================================
 """
 
@@ -29,6 +31,7 @@ from scipy.stats import chi2
 
 from data.calibration import ScoreScale
 from data.errors import UserError
+from data.recording import Table
 from localization import kernel as compiled
 
 
@@ -39,8 +42,7 @@ class Context:
     S0: float  # H P H^T
     sigma2: float  # nominal range variance
     score: float = float("nan")  # the anchor's score at this epoch (NaN: none)
-    residual: float = float("nan")  # signed range - reconstruction (novelty+bias)
-    true_bias: float = float("nan")  # simulation only
+    true_bias: float = float("nan")  # simulation only: see :func:`oracle_truth`
 
 
 @dataclass(frozen=True)
@@ -49,6 +51,9 @@ class Decision:
     use: bool = True
     bias: float = 0.0  # subtracted from the range before the update
     gate: str = ""  # why a range was rejected
+
+
+ORACLE_NEEDS_TRUTH = "the oracle policies need the truth: a recording with 'bias' and 'los' columns (simulated)"
 
 
 def gate_reason(nis: float, threshold: float) -> str:
@@ -125,8 +130,13 @@ class ScoreInflation(Policy):
         return (compiled.STAGE_INFLATE, float(self.alpha), float(self.offset))
 
 
-class BiasFromReconstruction(Policy):
-    """Subtract the part of the range the nominal map does not explain: max(0, y_i - y_hat_i)."""
+class BiasFromScore(Policy):
+    """Subtract the error the novelty scores estimate (NLoS biases are positive, so it is >= 0).
+
+    The estimate, not the raw reconstruction excess max(0, y_i - y_hat_i) this policy used before:
+    that excess is positive on 41 % of clean nominal ranges (1.7 cm on average), which shortened them
+    all and doubled the plain filter's ATE on a nominal room; the estimate is 0 wherever the scores
+    look nominal (91 % of those ranges; 1.6 mm on average)."""
 
     name = "bias"
 
@@ -134,8 +144,22 @@ class BiasFromReconstruction(Policy):
         return (compiled.STAGE_BIAS, 0.0, 0.0)
 
 
+def oracle_truth(rows: Table) -> np.ndarray:
+    """What the oracles know of each range row: its true error if its line of sight is blocked
+    (``los`` 0), 0 for a line-of-sight range; NaN for every row if the recording lacks either column.
+
+    A line-of-sight range keeps its few centimetres of jitter and nominal multipath: sigma^2 is there
+    for them, and a novelty detector has nothing to find in them. Knowing those too would beat the
+    plain filter on a nominal room (by 0.56x in the simulator), a bound on perfect ranging rather
+    than on detecting what the map change did.
+    """
+    if "bias" not in rows or "los" not in rows:
+        return np.full(len(rows), np.nan)
+    return np.where(rows.los == 0, rows.bias, 0.0)
+
+
 class Oracle(Policy):
-    """Remove the simulator's true bias (R stays sigma^2)."""
+    """Remove the true error of every range whose line of sight is blocked (R stays sigma^2)."""
 
     name = "oracle"
 
@@ -144,8 +168,8 @@ class Oracle(Policy):
 
 
 class OracleWeight(Policy):
-    """R = sigma^2 + b^2 with b the simulator's true range error, which stays in the range: the
-    novelty rule with a perfect error estimate. A reference for policies that only re-weight
+    """R = sigma^2 + b^2 with b the :func:`oracle_truth`, which stays in the range: the novelty rule
+    with a perfect error estimate. A reference for policies that only re-weight
     ranges (``oracle`` also removes the error, which re-weighting cannot)."""
 
     name = "oracle-r"
@@ -169,9 +193,9 @@ class Chain:
     def decide(self, ctx: Context) -> Decision:
         """The decision for one range, computed by the same code the filter runs."""
         if self.needs_truth and not np.isfinite(ctx.true_bias):
-            raise UserError("the oracle policy needs the truth: a recording with a 'bias' column (simulated)")
+            raise UserError(ORACLE_NEEDS_TRUTH)
         R, use, bias, gate_nis, gate_thr = compiled.apply_policy(
-            self.stages, ctx.y, ctx.S0, ctx.sigma2, ctx.score, ctx.residual, ctx.true_bias
+            self.stages, ctx.y, ctx.S0, ctx.sigma2, ctx.score, ctx.true_bias
         )
         return Decision(R, bool(use), bias, "" if use else gate_reason(gate_nis, gate_thr))
 
@@ -181,7 +205,7 @@ class Chain:
         for p in self.parts:
             if isinstance(p, ScoreInflation):
                 return p.name
-            if isinstance(p, BiasFromReconstruction):
+            if isinstance(p, BiasFromScore):
                 return "novelty"
         return None
 
@@ -217,7 +241,7 @@ def make_policy(name: str, residual: ScoreScale | None = None) -> Chain:
         elif part == "bias":
             if not any(isinstance(p, ScoreInflation) and p.name == "novelty" for p in parts):
                 raise UserError("'bias' corrects ranges from the novelty model: write it as 'novelty+bias'")
-            parts.append(BiasFromReconstruction())
+            parts.append(BiasFromScore())
         elif part == "oracle":
             parts.append(Oracle())
         elif part == "oracle-r":

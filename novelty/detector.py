@@ -79,7 +79,6 @@ class Scores:
     score: np.ndarray
     error: np.ndarray
     e_total: np.ndarray
-    residual: np.ndarray  # per range row: signed range - reconstruction [m] (novelty+bias)
     anchor: np.ndarray  # (V, n_anchors) e_i per vector [m], NaN for incomplete vectors
     block: np.ndarray  # (V, n_anchors)
     total: np.ndarray  # (V,)
@@ -371,12 +370,10 @@ class EPSNoDe:
         score = np.full(len(owner), np.nan)
         row_error = np.full(len(owner), np.nan)
         e_total = np.full(len(owner), np.nan)
-        residual = np.full(len(owner), np.nan)
         score[ok] = anchor[owner[ok], vec.slot_of_row[ok]]
         row_error[ok] = error[owner[ok], vec.slot_of_row[ok]]
-        residual[ok] = signed[owner[ok], vec.slot_of_row[ok]]
         e_total[ok] = total[owner[ok]]
-        return Scores(score, row_error, e_total, residual, anchor, block, total, vec)
+        return Scores(score, row_error, e_total, anchor, block, total, vec)
 
     # -- persistence -----------------------------------------------------------------------------
     def _payload(self) -> dict:

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 from hypothesis import given, settings
@@ -75,7 +77,7 @@ def test_compiled_steps_match_the_numpy_models_and_filterpy(seed: int, steps: in
 def test_localize_matches_a_plain_filterpy_loop_on_a_recording(policy: str) -> None:
     rec = simulate_trajectory("case-b", 7, duration=40.0)
     noise = np.random.default_rng(7).normal(0, 0.05, len(rec.ranges))
-    scores = RangeScores(3.0 * np.abs(noise), noise)  # any scores: the replay takes the decisions as they were
+    scores = RangeScores(3.0 * np.abs(noise))  # any scores: the replay takes the decisions as they were
     a = localize(rec, policy, scores if "novelty" in policy else None)
     x, P = filterpy_replay(rec, a)
     assert len(a.t) > 1000 and np.sum(a.diagnostics["used"]) > 500
@@ -210,8 +212,9 @@ def test_policies_known_answers() -> None:
     d = res.decide(Context(5.0, 1.0, 0.01, 0.0025, score=0.6))
     assert d.R == pytest.approx(0.0025 + 1.0) and d.use
     assert res.decide(Context(5.0, 0.01, 0.01, 0.0025, score=0.09)).R == 0.0025  # within nominal: as it is
-    assert make_policy("novelty+bias").decide(Context(5.0, 1.0, 0.01, 0.0025, score=0.5, residual=0.4)).bias == 0.4
-    assert make_policy("novelty+bias").decide(Context(5.0, 1.0, 0.01, 0.0025, score=0.5, residual=-0.4)).bias == 0
+    corrected = make_policy("novelty+bias").decide(Context(5.0, 1.0, 0.01, 0.0025, score=0.4))
+    assert corrected.bias == 0.4 and corrected.R == pytest.approx(0.0025 + 0.16)  # removed, and still inflated
+    assert make_policy("novelty+bias").decide(Context(5.0, 1.0, 0.01, 0.0025)).bias == 0  # no score: as it is
     assert make_policy("oracle").decide(Context(5.0, 1.0, 0.01, 0.0025, true_bias=0.7)).bias == 0.7
     with pytest.raises(UserError, match="oracle"):
         make_policy("oracle").decide(outlier)
@@ -244,6 +247,30 @@ def test_policies_known_answers() -> None:
     assert f2.alpha == 0.0 and f1.alpha == pytest.approx(calibrate(nominal, s1, errors).alpha)
     both = estimated_error((e1, e2), (np.array([q + 0.1, np.nan]), np.array([10 * q + 1.0, 0.0])))
     np.testing.assert_allclose(both, [0.2 + 0.5, np.nan])
+
+
+def test_oracles_know_only_what_the_map_change_did(nominal_runs) -> None:
+    """The oracles correct (or weight) a range by its true error only where its line of sight is
+    blocked: on a nominal room they are the plain filter, to the bit."""
+    rec = nominal_runs[0]
+    assert np.all(rec.ranges.los == 1)  # nothing in the nominal room blocks a line of sight
+    fixed = localize(rec, "fixed")
+    for name in ("oracle", "oracle-r"):
+        res = localize(rec, name)
+        np.testing.assert_array_equal(res.position, fixed.position)
+        np.testing.assert_array_equal(res.P, fixed.P)
+    blocked = simulate_trajectory("case-c", 3, duration=40.0)
+    r = blocked.ranges
+    assert 0 < np.sum(r.los == 0) < len(r)
+    d = localize(blocked, "oracle").diagnostics
+    row = {(float(t), int(a)): i for i, (t, a) in enumerate(zip(r.t, r.anchor_id, strict=True))}
+    i = np.array([row[(float(t), int(a))] for t, a in zip(d["t"], d["anchor_id"], strict=True)])
+    np.testing.assert_array_equal(d["bias_correction"], np.where(r.los[i] == 0, r.bias[i], 0.0))
+    w = localize(blocked, "oracle-r").diagnostics
+    np.testing.assert_allclose(w["R"], 0.05**2 + np.where(r.los[i] == 0, r.bias[i], 0.0) ** 2, rtol=1e-12)
+    no_flag = replace(blocked, ranges=make_table(RANGES, **{k: v for k, v in r.columns.items() if k != "los"}))
+    with pytest.raises(UserError, match="'bias' and 'los'"):
+        localize(no_flag, "oracle")
 
 
 @pytest.mark.parametrize("policy", ["fixed", "residual", "novelty+bias"])
