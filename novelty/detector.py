@@ -12,6 +12,12 @@ score, fitted when the detector is (:func:`data.calibration.calibrate_scores`). 
 e_i says by how much a range is off when the network can tell, the block score says that a range
 is off when only its CIR or power can tell (a range 30 cm long behind a pillar reconstructs as
 plausible, its first-path deficit does not).
+
+One exception to reading the scores as they are: a range whose estimated error exceeds the largest
+bias the network was trained on is outside its domain, and the reconstruction spreads that error
+over the other anchors of the vector (a 6 m bias under a metal plate gave a clean anchor about 1 m).
+The other anchors of such a vector are scored again with it treated as missing
+(:meth:`EPSNoDe.anchor_errors`).
 """
 
 from __future__ import annotations
@@ -38,6 +44,10 @@ from novelty.vectors import Vectors, build_vectors
 
 MODEL_FORMAT = "epsnode-model"
 MODEL_VERSION = 3  # 2: the novelty policy's score scale is part of the model; 3: one scale per score
+
+# Steps of the network's own imputation of a missing anchor (its inputs <- their reconstruction).
+# 10, 30 and 100 give the same case-B ATE to 0.01 mm; one step leaves a third of the leak.
+IMPUTE_STEPS = 30
 
 # The paper's Table 2: the best (E1 = D1, E2, batch size, learning rate) per variant.
 # rng-fp is epsnode's (not in the paper): rng's widths per input (2 N = 8 inputs: 30 / 60), and
@@ -320,8 +330,35 @@ class EPSNoDe:
         return np.where(h >= 0, h, self._slope * h)
 
     def anchor_errors(self, x: np.ndarray) -> np.ndarray:
-        """Per-anchor range error estimates [m] for feature rows ``x`` (V, N): what the policy reads."""
-        return estimated_error(self.error_scales_, self._policy_scores(*self.anchor_scores(x)))
+        """Per-anchor range error estimates [m] for feature rows ``x`` (V, N): what the policy reads.
+
+        Where the largest estimate of a row exceeds ``max_bias`` (the largest bias the network trained
+        on), the row's other anchors are estimated again with that anchor's inputs replaced by the
+        network's own reconstruction (``IMPUTE_STEPS`` times): scored as if it were missing, so its
+        error no longer leaks into theirs. Its own estimate stays. Each row on its own, so the
+        result does not depend on what else is scored with it.
+        """
+        return self._error_estimate(x, *self.anchor_scores(x))
+
+    def _error_estimate(self, x: np.ndarray, e: np.ndarray, block: np.ndarray) -> np.ndarray:
+        err = estimated_error(self.error_scales_, self._policy_scores(e, block))
+        n_slots = self.features_.n_slots
+        if n_slots < 2 or not len(err):
+            return err
+        worst = np.argmax(np.nan_to_num(err, nan=-1.0), axis=1)
+        out = np.flatnonzero(err[np.arange(len(err)), worst] > self.config_.max_bias)
+        if not len(out):
+            return err
+        z = (x[out] - self.mean_) / self.scale_
+        missing = np.zeros(z.shape, bool)
+        missing[np.arange(len(out))[:, None], np.array(self.features_.blocks())[worst[out]]] = True
+        for _ in range(IMPUTE_STEPS):
+            z = np.where(missing, self.reconstruct_standardised(z), z)
+        rescored = self.anchor_scores(z * self.scale_ + self.mean_)
+        again = estimated_error(self.error_scales_, self._policy_scores(*rescored))
+        own = np.arange(n_slots)[None, :] == worst[out][:, None]
+        err[out] = np.where(own, err[out], again)
+        return err
 
     def anchor_scores(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Per-anchor e_i [m] and block scores for feature rows ``x`` (V, N)."""
@@ -356,15 +393,15 @@ class EPSNoDe:
         vec_model = Vectors(vec.rows[:, slot_map], vec.age[:, slot_map], vec.owner, vec.slot_of_row, vec.mode)
         x, keep = self.features_.transform(rec, vec_model)
         n_v, n_s = vec.rows.shape
-        signed = np.full((n_v, n_s), np.nan)
+        anchor = np.full((n_v, n_s), np.nan)
         block = np.full((n_v, n_s), np.nan)
+        error = np.full((n_v, n_s), np.nan)
         if len(keep):
-            e, b = self._errors(x)
-            signed[keep[:, None], slot_map[None, :]] = e
+            e, b = self.anchor_scores(x)
+            anchor[keep[:, None], slot_map[None, :]] = e
             block[keep[:, None], slot_map[None, :]] = b
-        anchor = np.abs(signed)
+            error[keep[:, None], slot_map[None, :]] = self._error_estimate(x, e, b)
         total = np.sqrt(np.sum(anchor**2, axis=1))
-        error = estimated_error(self.error_scales_, self._policy_scores(anchor, block))
         owner = vec.owner
         ok = owner >= 0
         score = np.full(len(owner), np.nan)

@@ -84,10 +84,35 @@ def test_scores_follow_the_paper_definition(rng_model, cases) -> None:
     np.testing.assert_allclose(s.total, np.sqrt(np.sum(e**2, axis=1)), rtol=1e-4, atol=1e-5)
     # every range row carries the e_i of its own anchor in its own vector
     np.testing.assert_allclose(s.score, s.anchor[vec.owner, vec.slot_of_row])
-    # and the error estimate the policy reads: rng has one score, alpha (e_i - q95)+
+    # and the error estimate the policy reads: rng has one score, alpha (e_i - q95)+, except on the
+    # other anchors of a vector with a range beyond the biases the network trained on (scored again)
     (scale,) = rng_model.error_scales_
-    np.testing.assert_allclose(s.error, scale.alpha * np.maximum(s.score - scale.offset, 0.0))
+    raw = scale.alpha * np.maximum(s.anchor - scale.offset, 0.0)
+    beyond = np.max(raw, axis=1) > rng_model.config_.max_bias
+    assert 0 < beyond.sum() < 0.2 * len(beyond)  # case B's metal plate: biases up to 7 m
+    row_raw = raw[vec.owner, vec.slot_of_row]
+    as_is = ~beyond[vec.owner] | (row_raw == np.max(raw, axis=1)[vec.owner])
+    np.testing.assert_allclose(s.error[as_is], row_raw[as_is])
+    assert np.all(s.error[~as_is] < row_raw[~as_is])
     assert 0.5 < scale.alpha < 2.0 and np.nanmax(s.error) > 0.5
+
+
+def test_a_range_beyond_the_trained_biases_does_not_leak_into_the_others(rng_model) -> None:
+    rec = simulate_campaign("nominal", 78)
+    x = rec.ranges.range[build_vectors(rec, window=rng_model.config_.window).rows]
+    clean = rng_model.anchor_errors(x)
+    bad = x.copy()
+    bad[:, 2] += 6.0  # twice the largest bias the network trained on
+    e, _ = rng_model.anchor_scores(bad)
+    (scale,) = rng_model.error_scales_
+    raw = scale.alpha * np.maximum(e - scale.offset, 0.0)
+    err = rng_model.anchor_errors(bad)
+    assert np.all(err[:, 2] == raw[:, 2]) and np.median(err[:, 2]) > 4.0  # its own estimate stays
+    others = np.delete(np.arange(x.shape[1]), 2)
+    leak, left = np.mean(raw[:, others]), np.mean(err[:, others])
+    # Measured: 0.32 m leaked on average, 4 mm left after re-scoring (1 mm on the clean vectors)
+    assert leak > 0.1 and left < 0.05 * leak and left < 0.01 + np.mean(clean[:, others])
+    np.testing.assert_array_equal(rng_model.anchor_errors(bad[:7]), err[:7])  # row by row: any batch
 
 
 def test_model_file_round_trip_and_bad_files(rng_model, cases, tmp_path: Path, capsys) -> None:
