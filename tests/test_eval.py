@@ -176,11 +176,14 @@ def test_demo_writes_report_figures_and_a_complete_rrd(tmp_path: Path) -> None:
     assert rc.RrdReader(str(out / "demo.rrd")).blueprints()  # a layout travels with the recording
 
 
-def test_shipped_ablation_config_is_valid() -> None:
+def test_shipped_ablation_configs_are_valid() -> None:
     from eval.ablation import load_config
 
-    cfg = load_config(Path(__file__).resolve().parents[1] / "eval" / "configs" / "ablation-10-seeds.toml")
+    configs = Path(__file__).resolve().parents[1] / "eval" / "configs"
+    cfg, held_out = (load_config(configs / f"ablation-{n}.toml") for n in ("10-seeds", "held-out-seeds"))
     assert len(cfg.seeds) == 10 and cfg.needs_detector() and set(cfg.scenarios) == {"nominal", "case-b", "case-c"}
+    assert len(held_out.seeds) == 10 and not set(held_out.seeds) & set(cfg.seeds)
+    assert (held_out.policies, held_out.variants, held_out.training) == (cfg.policies, cfg.variants, cfg.training)
 
 
 def test_reproduce_writes_the_tables_for_plain_and_denoising(tmp_path: Path) -> None:
