@@ -134,9 +134,9 @@ class BiasFromScore(Policy):
     """Subtract the error the novelty scores estimate (NLoS biases are positive, so it is >= 0).
 
     The estimate, not the raw reconstruction excess max(0, y_i - y_hat_i) this policy used before:
-    that excess is positive on 41 % of clean nominal ranges (1.7 cm on average), which shortened them
-    all and doubled the plain filter's ATE on a nominal room; the estimate is 0 wherever the scores
-    look nominal (91 % of those ranges; 1.6 mm on average)."""
+    that excess is positive on 41 % of clean nominal ranges (1.7 cm on average over all of them), and
+    subtracting it doubled the plain filter's ATE on a nominal room; the estimate is 0 wherever the
+    scores look nominal (91 % of those ranges; 1.6 mm on average)."""
 
     name = "bias"
 

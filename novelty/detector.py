@@ -46,7 +46,7 @@ MODEL_FORMAT = "epsnode-model"
 MODEL_VERSION = 3  # 2: the novelty policy's score scale is part of the model; 3: one scale per score
 
 # Steps of the network's own imputation of a missing anchor (its inputs <- their reconstruction).
-# 10, 30 and 100 give the same case-B ATE to 0.01 mm; one step leaves a third of the leak.
+# 10, 30 and 100 give the same case-B ATE to 0.01 mm (0.0148 m over the ablation's ten seeds); 1 gives 0.0149.
 IMPUTE_STEPS = 30
 
 # The paper's Table 2: the best (E1 = D1, E2, batch size, learning rate) per variant.
