@@ -361,18 +361,13 @@ class EPSNoDe:
         return err
 
     def anchor_scores(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Per-anchor e_i [m] and block scores for feature rows ``x`` (V, N)."""
-        signed, block = self._errors(x)
-        return np.abs(signed), block
-
-    def _errors(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Signed range errors y_i - y_hat_i [m] per anchor, and block scores."""
+        """Per-anchor e_i = |y_hat_i - y_i| [m] and block scores for feature rows ``x`` (V, N)."""
         self._check_fitted()
         z = (x - self.mean_) / self.scale_
         diff = z - self.reconstruct_standardised(z)
         cols = self.features_.range_columns
         block = np.column_stack([np.sqrt(np.sum(diff[:, b] ** 2, axis=1)) for b in self.features_.blocks()])
-        return diff[:, cols] * self.scale_[cols], block
+        return np.abs(diff[:, cols] * self.scale_[cols]), block
 
     def score_samples(self, x: np.ndarray) -> np.ndarray:
         """e_total for feature rows ``x``. Larger means more novel (scikit-learn's outlier detectors

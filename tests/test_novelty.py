@@ -87,7 +87,7 @@ def test_scores_follow_the_paper_definition(rng_model, cases) -> None:
     # and the error estimate the policy reads: rng has one score, alpha (e_i - q95)+, except on the
     # other anchors of a vector with a range beyond the biases the network trained on (scored again)
     (scale,) = rng_model.error_scales_
-    raw = scale.alpha * np.maximum(s.anchor - scale.offset, 0.0)
+    raw = scale.error(s.anchor)
     beyond = np.max(raw, axis=1) > rng_model.config_.max_bias
     assert 0 < beyond.sum() < 0.2 * len(beyond)  # case B's metal plate: biases up to 7 m
     row_raw = raw[vec.owner, vec.slot_of_row]
@@ -105,7 +105,7 @@ def test_a_range_beyond_the_trained_biases_does_not_leak_into_the_others(rng_mod
     bad[:, 2] += 6.0  # twice the largest bias the network trained on
     e, _ = rng_model.anchor_scores(bad)
     (scale,) = rng_model.error_scales_
-    raw = scale.alpha * np.maximum(e - scale.offset, 0.0)
+    raw = scale.error(e)
     err = rng_model.anchor_errors(bad)
     assert np.all(err[:, 2] == raw[:, 2]) and np.median(err[:, 2]) > 4.0  # its own estimate stays
     others = np.delete(np.arange(x.shape[1]), 2)
