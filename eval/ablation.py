@@ -46,12 +46,15 @@ from data.calibration import ScoreScale
 from data.errors import UserError
 from data.recording import load_recording
 from data.sim import PATHS, load_scenario, simulate_trajectory
+from eval.metrics import paired_comparison
 from localization.policies import make_policy
 from novelty import DEFAULT_CORRUPTION, VARIANTS
 from novelty.detector import EPSNoDe
 
 CACHE_VERSION = 5
 BASELINES = ("odometry-only", "multilateration")
+# The robust tricks that need no learning: what a novelty policy has to beat.
+CLASSICAL = ("gating", "robust", "residual")
 # The order of tables and the demo's policy list: the plain filter, the classical tricks, novelty, bounds.
 POLICY_ORDER = (
     "fixed",
@@ -414,7 +417,9 @@ def execute(units: list[Unit], out: Path, map_unordered, progress: bool = True) 
 
 
 def summarize(rows: list[dict]) -> str:
-    """Markdown: ATE RMSE mean +- std per scenario x policy x variant, and the ratio to ``fixed``."""
+    """Markdown: ATE RMSE mean +- std per scenario x policy x variant and the ratio to ``fixed``; then
+    the novelty policies paired by seed against the plain filter, the best classical policy and the
+    oracle (:func:`paired_table`)."""
     groups: dict[tuple, list[dict]] = {}
     for r in rows:
         groups.setdefault((r["scenario"], r["policy"], r["variant"]), []).append(r)
@@ -433,7 +438,56 @@ def summarize(rows: list[dict]) -> str:
             f"| {sc} | {pol} | {var} | {len(rs)} | {np.mean(a):.3f} +- {np.std(a):.3f} | "
             f"{np.mean(p95):.3f} | {ratio:.2f} | {nees_txt} |"
         )
-    return "\n".join(lines)
+    paired = paired_table(groups)
+    return "\n".join(lines + ([""] + paired if paired else []))
+
+
+def paired_table(groups: dict[tuple, list[dict]]) -> list[str]:
+    """Markdown rows: each novelty policy against ``fixed``, the best classical policy and ``oracle``
+    of its scenario, paired by seed (:func:`eval.metrics.paired_comparison`); [] if none ran."""
+    by_seed = {k: {r["seed"]: r["ate_rmse"] for r in rs} for k, rs in groups.items()}
+    lines = []
+    for (sc, pol, var), runs in sorted(by_seed.items(), key=lambda kv: (kv[0][0], _order(kv[0][1]), kv[0][2])):
+        if "novelty" not in pol.split("+"):
+            continue
+        classical = {p: np.mean(list(by_seed[(sc, p, "-")].values())) for p in CLASSICAL if (sc, p, "-") in by_seed}
+        best = min(classical, key=classical.get) if classical else None
+        fixed, vs, oracle = (_paired(runs, by_seed.get((sc, p, "-"), {})) for p in ("fixed", best, "oracle"))
+        if vs:
+            se = f" +- {1e3 * vs['se']:.3f}" if np.isfinite(vs["se"]) else ""  # one seed: no spread
+            p = f"{vs['p']:.2f}" if np.isfinite(vs["p"]) else "-"
+            detail = (
+                f"{best} | {vs['ratio']:.4f} | {1e3 * vs['difference']:+.3f}{se} | "
+                f"{vs['at_or_below']} of {vs['n']} | {p}"
+            )
+        else:
+            detail = "- | - | - | - | -"
+        lines.append(f"| {sc} | {pol} | {var} | {_ratio(fixed)} | {detail} | {_ratio(oracle)} |")
+    if not lines:
+        return []
+    return [
+        "Paired by seed: each novelty policy's ATE RMSE against the plain filter, the best classical policy "
+        f"of its scenario (lowest mean among {', '.join(CLASSICAL)}) and the oracle. Difference: mean "
+        "+- standard error of the per-seed differences [mm]; seeds: at or below the classical one; p: "
+        "two-sided Wilcoxon signed-rank test of the differences.",
+        "",
+        "| scenario | policy | variant | / fixed | best classical | / classical | difference [mm] | seeds | p "
+        "| / oracle |",
+        "|---|---|---|---|---|---|---|---|---|---|",
+        *lines,
+    ]
+
+
+def _paired(runs: dict[int, float], reference: dict[int, float]) -> dict | None:
+    """:func:`eval.metrics.paired_comparison` over the seeds both ran; None if they share none."""
+    seeds = sorted(set(runs) & set(reference))
+    if not seeds:
+        return None
+    return paired_comparison(np.array([runs[s] for s in seeds]), np.array([reference[s] for s in seeds]))
+
+
+def _ratio(comparison: dict | None) -> str:
+    return f"{comparison['ratio']:.3f}" if comparison else "-"
 
 
 def _order(policy: str) -> int:

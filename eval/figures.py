@@ -236,19 +236,28 @@ def error_map_figure(emap: np.ndarray, origin: np.ndarray, cell: float):
 
 
 def box_plots(results: list[dict], metric: str = "ate_rmse", order: tuple[str, ...] = ()):
-    """One panel per scenario, one box per policy (and variant), policies in ``order``."""
+    """One panel per scenario (two to a row), one horizontal box per policy (and variant), policies
+    in ``order`` from the top: a dozen policy names stay readable beside their boxes."""
     scenarios = sorted({r["scenario"] for r in results})
-    fig, axes = plt.subplots(1, len(scenarios), figsize=(4.5 * len(scenarios), 3.8), squeeze=False)
-    for ax, sc in zip(axes[0], scenarios, strict=True):
+    n_cols = min(2, len(scenarios))
+    n_rows = -(-len(scenarios) // n_cols)
+    rank = {p: i for i, p in enumerate(order)}
+    n_boxes = max(len({(r["policy"], r["variant"]) for r in results if r["scenario"] == sc}) for sc in scenarios)
+    fig, axes = plt.subplots(n_rows, n_cols, figsize=(6.0 * n_cols, (0.8 + 0.28 * n_boxes) * n_rows), squeeze=False)
+    for ax, sc in zip(axes.flat, scenarios, strict=False):  # a last odd panel stays empty
         rows = [r for r in results if r["scenario"] == sc]
-        rank = {p: i for i, p in enumerate(order)}
         labels = sorted({(r["policy"], r["variant"]) for r in rows}, key=lambda k: (rank.get(k[0], len(rank)), k))
         data = [[r[metric] for r in rows if (r["policy"], r["variant"]) == k] for k in labels]
-        ax.boxplot(data, tick_labels=[p if v in ("", "-") else f"{p}\n{v}" for p, v in labels])
+        ax.boxplot(
+            data, orientation="horizontal", tick_labels=[p if v in ("", "-") else f"{p} ({v})" for p, v in labels]
+        )
+        ax.invert_yaxis()  # the first policy on top
         ax.set_title(sc)
-        ax.set_ylabel(metric.replace("_", " ") + " [m]")
-        ax.tick_params(axis="x", labelrotation=60, labelsize=7)
-        ax.set_yscale("log")
-        ax.grid(alpha=0.3, axis="y")
+        ax.set_xlabel(metric.replace("_", " ") + " [m]")
+        ax.tick_params(axis="y", labelsize=8)
+        ax.set_xscale("log")
+        ax.grid(alpha=0.3, axis="x", which="both")
+    for ax in axes.flat[len(scenarios) :]:
+        ax.set_visible(False)
     fig.tight_layout()
     return fig

@@ -1,9 +1,10 @@
-"""Trajectory metrics as pure functions: ATE, RPE, per-cell error maps, NEES/NIS consistency."""
+"""Trajectory metrics as pure functions: ATE, RPE, per-cell error maps, NEES/NIS consistency, paired
+comparisons of runs over seeds."""
 
 from __future__ import annotations
 
 import numpy as np
-from scipy.stats import chi2
+from scipy.stats import chi2, wilcoxon
 
 
 def ate(estimate: np.ndarray, truth: np.ndarray) -> dict:
@@ -83,4 +84,34 @@ def consistency(errors: np.ndarray, covariances: np.ndarray, nis: np.ndarray) ->
         "nees_in_band": in_band(n, errors.shape[1]),
         "nis_mean": float(np.nanmean(nis)) if len(nis) else float("nan"),
         "nis_in_band": in_band(nis, 1),
+    }
+
+
+def paired_comparison(a: np.ndarray, b: np.ndarray) -> dict:
+    """How runs ``a`` compare with runs ``b`` of the same seeds (``a[k]`` and ``b[k]`` one seed).
+
+    ``ratio`` mean(a) / mean(b); ``difference`` the mean of a - b and ``se`` its standard error;
+    ``at_or_below`` how many seeds have a <= b; ``p`` the two-sided Wilcoxon signed-rank test of
+    a - b (1 when every pair is equal, NaN for fewer than two seeds). Seed-to-seed spread is
+    usually far larger than the difference between two policies on the same seed, so the pairs,
+    not the two means' spreads, say whether a difference is more than chance.
+    """
+    a = np.asarray(a, float)
+    b = np.asarray(b, float)
+    if a.shape != b.shape or a.ndim != 1:
+        raise ValueError(f"paired runs need two equal 1-D arrays, got {a.shape} and {b.shape}")
+    d = a - b
+    n = len(d)
+    if n < 2:
+        se, p = float("nan"), float("nan")
+    else:
+        se = float(np.std(d, ddof=1) / np.sqrt(n))
+        p = 1.0 if not np.any(d) else float(wilcoxon(d).pvalue)
+    return {
+        "n": n,
+        "ratio": float(np.mean(a) / np.mean(b)) if n and np.mean(b) > 0 else float("nan"),
+        "difference": float(np.mean(d)) if n else float("nan"),
+        "se": se,
+        "at_or_below": int(np.sum(d <= 0)),
+        "p": p,
     }

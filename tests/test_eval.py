@@ -10,6 +10,7 @@ import pytest
 
 from data.sim import simulate_trajectory
 from eval import metrics
+from eval.ablation import summarize
 from eval.association import align, associate, umeyama
 from eval.rerun_log import entity_counts
 from tests.helpers import run_cli
@@ -62,6 +63,56 @@ def test_error_map_and_consistency_known_answers() -> None:
     cov = np.tile(np.diag([0.04, 0.01]), (20000, 1, 1))
     e = rng.multivariate_normal([0, 0], cov[0], size=20000)
     assert metrics.in_band(metrics.nees(e, cov), 2) == pytest.approx(0.95, abs=0.01)
+
+
+def test_paired_comparison_known_answers() -> None:
+    b = np.linspace(0.010, 0.019, 10)
+    worse = metrics.paired_comparison(b + 0.001, b)  # 1 mm worse on every seed
+    assert worse["n"] == 10 and worse["at_or_below"] == 0
+    assert worse["difference"] == pytest.approx(0.001) and worse["se"] == pytest.approx(0.0, abs=1e-15)
+    assert worse["ratio"] == pytest.approx(np.mean(b + 0.001) / np.mean(b))
+    # all ten signs alike: the exact two-sided signed-rank p is 2 / 2^10
+    assert worse["p"] == pytest.approx(2 / 1024)
+    assert metrics.paired_comparison(b - 0.001, b)["at_or_below"] == 10
+    same = metrics.paired_comparison(b, b)
+    assert same["p"] == 1.0 and same["at_or_below"] == 10 and same["ratio"] == 1.0
+    # + 1, 2, 3 and - 4 mm: W = min(1 + 2 + 3, 4) = 4; of the 16 sign patterns 7 give W+ <= 4: p = 2 x 7 / 16
+    mixed = metrics.paired_comparison(b[:4] + np.array([1e-3, 2e-3, 3e-3, -4e-3]), b[:4])
+    assert mixed["p"] == pytest.approx(14 / 16) and mixed["at_or_below"] == 1
+    one = metrics.paired_comparison(b[:1], b[:1] + 0.001)
+    assert one["n"] == 1 and np.isnan(one["se"]) and np.isnan(one["p"])
+    with pytest.raises(ValueError, match="paired"):
+        metrics.paired_comparison(b, b[:3])
+
+
+def test_ablation_summary_pairs_novelty_with_the_best_classical_policy() -> None:
+    truth = np.linspace(0.010, 0.019, 10)
+    per_policy = {"fixed": truth + 0.5, "gating": truth, "robust": truth + 0.004, "oracle": truth - 0.002}
+    rows = [
+        {"scenario": "case-b", "policy": p, "variant": "-", "seed": k, "ate_rmse": a[k], "ate_p95": a[k]}
+        for p, a in per_policy.items()
+        for k in range(10)
+    ]
+    rows += [
+        {"scenario": "case-b", "policy": "novelty", "variant": "rng", "seed": k, "ate_rmse": truth[k] - 0.001}
+        for k in range(10)
+    ]
+    for r in rows:
+        r.update(ate_p95=r["ate_rmse"], nees_in_band=float("nan"))
+    table = summarize(rows)
+    line = next(x for x in table.splitlines() if x.startswith("| case-b | novelty | rng | 0.0"))
+    cells = [c.strip() for c in line.strip("|").split("|")]
+    # against gating (robust is worse), 1 mm better on each of the ten seeds
+    assert cells[4:9] == [
+        "gating",
+        f"{np.mean(truth - 0.001) / np.mean(truth):.4f}",
+        "-1.000 +- 0.000",
+        "10 of 10",
+        "0.00",
+    ]
+    assert float(cells[3]) == pytest.approx(np.mean(truth - 0.001) / np.mean(truth + 0.5), abs=5e-4)
+    assert float(cells[9]) == pytest.approx(np.mean(truth - 0.001) / np.mean(truth - 0.002), abs=5e-4)
+    assert "Paired by seed" not in summarize([r for r in rows if r["policy"] != "novelty"])
 
 
 def test_localize_then_evaluate_cli(tmp_path: Path, capsys) -> None:
