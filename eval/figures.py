@@ -11,6 +11,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from matplotlib.patches import Rectangle  # noqa: E402
+from matplotlib.ticker import NullFormatter  # noqa: E402
 
 from data.atomic import atomic_file  # noqa: E402
 from data.recording import Recording  # noqa: E402
@@ -243,7 +244,9 @@ def box_plots(results: list[dict], metric: str = "ate_rmse", order: tuple[str, .
     n_rows = -(-len(scenarios) // n_cols)
     rank = {p: i for i, p in enumerate(order)}
     n_boxes = max(len({(r["policy"], r["variant"]) for r in results if r["scenario"] == sc}) for sc in scenarios)
-    fig, axes = plt.subplots(n_rows, n_cols, figsize=(6.0 * n_cols, (0.8 + 0.28 * n_boxes) * n_rows), squeeze=False)
+    fig, axes = plt.subplots(
+        n_rows, n_cols, figsize=(6.0 * n_cols, (0.8 + 0.28 * n_boxes) * n_rows), squeeze=False, sharex=True
+    )
     for ax, sc in zip(axes.flat, scenarios, strict=False):  # a last odd panel stays empty
         rows = [r for r in results if r["scenario"] == sc]
         labels = sorted({(r["policy"], r["variant"]) for r in rows}, key=lambda k: (rank.get(k[0], len(rank)), k))
@@ -255,7 +258,9 @@ def box_plots(results: list[dict], metric: str = "ate_rmse", order: tuple[str, .
         ax.set_title(sc)
         ax.set_xlabel(metric.replace("_", " ") + " [m]")
         ax.tick_params(axis="y", labelsize=8)
-        ax.set_xscale("log")
+        ax.set_xscale("log")  # one scale for every panel: scenarios compare at a glance
+        ax.xaxis.set_minor_formatter(NullFormatter())
+        ax.xaxis.set_tick_params(labelbottom=True)
         ax.grid(alpha=0.3, axis="x", which="both")
     for ax in axes.flat[len(scenarios) :]:
         ax.set_visible(False)
