@@ -86,15 +86,15 @@ def test_paired_comparison_known_answers() -> None:
 
 
 def test_ablation_summary_pairs_novelty_with_the_best_classical_policy() -> None:
-    truth = np.linspace(0.010, 0.019, 10)
-    per_policy = {"fixed": truth + 0.5, "gating": truth, "robust": truth + 0.004, "oracle": truth - 0.002}
+    base = np.linspace(0.010, 0.019, 10)
+    per_policy = {"fixed": base + 0.5, "gating": base, "robust": base + 0.004, "oracle": base - 0.002}
     rows = [
-        {"scenario": "case-b", "policy": p, "variant": "-", "seed": k, "ate_rmse": a[k], "ate_p95": a[k]}
+        {"scenario": "case-b", "policy": p, "variant": "-", "seed": k, "ate_rmse": a[k]}
         for p, a in per_policy.items()
         for k in range(10)
     ]
     rows += [
-        {"scenario": "case-b", "policy": "novelty", "variant": "rng", "seed": k, "ate_rmse": truth[k] - 0.001}
+        {"scenario": "case-b", "policy": "novelty", "variant": "rng", "seed": k, "ate_rmse": base[k] - 0.001}
         for k in range(10)
     ]
     for r in rows:
@@ -105,13 +105,13 @@ def test_ablation_summary_pairs_novelty_with_the_best_classical_policy() -> None
     # against gating (robust is worse), 1 mm better on each of the ten seeds
     assert cells[4:9] == [
         "gating",
-        f"{np.mean(truth - 0.001) / np.mean(truth):.4f}",
+        f"{np.mean(base - 0.001) / np.mean(base):.4f}",
         "-1.000 +- 0.000",
         "10 of 10",
         "0.00",
     ]
-    assert float(cells[3]) == pytest.approx(np.mean(truth - 0.001) / np.mean(truth + 0.5), abs=5e-4)
-    assert float(cells[9]) == pytest.approx(np.mean(truth - 0.001) / np.mean(truth - 0.002), abs=5e-4)
+    assert float(cells[3]) == pytest.approx(np.mean(base - 0.001) / np.mean(base + 0.5), abs=5e-4)
+    assert float(cells[9]) == pytest.approx(np.mean(base - 0.001) / np.mean(base - 0.002), abs=5e-4)
     assert "Paired by seed" not in summarize([r for r in rows if r["policy"] != "novelty"])
 
 
