@@ -428,7 +428,7 @@ def summarize(rows: list[dict]) -> str:
         "|---|---|---|---|---|---|---|---|",
     ]
     fixed = {k[0]: np.mean([r["ate_rmse"] for r in v]) for k, v in groups.items() if k[1] == "fixed"}
-    for (sc, pol, var), rs in sorted(groups.items(), key=lambda kv: (kv[0][0], _order(kv[0][1]), kv[0][2])):
+    for (sc, pol, var), rs in sorted(groups.items(), key=_table_order):
         a = np.array([r["ate_rmse"] for r in rs], float)
         p95 = np.array([r["ate_p95"] for r in rs], float)
         nees = np.array([r["nees_in_band"] for r in rs], float)
@@ -447,7 +447,7 @@ def paired_table(groups: dict[tuple, list[dict]]) -> list[str]:
     of its scenario, paired by seed (:func:`eval.metrics.paired_comparison`); [] if none ran."""
     by_seed = {k: {r["seed"]: r["ate_rmse"] for r in rs} for k, rs in groups.items()}
     lines = []
-    for (sc, pol, var), runs in sorted(by_seed.items(), key=lambda kv: (kv[0][0], _order(kv[0][1]), kv[0][2])):
+    for (sc, pol, var), runs in sorted(by_seed.items(), key=_table_order):
         if "novelty" not in pol.split("+"):
             continue
         classical = {p: np.mean(list(by_seed[(sc, p, "-")].values())) for p in CLASSICAL if (sc, p, "-") in by_seed}
@@ -490,8 +490,12 @@ def _ratio(comparison: dict | None) -> str:
     return f"{comparison['ratio']:.3f}" if comparison else "-"
 
 
-def _order(policy: str) -> int:
-    return POLICY_ORDER.index(policy) if policy in POLICY_ORDER else len(POLICY_ORDER)
+def _table_order(item: tuple[tuple, object]) -> tuple:
+    """Sort key of a ((scenario, policy, variant), runs) item: by scenario, then policy in
+    ``POLICY_ORDER`` (unknown names last), then variant."""
+    (scenario, policy, variant), _ = item
+    rank = POLICY_ORDER.index(policy) if policy in POLICY_ORDER else len(POLICY_ORDER)
+    return (scenario, rank, variant)
 
 
 def write_outputs(out: Path, rows: list[dict], cfg_text: str, extra: dict) -> None:
