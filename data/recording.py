@@ -522,6 +522,13 @@ class RecordingFiles:
     def has(self, schema: Schema) -> bool:
         return (self.root / schema.file).is_file()
 
+    def columns(self, schema: Schema) -> list[str]:
+        """The column names in the header of one table's file ([] if it is absent)."""
+        if not self.has(schema):
+            return []
+        with open(self.root / schema.file) as f:
+            return [h.strip() for h in f.readline().split(",")]
+
     def _read(self, schema: Schema) -> Table | None:
         return read_table(self.root / schema.file, schema) if self.has(schema) else None
 

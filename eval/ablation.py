@@ -101,7 +101,7 @@ class AblationConfig:
     source: Path = Path(".")
 
     def needs_detector(self) -> bool:
-        return any(make_policy(p).score_source == "novelty" for p in self.policies if p not in BASELINES)
+        return any("novelty" in make_policy(p).reads for p in self.policies if p not in BASELINES)
 
 
 def _fail(file: str, msg: str) -> UserError:
@@ -257,8 +257,8 @@ def prepare(cfg: AblationConfig, out: Path, progress: bool = True) -> tuple[list
     if cfg.needs_detector():
         models = train_detectors(cfg, out, progress)
     residual_scale = None
-    if any(make_policy(p).score_source == "residual" for p in cfg.policies if p not in BASELINES):
-        from localization.ekf import residual_calibration
+    if any("residual" in make_policy(p).reads for p in cfg.policies if p not in BASELINES):
+        from localization.ranges import residual_calibration
 
         residual_scale = residual_calibration(load_recording(_training_recordings(cfg, out)[-1]))
 
@@ -273,7 +273,7 @@ def prepare(cfg: AblationConfig, out: Path, progress: bool = True) -> tuple[list
                 chain = make_policy(pol)
                 if chain.needs_truth and not simulated:
                     continue  # the oracle needs the simulator's truth
-                if chain.score_source == "novelty":
+                if "novelty" in chain.reads:
                     if not simulated:
                         continue  # no nominal map of a real recording's room to train on
                     variants = cfg.variants
@@ -361,7 +361,7 @@ def run_unit(unit: Unit) -> dict:
         traj = Trajectory(t, p[:, :2], np.zeros(len(t)), None)
     else:
         det = EPSNoDe.load(unit.model) if unit.model else None
-        res = run(rec, unit.policy, det, residual_scale=unit.residual_scale)
+        res = run(rec, unit.policy, det, residual=unit.residual_scale)
         traj = Trajectory(res.t, res.position[:, :2], res.heading, res.position_cov)
         nis = res.diagnostics["nis"][res.diagnostics["used"] == 1]
         reinit = len(res.events["reinitialisations"])
@@ -539,7 +539,7 @@ def log_rerun(stream, cfg_units: list[Unit], rows: list[dict], first_seed_only: 
             seen_rec[u.recording] = load_recording(u.recording)
         rec = seen_rec[u.recording]
         det = EPSNoDe.load(u.model) if u.model else None
-        res = run(rec, u.policy, det, residual_scale=u.residual_scale)
+        res = run(rec, u.policy, det, residual=u.residual_scale)
         if first:
             scenario = load_scenario(rec.meta["scenario"]) if rec.meta.get("scenario") else None
             if not logged_scene and scenario is not None:

@@ -266,3 +266,16 @@ def entity_counts(path: str | Path) -> dict[str, int]:
     for chunk in rc.RrdReader(str(path)).stream():
         counts[chunk.entity_path] = counts.get(chunk.entity_path, 0) + chunk.num_rows
     return counts
+
+
+def log_single_run(mode: str, target: str | None, rec: Recording, name: str, policy: str, res: Result) -> None:
+    """``epsnode localize --rerun``: the recording's scene, its streams and one run, with a blueprint."""
+    from data.sim import load_scenario
+
+    stream = open_stream(mode, target)
+    scenario = load_scenario(rec.meta["scenario"]) if rec.meta.get("scenario") else None
+    log_scene(stream, scenario, rec)
+    log_recording(stream, name, rec)
+    log_run(stream, f"{name}/{policy}", rec, res)
+    stream.send_blueprint(blueprint([f"{name}/{policy}"], rec.anchor_ids.tolist(), False))
+    close_stream(stream, mode, target)

@@ -10,7 +10,8 @@ import numpy as np
 
 from data.errors import RecordingError
 from data.recording import append_columns
-from localization.ekf import DIAGNOSTIC_COLUMNS, Result
+from localization.ekf import DIAGNOSTIC_COLUMNS
+from localization.models import MotionModel
 
 TRAJECTORY_COLUMNS = (
     "t",
@@ -37,8 +38,8 @@ class Trajectory:
 class RunWriter:
     """Writes a run's three files chunk by chunk, so a long run streams to disk."""
 
-    def __init__(self, out: Path, motion: str):
-        self.motion = motion
+    def __init__(self, out: Path, motion: MotionModel):
+        self.heading = motion.index.heading
         self._files = [
             open(out / name, "w", newline="") for name in ("trajectory.csv", "diagnostics.csv", "trajectory.tum")
         ]
@@ -47,9 +48,10 @@ class RunWriter:
 
     def write(self, t: np.ndarray, position: np.ndarray, heading: np.ndarray, P: np.ndarray, diagnostics: dict) -> None:
         """States (t, position (n, 3), heading, P (n, dim, dim)) and the diagnostics of their updates."""
-        if self.motion == "odometry":
-            cov = [P[:, 0, 0], P[:, 0, 1], P[:, 1, 1], P[:, 0, 2], P[:, 1, 2], P[:, 2, 2]]
-        else:  # constant velocity: heading is the velocity's direction, with no state of its own
+        h = self.heading
+        if h >= 0:
+            cov = [P[:, 0, 0], P[:, 0, 1], P[:, 1, 1], P[:, 0, h], P[:, 1, h], P[:, h, h]]
+        else:  # no heading state (constant velocity: the heading is the velocity's direction)
             nan = np.full(len(P), np.nan)
             cov = [P[:, 0, 0], P[:, 0, 1], P[:, 1, 1], nan, nan, nan]
         append_columns(self._files[0], [t, position[:, 0], position[:, 1], heading, *cov])
@@ -64,15 +66,6 @@ class RunWriter:
     def close(self) -> None:
         for f in self._files:
             f.close()
-
-
-def write_run(out: Path, res: Result) -> None:
-    """Write the three files of a run into the (temporary) directory ``out``."""
-    w = RunWriter(out, res.motion)
-    try:
-        w.write(res.t, res.position, res.heading, res.P, res.diagnostics)
-    finally:
-        w.close()
 
 
 def read_trajectory(path: str | Path) -> Trajectory:

@@ -5,9 +5,9 @@ from __future__ import annotations
 import numpy as np
 
 from data.recording import Recording
-from localization.ekf import RangeContext, odometry_buffer
-from localization.kernel import O_OK, O_T, O_V, O_W, R_ENOUGH, R_FIX_X, R_FIX_Y, R_T
+from localization.kernel import O_OK, O_T, O_V, O_W
 from localization.policies import make_policy
+from localization.ranges import RangeContext, odometry_buffer
 
 
 def dead_reckoning(rec: Recording, x0: np.ndarray, t0: float) -> tuple[np.ndarray, np.ndarray]:
@@ -40,8 +40,6 @@ def multilateration_track(rec: Recording, window: float = 0.5) -> tuple[np.ndarr
 
     The fixes the filter initialises from (``RangeContext``), on their own.
     """
-    buf = RangeContext(rec.anchor_positions, rec.anchor_ids, rec.tag_height, window, make_policy("fixed")).buffer(
-        rec.ranges
-    )
-    ok = buf[:, R_ENOUGH] > 0
-    return buf[ok, R_T], buf[ok][:, [R_FIX_X, R_FIX_Y]]
+    ctx = RangeContext(rec.anchor_positions, rec.anchor_ids, rec.tag_height, window, make_policy("fixed"))
+    rows = ctx.rows(rec.ranges)
+    return rows.table.t[rows.enough], rows.fixes[rows.enough]

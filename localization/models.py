@@ -2,13 +2,29 @@
 
 Notation follows filterpy: state ``x``, covariance ``P``, Jacobian ``F`` of the transition,
 process noise ``Q``, measurement Jacobian ``H``.
+
+A motion model is one object (:class:`MotionModel`) that says everything the filter needs of it:
+its state size, where position and heading sit in the state, its compiled prediction and the
+parameters that prediction reads, the variances of its other states at a start, and its numpy
+prediction (the reference the compiled one is tested against, and filterpy's replay runs). The
+filter and every caller ask the object; a new model is a new class and one line in ``MOTIONS``.
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit, types
+
+# The compiled prediction every model provides: predict(x, P, u, dt, params) moves x and P in place.
+# u is the odometry input held at that time: v, omega, var_v, var_omega, cov_v_omega (see
+# ``OdometryInput``); models that read no odometry ignore it. The filter loop calls it through this
+# signature (a numba first-class function), so one compiled loop serves every model.
+PREDICT_SIGNATURE = types.void(
+    types.float64[::1], types.float64[:, ::1], types.float64[::1], types.float64, types.float64[::1]
+)
 
 
 @dataclass(frozen=True)
@@ -21,8 +37,96 @@ class OdometryInput:
     var_omega: float
     cov_v_omega: float = 0.0
 
+    def vector(self) -> np.ndarray:
+        """The compiled prediction's ``u``."""
+        return np.array([self.v, self.omega, self.var_v, self.var_omega, self.cov_v_omega])
 
-class DiffDrive:
+
+@dataclass(frozen=True)
+class StateIndex:
+    """Where the filter finds position and heading in a state; -1 = not a state of this model
+    (``z``: the tag's fixed height; ``heading``: no heading state, so none to initialise)."""
+
+    x: int = 0
+    y: int = 1
+    z: int = -1
+    heading: int = -1
+
+    def array(self) -> np.ndarray:
+        return np.array([self.x, self.y, self.z, self.heading], np.int64)
+
+
+class MotionModel:
+    """The contract of a motion model; subclasses set the attributes and the two predictions.
+
+    Attributes
+    ----------
+    name : str
+        What ``--motion`` calls it, and what the run reports.
+    dim : int
+        State size.
+    index : StateIndex
+        Where position (and heading, if any) sit in the state.
+    uses_odometry : bool
+        Whether it is driven by odometry rows (the filter then feeds them, and the recording needs them).
+    compiled : numba function of ``PREDICT_SIGNATURE``
+        The prediction the filter loop runs.
+    """
+
+    name: str
+    dim: int
+    index: StateIndex
+    uses_odometry: bool = False
+    compiled: Callable
+
+    def params(self) -> np.ndarray:
+        """The float parameters ``compiled`` reads."""
+        raise NotImplementedError
+
+    def initial_variances(self) -> np.ndarray:
+        """Variances (dim,) of a fresh start for the states that are neither position nor heading
+        (those come from the fix and from how the heading was found)."""
+        return np.zeros(self.dim)
+
+    def predict(self, x: np.ndarray, u: OdometryInput | None, dt: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Return (x_pred, F, Q) for moving ``dt`` seconds with input ``u``, in numpy."""
+        raise NotImplementedError
+
+    def position(self, x: np.ndarray, tag_height: float) -> np.ndarray:
+        """The tag's 3-D position of a state (dim,) or of states (n, dim)."""
+        x = np.asarray(x)
+        i = self.index
+        z = x[..., i.z] if i.z >= 0 else np.full(x.shape[:-1], tag_height)
+        return np.stack([x[..., i.x], x[..., i.y], z], axis=-1)
+
+    def heading(self, x: np.ndarray) -> np.ndarray:
+        """The heading of a state (dim,) or of states (n, dim)."""
+        return np.array(np.asarray(x)[..., self.index.heading])
+
+
+@njit(PREDICT_SIGNATURE, cache=True)
+def _predict_odometry(x, P, u, dt, mp):
+    v, w, var_v, var_w, cov_vw = u[0], u[1], u[2], u[3], u[4]
+    th = x[2] + 0.5 * w * dt
+    c, s = np.cos(th), np.sin(th)
+    d = v * dt
+    turn = w * dt
+    F = np.array([[1.0, 0.0, -d * s], [0.0, 1.0, d * c], [0.0, 0.0, 1.0]])
+    G = np.array([[c, -0.5 * d * s], [s, 0.5 * d * c], [0.0, 1.0]])
+    var_d = var_v * dt**2 + mp[0] * abs(d)
+    var_turn = var_w * dt**2 + mp[1] * abs(turn) + mp[2] * abs(d)
+    cu = np.array([[var_d, cov_vw * dt**2], [cov_vw * dt**2, var_turn]])
+    Q = G @ cu @ G.T
+    Q[0, 0] += mp[3] * dt
+    Q[1, 1] += mp[3] * dt
+    Q[2, 2] += mp[4] * dt
+    x[0] += d * c
+    x[1] += d * s
+    x[2] += turn
+    P[:, :] = F @ P @ F.T + Q
+
+
+class DiffDrive(MotionModel):
     """State [x, y, theta]; a differential-drive robot moved by wheel odometry (midpoint integration).
 
     Process noise has two parts. The wheel-speed variances of the row, propagated through the
@@ -33,8 +137,11 @@ class DiffDrive:
     the motion, this part does not depend on the odometry rate.
     """
 
-    dim = 3
     name = "odometry"
+    dim = 3
+    index = StateIndex(x=0, y=1, heading=2)
+    uses_odometry = True
+    compiled = staticmethod(_predict_odometry)
 
     def __init__(
         self,
@@ -52,8 +159,10 @@ class DiffDrive:
         self.q_position = q_position
         self.q_heading = q_heading
 
+    def params(self) -> np.ndarray:
+        return np.array([self.k_d, self.k_turn, self.k_drift, self.q_position, self.q_heading])
+
     def predict(self, x: np.ndarray, u: OdometryInput, dt: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Return (x_pred, F, Q) for moving ``dt`` seconds with input ``u``."""
         th = x[2] + 0.5 * u.omega * dt
         c, s = np.cos(th), np.sin(th)
         d = u.v * dt
@@ -68,25 +177,43 @@ class DiffDrive:
         Q = G @ cov_u @ G.T + np.diag([self.q_position, self.q_position, self.q_heading]) * dt
         return x_new, F, Q
 
-    @staticmethod
-    def position(x: np.ndarray, tag_height: float) -> np.ndarray:
-        """The tag's 3-D position of a state (dim,) or of states (n, dim)."""
-        x = np.asarray(x)
-        return np.stack([x[..., 0], x[..., 1], np.full(x.shape[:-1], tag_height)], axis=-1)
 
-    @staticmethod
-    def heading(x: np.ndarray) -> np.ndarray:
-        return np.array(np.asarray(x)[..., 2])
+@njit(PREDICT_SIGNATURE, cache=True)
+def _predict_cv(x, P, u, dt, mp):
+    n = x.shape[0] // 2
+    q = mp[0]
+    F = np.eye(2 * n)
+    for i in range(n):
+        F[i, n + i] = dt
+    Q = np.zeros((2 * n, 2 * n))
+    for i in range(n):
+        Q[i, i] = q * dt**3 / 3
+        Q[i, n + i] = q * dt**2 / 2
+        Q[n + i, i] = q * dt**2 / 2
+        Q[n + i, n + i] = q * dt
+    for i in range(2 * n):
+        Q[i, i] += 1e-9 * max(dt, 1e-3)
+    x[:] = F @ x
+    P[:, :] = F @ P @ F.T + Q
 
 
-class ConstantVelocity:
+class ConstantVelocity(MotionModel):
     """State [x, y, vx, vy] (2-D) or [x, y, z, vx, vy, vz] (3-D); white-noise acceleration q [m^2/s^3]."""
+
+    compiled = staticmethod(_predict_cv)
 
     def __init__(self, dims: int = 2, q: float = 0.5):
         self.dims = dims
         self.dim = 2 * dims
         self.q = q
         self.name = f"cv{dims}d"
+        self.index = StateIndex(x=0, y=1, z=2 if dims == 3 else -1)
+
+    def params(self) -> np.ndarray:
+        return np.array([self.q])
+
+    def initial_variances(self) -> np.ndarray:
+        return np.r_[np.zeros(self.dims), np.ones(self.dims)]  # speeds within ~1 m/s of rest
 
     def predict(self, x: np.ndarray, u: None, dt: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         n = self.dims
@@ -97,12 +224,6 @@ class ConstantVelocity:
         Q = np.kron(block, np.eye(n)) + 1e-9 * np.eye(2 * n) * max(dt, 1e-3)
         return F @ x, F, Q
 
-    def position(self, x: np.ndarray, tag_height: float) -> np.ndarray:
-        """The tag's 3-D position of a state (dim,) or of states (n, dim)."""
-        x = np.asarray(x)
-        z = x[..., 2] if self.dims == 3 else np.full(x.shape[:-1], tag_height)
-        return np.stack([x[..., 0], x[..., 1], z], axis=-1)
-
     def heading(self, x: np.ndarray) -> np.ndarray:
         """The direction of travel: the velocity's angle (the state holds no heading of its own)."""
         x = np.asarray(x)
@@ -110,15 +231,23 @@ class ConstantVelocity:
         return np.arctan2(x[..., n + 1], x[..., n])
 
 
-def range_model(x: np.ndarray, anchor: np.ndarray, motion, tag_height: float) -> tuple[float, np.ndarray]:
+# Every motion model by name: a factory given the constant-velocity noise q_cv [m^2/s^3].
+MOTIONS: dict[str, Callable[[float], MotionModel]] = {
+    "odometry": lambda q_cv: DiffDrive(),
+    "cv2d": lambda q_cv: ConstantVelocity(2, q_cv),
+    "cv3d": lambda q_cv: ConstantVelocity(3, q_cv),
+}
+
+
+def range_model(x: np.ndarray, anchor: np.ndarray, motion: MotionModel, tag_height: float) -> tuple[float, np.ndarray]:
     """h(x) = ||p(x) - a|| in 3-D (tag height from the state or fixed) and its Jacobian H (1, dim)."""
     p = motion.position(x, tag_height)
     diff = p - anchor
     r = float(np.sqrt(diff @ diff))
     H = np.zeros((1, motion.dim))
     r_safe = max(r, 1e-6)
-    H[0, 0] = diff[0] / r_safe
-    H[0, 1] = diff[1] / r_safe
-    if isinstance(motion, ConstantVelocity) and motion.dims == 3:
-        H[0, 2] = diff[2] / r_safe
+    i = motion.index
+    for k, col in enumerate((i.x, i.y, i.z)):
+        if col >= 0:
+            H[0, col] = diff[k] / r_safe
     return r, H

@@ -1,47 +1,72 @@
 """Covariance policies: how much the filter trusts one range, and whether it uses it at all.
 
-A chain of policies sees a :class:`Context` - the range, its innovation ``y``, ``S0 = H P H^T`` (the
-innovation variance before measurement noise), the anchor's score at that epoch and, in simulation,
-the truth - and returns a :class:`Decision` (R, use, bias). Policies compose left to right:
-``novelty+gating`` first inflates R by the novelty score, then gates with S = S0 + R. Each policy is
-a stage (a code and its parameters) that the compiled filter loop runs (``kernel.apply_policy``);
-:meth:`Chain.decide` runs the same code for one range. Names:
+A policy has up to two parts, as Stone Soup splits measurement models from gaters:
+
+- what does not depend on the filter's state - an added variance and a bias per range, from an
+  error estimate in metres (a scorer's: the detector's, the multilateration residual's) or from
+  the simulator's truth - computed as columns for a whole chunk before the loop (:meth:`Policy.columns`);
+- what needs the state (the innovation) - gating, the M-estimators - run inside the compiled loop
+  as a stage (:meth:`Policy.stage`, ``kernel.apply_stages``).
+
+A chain ``a+b+...`` sums its parts' columns (R = sigma^2 + added variances, the range corrected by
+the biases), then runs their stages in the order written, each seeing the R before it. So
+``novelty+gating`` gates with S = S0 + sigma^2 + err^2 (the inflated range passes the gate), and
+``gating+novelty`` means the same. Names (``POLICIES``):
 
 ==============  =========================================================================================
 fixed           R = sigma^2
 gating          reject when the NIS y^2 / S exceeds the chi^2(1) quantile at ``gate_probability``
-robust          iterated M-estimator on the normalised post-fit residual (Huber, or Geman-McClure)
-residual        R = sigma^2 + (alpha (e - q)+)^2, e the leave-one-anchor-out multilateration residual
-novelty         R = sigma^2 + err_i^2, err_i = sum_k alpha_k (s_k - q_k)+ over the detector's scores of the
-                range's anchor (e_i and its block score), q_k and alpha_k fitted on nominal data
-novelty+bias    novelty, and the range is corrected by that error estimate: z - err_i
+robust          iterated M-estimator on the normalised post-fit residual (Huber; robust-gm: Geman-McClure)
+residual        R = sigma^2 + err^2, err the calibrated leave-one-anchor-out multilateration residual
+novelty         R = sigma^2 + err^2, err the detector's error estimate of the range
+bias            the range corrected by the detector's error estimate: z - err (``novelty+bias``)
 oracle          the simulator's truth: the true error of every range whose line of sight is blocked
                 is removed, R = sigma^2 (a perfect detector and bias estimate)
 oracle-r        the novelty rule fed that truth: R = sigma^2 + b^2, b the true error of a blocked
                 range (not removed), 0 for a line-of-sight range
 ==============  =========================================================================================
+
+A new policy is a class with ``columns`` (and a ``stage`` only if it needs the innovation) and one
+line in ``POLICIES``.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
 
 import numpy as np
-from scipy.stats import chi2
 
-from data.calibration import ScoreScale
 from data.errors import UserError
 from data.recording import Table
-from localization import kernel as compiled
+
+# The compiled stages (``kernel.apply_stages``): (code, p0, p1) = gating (threshold), huber (k,
+# iterations), geman-mcclure (c, iterations). This module imports neither numba nor scipy, so the
+# command line can read ``POLICIES`` at once.
+STAGE_GATING, STAGE_HUBER, STAGE_GEMAN_MCCLURE = range(1, 4)
+
+
+@dataclass(frozen=True)
+class PolicyInputs:
+    """What the state-independent parts read, per range row: error estimates [m] by source (NaN:
+    none for that row) and the oracles' truth (:func:`oracle_truth`)."""
+
+    errors: Mapping[str, np.ndarray]
+    truth: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.truth)
 
 
 @dataclass(frozen=True)
 class Context:
+    """One range, for :meth:`Chain.decide`."""
+
     z: float  # the range [m]
     y: float  # innovation z - h(x)  (before any bias correction)
     S0: float  # H P H^T
     sigma2: float  # nominal range variance
-    score: float = float("nan")  # the anchor's score at this epoch (NaN: none)
+    score: float = float("nan")  # the error estimate [m] of whatever source the chain reads (NaN: none)
     true_bias: float = float("nan")  # simulation only: see :func:`oracle_truth`
 
 
@@ -61,20 +86,24 @@ def gate_reason(nis: float, threshold: float) -> str:
 
 
 class Policy:
-    """One stage of a chain. Its arithmetic runs compiled inside the filter loop
-    (``localization.compiled.apply_policy``); a policy object only names its stage and parameters."""
+    """One part of a chain. ``reads`` names the error estimate it needs (a scorer of that name),
+    ``needs_truth`` whether it reads the simulator's truth."""
 
     name = "policy"
+    reads: str | None = None
+    needs_truth = False
 
-    def stage(self) -> tuple[int, float, float]:
-        raise NotImplementedError
+    def columns(self, inputs: PolicyInputs) -> tuple[np.ndarray, np.ndarray] | None:
+        """Added variance [m^2] and bias [m] per range row, or None for none."""
+        return None
+
+    def stage(self) -> tuple[int, float, float] | None:
+        """The compiled stage (code, p0, p1) of a part that needs the innovation, or None."""
+        return None
 
 
 class Fixed(Policy):
     name = "fixed"
-
-    def stage(self) -> tuple[int, float, float]:
-        return (compiled.STAGE_FIXED, 0.0, 0.0)
 
 
 @dataclass
@@ -86,10 +115,12 @@ class Gating(Policy):
 
     @property
     def threshold(self) -> float:
+        from scipy.stats import chi2
+
         return float(chi2.ppf(self.probability, df=1))
 
     def stage(self) -> tuple[int, float, float]:
-        return (compiled.STAGE_GATING, self.threshold, 0.0)
+        return (STAGE_GATING, self.threshold, 0.0)
 
 
 @dataclass
@@ -109,39 +140,40 @@ class Robust(Policy):
 
     def stage(self) -> tuple[int, float, float]:
         if self.kernel == "huber":
-            return (compiled.STAGE_HUBER, self.k, float(self.iterations))
-        return (compiled.STAGE_GEMAN_MCCLURE, self.c, float(self.iterations))
+            return (STAGE_HUBER, self.k, float(self.iterations))
+        return (STAGE_GEMAN_MCCLURE, self.c, float(self.iterations))
 
 
 @dataclass
 class ScoreInflation(Policy):
-    """R = sigma^2 + (alpha * max(score - offset, 0))^2. A NaN score (no complete vector) leaves R.
+    """R = sigma^2 + err^2 with err the error estimate [m] of source ``reads``; a NaN estimate (no
+    complete vector, no fix) leaves R. The scorer is calibrated already (see ``data.calibration``)."""
 
-    ``offset`` is how large the score gets on nominal data (its 95th percentile): a score inside
-    that range says nothing a nominal range would not; its excess, times ``alpha``, estimates the
-    range's error in metres (see :func:`calibrate`).
-    """
+    reads: str = "novelty"
 
-    alpha: float
-    offset: float = 0.0
-    name: str = "novelty"
+    @property
+    def name(self) -> str:
+        return self.reads
 
-    def stage(self) -> tuple[int, float, float]:
-        return (compiled.STAGE_INFLATE, float(self.alpha), float(self.offset))
+    def columns(self, inputs: PolicyInputs) -> tuple[np.ndarray, np.ndarray]:
+        err = inputs.errors[self.reads]
+        return np.where(np.isfinite(err), err**2, 0.0), np.zeros(len(err))
 
 
 class BiasFromScore(Policy):
     """Subtract the error the novelty scores estimate (NLoS biases are positive, so it is >= 0).
 
-    The estimate, not the raw reconstruction excess max(0, y_i - y_hat_i) this policy used before:
-    that excess is positive on 41 % of clean nominal ranges (1.7 cm on average over all of them), and
-    subtracting it doubled the plain filter's ATE on a nominal room; the estimate is 0 wherever the
-    scores look nominal (91 % of those ranges; 1.6 mm on average)."""
+    The estimate, not the raw reconstruction excess max(0, y_i - y_hat_i): that excess is positive
+    on 41 % of clean nominal ranges (1.7 cm on average over all of them), and subtracting it doubled
+    the plain filter's ATE on a nominal room; the estimate is 0 wherever the scores look nominal (91 %
+    of those ranges; 1.6 mm on average)."""
 
     name = "bias"
+    reads = "novelty"
 
-    def stage(self) -> tuple[int, float, float]:
-        return (compiled.STAGE_BIAS, 0.0, 0.0)
+    def columns(self, inputs: PolicyInputs) -> tuple[np.ndarray, np.ndarray]:
+        err = inputs.errors[self.reads]
+        return np.zeros(len(err)), np.where(np.isfinite(err), np.maximum(0.0, err), 0.0)
 
 
 def oracle_truth(rows: Table) -> np.ndarray:
@@ -162,9 +194,10 @@ class Oracle(Policy):
     """Remove the true error of every range whose line of sight is blocked (R stays sigma^2)."""
 
     name = "oracle"
+    needs_truth = True
 
-    def stage(self) -> tuple[int, float, float]:
-        return (compiled.STAGE_ORACLE, 0.0, 0.0)
+    def columns(self, inputs: PolicyInputs) -> tuple[np.ndarray, np.ndarray]:
+        return np.zeros(len(inputs)), inputs.truth
 
 
 class OracleWeight(Policy):
@@ -173,80 +206,85 @@ class OracleWeight(Policy):
     ranges (``oracle`` also removes the error, which re-weighting cannot)."""
 
     name = "oracle-r"
+    needs_truth = True
 
-    def stage(self) -> tuple[int, float, float]:
-        return (compiled.STAGE_ORACLE_R, 0.0, 0.0)
+    def columns(self, inputs: PolicyInputs) -> tuple[np.ndarray, np.ndarray]:
+        return inputs.truth * inputs.truth, np.zeros(len(inputs))
 
 
+# Every policy by name; a chain composes them with '+'.
+POLICIES: dict[str, Callable[[], Policy]] = {
+    "fixed": Fixed,
+    "gating": Gating,
+    "robust": Robust,
+    "robust-gm": lambda: Robust(kernel="geman-mcclure"),
+    "residual": lambda: ScoreInflation("residual"),
+    "novelty": lambda: ScoreInflation("novelty"),
+    "bias": BiasFromScore,
+    "oracle": Oracle,
+    "oracle-r": OracleWeight,
+}
+
+
+@dataclass
 class Chain:
-    """Policies applied left to right; what the filter calls for every range."""
+    """Policies applied as the module docstring says; what the filter calls for every range."""
 
-    def __init__(self, parts: list[Policy], name: str):
-        self.parts = parts
-        self.name = name
+    parts: list[Policy]
+    name: str
+    stages: np.ndarray = field(init=False)  # (n, 3) rows of (code, p0, p1), the form the compiled loop reads
 
-    @property
-    def stages(self) -> np.ndarray:
-        """(n, 3) rows of (code, p0, p1), the form the compiled loop reads."""
-        return np.array([p.stage() for p in self.parts], float).reshape(-1, 3)
-
-    def decide(self, ctx: Context) -> Decision:
-        """The decision for one range, computed by the same code the filter runs."""
-        if self.needs_truth and not np.isfinite(ctx.true_bias):
-            raise UserError(ORACLE_NEEDS_TRUTH)
-        R, use, bias, gate_nis, gate_thr = compiled.apply_policy(
-            self.stages, ctx.y, ctx.S0, ctx.sigma2, ctx.score, ctx.true_bias
-        )
-        return Decision(R, bool(use), bias, "" if use else gate_reason(gate_nis, gate_thr))
+    def __post_init__(self) -> None:
+        rows = [s for s in (p.stage() for p in self.parts) if s is not None]
+        self.stages = np.array(rows, float).reshape(-1, 3)
 
     @property
-    def score_source(self) -> str | None:
-        """Which per-range score the chain reads: 'novelty', 'residual' or None."""
-        for p in self.parts:
-            if isinstance(p, ScoreInflation):
-                return p.name
-            if isinstance(p, BiasFromScore):
-                return "novelty"
-        return None
+    def reads(self) -> list[str]:
+        """The error estimates the chain reads, in order (each from a scorer of that name)."""
+        return list(dict.fromkeys(p.reads for p in self.parts if p.reads))
 
     @property
     def needs_truth(self) -> bool:
-        return any(isinstance(p, (Oracle, OracleWeight)) for p in self.parts)
+        return any(p.needs_truth for p in self.parts)
+
+    def columns(self, inputs: PolicyInputs) -> tuple[np.ndarray, np.ndarray]:
+        """Added variance and bias per row: the sum over the parts (the state-independent part)."""
+        if self.needs_truth and not np.all(np.isfinite(inputs.truth)):
+            raise UserError(ORACLE_NEEDS_TRUTH)
+        extra, bias = np.zeros(len(inputs)), np.zeros(len(inputs))
+        for p in self.parts:
+            c = p.columns(inputs)
+            if c is not None:
+                extra, bias = extra + c[0], bias + c[1]
+        return extra, bias
+
+    def score(self, inputs: PolicyInputs) -> np.ndarray:
+        """The error estimate the chain reads first, per row (the diagnostics' ``score``); NaN if none."""
+        return inputs.errors[self.reads[0]] if self.reads else np.full(len(inputs), np.nan)
+
+    def decide(self, ctx: Context) -> Decision:
+        """The decision for one range, computed by the same code the filter runs."""
+        from localization.kernel import apply_stages
+
+        inputs = PolicyInputs({s: np.array([ctx.score]) for s in self.reads}, np.array([ctx.true_bias]))
+        extra, bias = self.columns(inputs)
+        R, use, gate_nis, gate_thr = apply_stages(self.stages, ctx.y, ctx.S0, ctx.sigma2 + extra[0], bias[0])
+        return Decision(R, bool(use), float(bias[0]), "" if use else gate_reason(gate_nis, gate_thr))
 
 
-BASE_POLICIES = ("fixed", "gating", "robust", "residual", "novelty", "bias", "oracle", "oracle-r")
-POLICIES = ("fixed", "gating", "robust", "residual", "novelty", "novelty+bias", "oracle", "oracle-r")
-
-
-def make_policy(name: str, residual: ScoreScale | None = None) -> Chain:
-    """A policy by name; ``a+b`` composes (``novelty+gating``, ``residual+robust``, ...).
-
-    ``residual`` is the residual policy's calibration; the novelty policies read a detector's error
-    estimate, calibrated already (in metres: alpha 1, offset 0)."""
-    residual = residual or ScoreScale()
-    parts: list[Policy] = []
+def make_policy(name: str) -> Chain:
+    """A policy by name; ``a+b`` composes (``novelty+gating``, ``residual+robust``, ...)."""
+    parts = []
     for part in name.split("+"):
-        if part == "fixed":
-            parts.append(Fixed())
-        elif part == "gating":
-            parts.append(Gating())
-        elif part == "robust":
-            parts.append(Robust())
-        elif part == "robust-gm":
-            parts.append(Robust(kernel="geman-mcclure"))
-        elif part == "residual":
-            parts.append(ScoreInflation(residual.alpha, residual.offset, name="residual"))
-        elif part == "novelty":
-            parts.append(ScoreInflation(1.0, 0.0, name="novelty"))
-        elif part == "bias":
-            if not any(isinstance(p, ScoreInflation) and p.name == "novelty" for p in parts):
-                raise UserError("'bias' corrects ranges from the novelty model: write it as 'novelty+bias'")
-            parts.append(BiasFromScore())
-        elif part == "oracle":
-            parts.append(Oracle())
-        elif part == "oracle-r":
-            parts.append(OracleWeight())
-        else:
+        if part not in POLICIES:
             known = ", ".join(POLICIES)
-            raise UserError(f"unknown policy '{name}' (known: {known}, robust-gm; compose with '+')")
+            raise UserError(f"unknown policy '{name}' (known: {known}; compose with '+')")
+        parts.append(POLICIES[part]())
     return Chain(parts, name)
+
+
+def require_scores(chain: Chain, available: Mapping[str, object]) -> None:
+    """The one check that a chain's error estimates can be had; the novelty one needs a model."""
+    for source in chain.reads:
+        if source not in available:
+            raise UserError(f"policy '{chain.name}' needs a {source} model: --model MODEL")

@@ -1,9 +1,10 @@
 """The reference computation: a plain loop over filterpy's ``ExtendedKalmanFilter``.
 
-It replays a finished run - the same recording, the same events in the same order, the motion and
-range models of ``localization.models`` in numpy, and the decisions the policy took (R, used, bias
-from the diagnostics) - starting from the run's first state. The compiled filter must agree with it
-to 1e-9 (``tests/test_ekf.py``), and ``benchmarks`` times the two against each other.
+It replays a finished run - the same recording, the same events in the same order, the run's own
+motion model in numpy (``MotionModel.predict``) and ``models.range_model``, and the decisions the
+policy took (R, used, bias from the diagnostics) - starting from the run's first state. The
+compiled filter must agree with it to 1e-9 (``tests/test_ekf.py``), and ``benchmarks`` times the two
+against each other.
 """
 
 from __future__ import annotations
@@ -11,9 +12,45 @@ from __future__ import annotations
 import numpy as np
 
 from data.recording import Recording
-from localization.ekf import FilterpyEKF, Result, odometry_buffer
+from localization.ekf import Result
 from localization.kernel import O_COV, O_OK, O_V, O_VAR_V, O_VAR_W, O_W
-from localization.models import ConstantVelocity, DiffDrive, OdometryInput, range_model
+from localization.models import OdometryInput, range_model
+from localization.ranges import odometry_buffer
+
+
+class FilterpyEKF:
+    """filterpy's ``ExtendedKalmanFilter`` behind a predict/update interface. The transition is
+    nonlinear, so ``predict_x`` is replaced by the motion model's prediction; ``update`` is
+    filterpy's own (Joseph form), with z as a column vector."""
+
+    def __init__(self, x: np.ndarray, P: np.ndarray):
+        from filterpy.kalman import ExtendedKalmanFilter
+
+        n = len(x)
+        self.kf = ExtendedKalmanFilter(dim_x=n, dim_z=1)
+        self.kf.x = np.array(x, float).reshape(n, 1)
+        self.kf.P = np.array(P, float)
+        self._x_pred = None
+        self.kf.predict_x = lambda u=0: setattr(self.kf, "x", self._x_pred.reshape(n, 1))
+
+    @property
+    def x(self) -> np.ndarray:
+        return self.kf.x[:, 0]
+
+    @property
+    def P(self) -> np.ndarray:
+        return self.kf.P
+
+    def predict(self, x_pred: np.ndarray, F: np.ndarray, Q: np.ndarray) -> None:
+        self._x_pred = np.asarray(x_pred, float)
+        self.kf.F = F
+        self.kf.Q = Q
+        self.kf.predict()
+
+    def update(self, y: float, H: np.ndarray, R: float) -> tuple[float, np.ndarray]:
+        # filterpy forms y = z - Hx(x): hand it z = y + h with Hx returning h, i.e. z = y and Hx = 0.
+        self.kf.update(np.array([[y]]), HJacobian=lambda x: H, Hx=lambda x: np.zeros((1, 1)), R=np.array([[R]]))
+        return float(self.kf.S[0, 0]), self.kf.K
 
 
 def filterpy_replay(rec: Recording, run: Result) -> tuple[np.ndarray, np.ndarray]:
@@ -22,13 +59,10 @@ def filterpy_replay(rec: Recording, run: Result) -> tuple[np.ndarray, np.ndarray
     For recordings whose time never goes backwards. Where the run re-initialised, the replay
     restarts from the run's state too (a re-initialisation is a reset, not filter arithmetic).
     """
-    dim = run.x.shape[1]
-    if run.motion == "odometry":
-        motion = DiffDrive()
+    motion = run.motion
+    if motion.uses_odometry:
         odo = odometry_buffer(rec.odometry)
         valid = np.flatnonzero(odo[:, O_OK] > 0)
-    else:
-        motion = ConstantVelocity(2 if dim == 4 else 3)
     anchors = dict(zip(rec.anchor_ids.tolist(), rec.anchor_positions, strict=True))
     d = run.diagnostics
     restarts = set(run.events.get("reinitialisations", []))
@@ -38,7 +72,7 @@ def filterpy_replay(rec: Recording, run: Result) -> tuple[np.ndarray, np.ndarray
     for k in range(1, len(run.t)):
         dt = run.t[k] - run.t[k - 1]
         u = None
-        if run.motion == "odometry":
+        if motion.uses_odometry:
             # The speeds held at t: the last valid odometry row at or before it (ties: odometry first).
             row = odo[valid[np.searchsorted(odo[valid, 0], run.t[k], side="right") - 1]]
             u = OdometryInput(row[O_V], row[O_W], row[O_VAR_V], row[O_VAR_W], row[O_COV])

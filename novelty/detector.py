@@ -66,17 +66,19 @@ class ModelError(UserError):
 
 @dataclass
 class Config:
-    features: str = "rng"
-    e1: int = 15
-    e2: int = 30
-    batch_size: int = 32
-    lr: float = 1e-3
-    epochs: int = 300
-    patience: int = 25
-    val_fraction: float = 0.2
-    window: float = 0.5
-    seed: int = 0
-    corruption: float = 0.0  # 0 in files written before denoising existed: the plain autoencoder
+    """The estimator's parameters as fitted (the paper's widths filled in): what a model file keeps."""
+
+    features: str
+    e1: int
+    e2: int
+    batch_size: int
+    lr: float
+    epochs: int
+    patience: int
+    val_fraction: float
+    window: float
+    seed: int
+    corruption: float = 0.0  # absent from files written before denoising existed: the plain autoencoder
     max_bias: float = MAX_BIAS
 
 
@@ -214,12 +216,27 @@ class EPSNoDe:
         if self.features not in VARIANTS:
             raise FeatureError(f"unknown feature variant '{self.features}' (known: {', '.join(VARIANTS)})")
         e1, e2, bs, lr = PAPER_BEST[self.features]
+        # None means "the paper's best"; any other value is the user's, checked here.
+        for name, value, ok in (
+            ("e1", self.e1, self.e1 is None or self.e1 >= 1),
+            ("e2", self.e2, self.e2 is None or self.e2 >= 1),
+            ("batch_size", self.batch_size, self.batch_size is None or self.batch_size >= 1),
+            ("lr", self.lr, self.lr is None or 0 < self.lr < float("inf")),
+            ("epochs", self.epochs, self.epochs >= 1),
+            ("patience", self.patience, self.patience >= 0),
+            ("val_fraction", self.val_fraction, 0 < self.val_fraction < 1),
+            ("window", self.window, 0 < self.window < float("inf")),
+            ("seed", self.seed, self.seed >= 0),
+            ("corruption", self.corruption, 0 <= self.corruption <= 1),
+        ):
+            if not ok:
+                raise FeatureError(f"EPSNoDe: {name} = {value} is out of its range")
         return Config(
             self.features,
-            self.e1 or e1,
-            self.e2 or e2,
-            self.batch_size or bs,
-            self.lr or lr,
+            e1 if self.e1 is None else self.e1,
+            e2 if self.e2 is None else self.e2,
+            bs if self.batch_size is None else self.batch_size,
+            lr if self.lr is None else self.lr,
             self.epochs,
             self.patience,
             self.val_fraction,
@@ -482,18 +499,7 @@ class EPSNoDe:
             raise ModelError(f"{name}: the feature transform gives {feats.n_features} features, config says {n}")
         model = Autoencoder(n, cfg.e1, cfg.e2)
         model.load_state_dict(payload["state_dict"])
-        det = cls(
-            cfg.features,
-            cfg.e1,
-            cfg.e2,
-            cfg.batch_size,
-            cfg.lr,
-            cfg.epochs,
-            cfg.patience,
-            cfg.val_fraction,
-            cfg.window,
-            cfg.seed,
-        )
+        det = cls(**asdict(cfg))  # Config's fields are the estimator's parameters, by name
         det.config_, det.features_, det.model_ = cfg, feats, model.eval()
         det.mean_ = payload["scaler"]["mean"].numpy()
         det.scale_ = payload["scaler"]["scale"].numpy()

@@ -18,10 +18,11 @@ from eval.metrics import in_band, nees
 from eval.pipeline import localize_files, run
 from eval.trajectory_io import read_trajectory
 from localization import kernel
-from localization.ekf import FilterpyEKF, RangeScores, choose_motion, localize
+from localization.ekf import Config, choose_motion, localize
 from localization.models import OdometryInput, range_model
 from localization.policies import Context, Gating, make_policy
-from localization.reference import filterpy_replay
+from localization.ranges import ResidualScorer
+from localization.reference import FilterpyEKF, filterpy_replay
 
 
 @pytest.fixture(scope="module")
@@ -45,27 +46,21 @@ def test_compiled_steps_match_the_numpy_models_and_filterpy(seed: int, steps: in
     dim = motion.dim
     x0 = rng.uniform(-1, 5, dim)
     P0 = np.diag(rng.uniform(0.01, 1.0, dim))
-    code = {"odometry": kernel.MOTION_ODOMETRY, "cv2d": kernel.MOTION_CV2D, "cv3d": kernel.MOTION_CV3D}[motion_name]
-    mp = np.array([2e-4, 2e-3, 2e-4, 1e-4, 1e-6, 0.5])
     x, P = x0.copy(), P0.copy()
     ref = FilterpyEKF(x0, P0)
-    st_ = kernel.new_state()
     anchor = np.array([rng.uniform(-3, 8), rng.uniform(-3, 8), 2.0])
     for _ in range(steps):
         u = OdometryInput(rng.uniform(-0.5, 0.5), rng.uniform(-1, 1), 1e-4, 1e-3, rng.uniform(-1e-5, 1e-5))
-        st_[[kernel.S_U_V, kernel.S_U_W, kernel.S_U_VAR_V, kernel.S_U_VAR_W, kernel.S_U_COV]] = (
-            u.v, u.omega, u.var_v, u.var_omega, u.cov_v_omega
-        )  # fmt: skip
         dt = rng.uniform(0.005, 0.5)
-        kernel._predict(x, P, code, st_, dt, mp)
-        ref.predict(*motion.predict(ref.x, u if motion_name == "odometry" else None, dt))
+        motion.compiled(x, P, u.vector(), dt, motion.params())
+        ref.predict(*motion.predict(ref.x, u if motion.uses_odometry else None, dt))
         np.testing.assert_allclose(x, ref.x, rtol=0, atol=1e-9)
         np.testing.assert_allclose(P, ref.P, rtol=0, atol=1e-9)
         h, H = range_model(x, anchor, motion, 0.3)
-        h_c, H_c = kernel._range_model(x, anchor, code, 0.3)
+        h_c, H_c = kernel.range_model(x, anchor, motion.index.array(), 0.3)
         assert h_c == pytest.approx(h, abs=1e-9) and np.allclose(H_c, H[0], rtol=0, atol=1e-9)
         y, R = rng.normal(0, 0.3), rng.uniform(1e-4, 1.0)
-        kernel._update(x, P, y, H[0], R)
+        kernel.update(x, P, y, H[0], R)
         ref.update(y, H, R)
         np.testing.assert_allclose(x, ref.x, rtol=0, atol=1e-9)
         np.testing.assert_allclose(P, ref.P, rtol=0, atol=1e-9)
@@ -77,8 +72,8 @@ def test_compiled_steps_match_the_numpy_models_and_filterpy(seed: int, steps: in
 def test_localize_matches_a_plain_filterpy_loop_on_a_recording(policy: str) -> None:
     rec = simulate_trajectory("case-b", 7, duration=40.0)
     noise = np.random.default_rng(7).normal(0, 0.05, len(rec.ranges))
-    scores = RangeScores(3.0 * np.abs(noise))  # any scores: the replay takes the decisions as they were
-    a = localize(rec, policy, scores if "novelty" in policy else None)
+    errors = 3.0 * np.abs(noise)  # any error estimates: the replay takes the decisions as they were
+    a = localize(rec, policy, {"novelty": lambda rows: errors})
     x, P = filterpy_replay(rec, a)
     assert len(a.t) > 1000 and np.sum(a.diagnostics["used"]) > 500
     if policy == "gating":
@@ -179,10 +174,10 @@ def test_constant_velocity_model_without_odometry(nominal_runs) -> None:
     rec = nominal_runs[0]
     no_odo = Recording(rec.anchors, rec.ranges, None, rec.ground_truth, None, rec.cir, dict(rec.meta))
     res = localize(no_odo, "fixed")
-    assert res.motion == "cv2d" and res.x.shape[1] == 4
+    assert res.motion.name == "cv2d" and res.x.shape[1] == 4
     assert np.sqrt(np.mean(np.sum(position_errors(no_odo, res) ** 2, axis=1))) < 0.1
-    res3 = localize(no_odo, "fixed", config=__import__("localization.ekf", fromlist=["Config"]).Config(motion="cv3d"))
-    assert res3.motion == "cv3d" and res3.x.shape[1] == 6
+    res3 = localize(no_odo, "fixed", config=Config(motion="cv3d"))
+    assert res3.motion.name == "cv3d" and res3.x.shape[1] == 6
 
 
 def test_policies_known_answers() -> None:
@@ -208,10 +203,12 @@ def test_policies_known_answers() -> None:
     assert d.R == pytest.approx(0.0025 + 1.0) and d.use  # inflated first, so the gate lets it through
     assert nov.decide(Context(5.0, 0.01, 0.01, 0.0025, score=0.0)).R == 0.0025  # nothing unexplained: as it is
     assert nov.decide(Context(5.0, 1.0, 0.01, 0.0025)).R == 0.0025  # no score: no information
-    res = make_policy("residual+gating", ScoreScale(alpha=2.0, offset=0.1))
-    d = res.decide(Context(5.0, 1.0, 0.01, 0.0025, score=0.6))
+    # The residual scorer maps its raw score to metres by its calibration: 2 x (0.6 - 0.1) = 1 m.
+    scale = ResidualScorer(ScoreScale(alpha=2.0, offset=0.1)).scale
+    res = make_policy("residual+gating")
+    d = res.decide(Context(5.0, 1.0, 0.01, 0.0025, score=float(scale.error(0.6))))
     assert d.R == pytest.approx(0.0025 + 1.0) and d.use
-    assert res.decide(Context(5.0, 0.01, 0.01, 0.0025, score=0.09)).R == 0.0025  # within nominal: as it is
+    assert res.decide(Context(5.0, 0.01, 0.01, 0.0025, score=float(scale.error(0.09)))).R == 0.0025  # nominal
     corrected = make_policy("novelty+bias").decide(Context(5.0, 1.0, 0.01, 0.0025, score=0.4))
     assert corrected.bias == 0.4 and corrected.R == pytest.approx(0.0025 + 0.16)  # removed, and still inflated
     assert make_policy("novelty+bias").decide(Context(5.0, 1.0, 0.01, 0.0025)).bias == 0  # no score: as it is
