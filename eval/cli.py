@@ -267,7 +267,10 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
-    args = parser.parse_args(argv)
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as e:  # --help (0), or a bad argument already said in one line (2)
+        return int(e.code or 0)
     try:
         rc = COMMANDS[args.command][2](args)
     except (UserError, OSError) as e:

@@ -199,8 +199,6 @@ def _reproduce(args: argparse.Namespace) -> None:
     unknown = [v for v in variants if v not in VARIANTS]  # an empty --variants gives [''], unknown too
     if unknown:
         raise UserError(f"--variants: unknown variant '{unknown[0]}' (known: {', '.join(VARIANTS)})")
-    if not 0.0 < args.corruption <= 1.0:
-        raise UserError(f"--corruption must be in (0, 1] (the denoising rows' share), not {args.corruption:g}")
     reproduce(
         args.out,
         datasets=args.datasets,

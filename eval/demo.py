@@ -12,35 +12,25 @@ from __future__ import annotations
 import time
 from pathlib import Path
 
-from eval.ablation import POLICY_ORDER, ablate, summarize
+from eval.ablation import POLICY_ORDER, AblationConfig, RecordingSpec, TrainingSpec, ablate, summarize
 
 SHARED = Path(__file__).resolve().parents[1].parent / "shared" / "data"
 
 POLICIES = list(POLICY_ORDER)
 
 
-def demo_config(labyrinth: Path | None, seeds: int = 2, duration: float = 60.0) -> str:
-    lines = [
-        "# Written by `epsnode demo`; run it again with `epsnode ablate demo.toml --out DIR`.",
-        f"seeds = {list(range(seeds))}",
-        f"policies = {POLICIES!r}".replace("'", '"'),
-        'variants = ["rng", "rng-fp"]',
-        f"duration = {duration}",
-        'path = "lawnmower"',
-        "",
-        '[[scenarios]]\nname = "nominal"',
-        '[[scenarios]]\nname = "case-b"',
-        '[[scenarios]]\nname = "case-c"',
-        "",
-        "[training]",
-        'scenario = "nominal"',
-        "trajectories = 3",
-        f"duration = {duration}",
-        "epochs = 300",
-    ]
-    if labyrinth is not None:
-        lines += ["", "[[recordings]]", 'name = "labyrinth"', f'path = "{labyrinth}"', 'import = "labyrinth"']
-    return "\n".join(lines) + "\n"
+def demo_config(labyrinth: Path | None, seeds: int = 2, duration: float = 60.0) -> AblationConfig:
+    """The demo's ablation, as data: every policy on nominal, case B and case C, two detectors."""
+    return AblationConfig(
+        seeds=list(range(seeds)),
+        policies=POLICIES,
+        variants=["rng", "rng-fp"],
+        scenarios=["nominal", "case-b", "case-c"],
+        recordings=[RecordingSpec(str(labyrinth), "labyrinth", "labyrinth")] if labyrinth is not None else [],
+        duration=duration,
+        path="lawnmower",
+        training=TrainingSpec("nominal", trajectories=3, duration=duration, epochs=300),
+    )
 
 
 def log_grid_maps(stream, units) -> bool:
@@ -81,8 +71,9 @@ def run_demo(
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     labyrinth = SHARED / "labyrinth"
-    cfg = out / "demo.toml"
-    cfg.write_text(demo_config(labyrinth if labyrinth.is_dir() else None, seeds, duration))
+    cfg = demo_config(labyrinth if labyrinth.is_dir() else None, seeds, duration)
+    header = "# Written by `epsnode demo`; run it again with `epsnode ablate demo.toml --out DIR`.\n"
+    (out / "demo.toml").write_text(header + cfg.to_toml())
     target = rerun_target or (str(out / "demo.rrd") if rerun_mode == "save" else None)
     rows = ablate(
         cfg,

@@ -16,6 +16,8 @@ Everything time-varying is sent with ``send_columns``: one call per entity, not 
 
 from __future__ import annotations
 
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
@@ -77,6 +79,21 @@ def check_viewer(url: str) -> None:
             f"--rerun connect: no Rerun viewer at {url} ({e.strerror or e}); start one with `rerun`, "
             "or use --rerun spawn / --rerun save FILE.rrd"
         ) from None
+
+
+@contextmanager
+def recording(mode: str, target: str | None = None) -> Iterator[rr.RecordingStream]:
+    """:func:`open_stream` ... :func:`close_stream`; if logging fails, a saved recording's partial
+    file is removed, so nothing half-written is left behind."""
+    stream = open_stream(mode, target)
+    try:
+        yield stream
+    except BaseException:
+        if mode == "save" and target:
+            stream.disconnect()
+            _partial(target).unlink(missing_ok=True)
+        raise
+    close_stream(stream, mode, target)
 
 
 def close_stream(stream: rr.RecordingStream, mode: str, target: str | None = None) -> None:
@@ -272,10 +289,9 @@ def log_single_run(mode: str, target: str | None, rec: Recording, name: str, pol
     """``epsnode localize --rerun``: the recording's scene, its streams and one run, with a blueprint."""
     from data.sim import load_scenario
 
-    stream = open_stream(mode, target)
     scenario = load_scenario(rec.meta["scenario"]) if rec.meta.get("scenario") else None
-    log_scene(stream, scenario, rec)
-    log_recording(stream, name, rec)
-    log_run(stream, f"{name}/{policy}", rec, res)
-    stream.send_blueprint(blueprint([f"{name}/{policy}"], rec.anchor_ids.tolist(), False))
-    close_stream(stream, mode, target)
+    with recording(mode, target) as stream:
+        log_scene(stream, scenario, rec)
+        log_recording(stream, name, rec)
+        log_run(stream, f"{name}/{policy}", rec, res)
+        stream.send_blueprint(blueprint([f"{name}/{policy}"], rec.anchor_ids.tolist(), False))

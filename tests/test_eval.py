@@ -256,7 +256,7 @@ def test_reproduce_writes_the_tables_for_plain_and_denoising(tmp_path: Path) -> 
     "args, message",
     [
         (["--variants", "rng,cir"], "--variants: unknown variant 'cir' (known: rng, ma, pca, rng-fp)"),
-        (["--corruption", "0"], "--corruption must be in (0, 1]"),
+        (["--corruption", "0"], "argument --corruption: 0 is outside (0, 1]"),
     ],
 )
 def test_reproduce_refuses_bad_options_before_any_work(tmp_path: Path, capsys, args, message) -> None:

@@ -1,0 +1,224 @@
+"""The ablation's config: typed, read from TOML and checked before any work (errors name file and key).
+
+    seeds = [0, 1, 2]                       # one simulated trajectory per scenario and seed
+    policies = ["fixed", "gating", "robust", "residual", "novelty", "novelty+bias", "oracle"]
+    variants = ["rng", "ma"]                # detectors for the novelty policies
+    duration = 120.0                        # simulated trajectory length [s]
+    path = "lawnmower"
+
+    [[scenarios]]                           # simulated: a built-in name or a scenario file
+    name = "case-b"
+
+    [[recordings]]                          # recordings on disk (real data)
+    name = "labyrinth"
+    path = "../shared/data/labyrinth"       # a recording directory, or a dataset folder with
+    import = "labyrinth"                    # ... the importer that reads it
+
+    [training]                              # nominal data the detectors are trained on
+    scenario = "nominal"
+    trajectories = 3                        # seeds 100.. , paths cycle lawnmower / loop / random
+    duration = 120.0
+    epochs = 100
+
+    [models]                                # or: pre-trained models, one per variant
+    rng = "models/rng.pt"
+
+Besides the filter's policies, ``policies`` may name the baselines of ``eval.ablation.plan.BASELINES``.
+"""
+
+from __future__ import annotations
+
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import tomli_w
+
+from data.errors import UserError
+from data.sim import PATHS, Scenario, load_scenario
+from novelty import DEFAULT_CORRUPTION, VARIANTS
+
+
+@dataclass(frozen=True)
+class RecordingSpec:
+    path: str
+    name: str | None = None
+    importer: str | None = None  # the TOML key is 'import'
+
+
+@dataclass(frozen=True)
+class TrainingSpec:
+    scenario: str = "nominal"
+    trajectories: int = 3
+    duration: float = 120.0
+    epochs: int = 100
+    seed: int = 0
+    corruption: float = DEFAULT_CORRUPTION
+
+
+@dataclass
+class AblationConfig:
+    seeds: list[int] = field(default_factory=lambda: [0])
+    policies: list[str] = field(default_factory=lambda: ["fixed"])
+    variants: list[str] = field(default_factory=list)
+    scenarios: list[str] = field(default_factory=list)
+    recordings: list[RecordingSpec] = field(default_factory=list)
+    duration: float = 120.0
+    path: str = "lawnmower"
+    training: TrainingSpec | None = None
+    models: dict[str, str] = field(default_factory=dict)
+    source: Path = Path(".")  # the folder relative paths are read from
+
+    def needs_detector(self) -> bool:
+        from eval.ablation.plan import method
+
+        return any(method(p).reads_novelty for p in self.policies)
+
+    def scenario(self, name: str) -> Scenario:
+        """A scenario by built-in name or by file (relative to the config)."""
+        path = self.source / name
+        return load_scenario(path if path.is_file() else name)
+
+    def to_toml(self) -> str:
+        doc: dict = {
+            "seeds": self.seeds,
+            "policies": self.policies,
+            "variants": self.variants,
+            "duration": self.duration,
+            "path": self.path,
+            "scenarios": [{"name": s} for s in self.scenarios],
+        }
+        if self.recordings:
+            doc["recordings"] = [
+                {k: v for k, v in (("name", r.name), ("path", r.path), ("import", r.importer)) if v is not None}
+                for r in self.recordings
+            ]
+        if self.training is not None:
+            doc["training"] = vars(self.training)
+        if self.models:
+            doc["models"] = self.models
+        return tomli_w.dumps(doc)
+
+
+_KEYS = {"seeds", "policies", "variants", "scenarios", "recordings", "duration", "path", "training", "models"}
+
+
+def load_config(path: str | Path) -> AblationConfig:
+    """Read and check an ablation config; every error names the file and key."""
+    p = Path(path)
+    if not p.is_file():
+        raise UserError(f"{p}: no such ablation config")
+    try:
+        doc = tomllib.loads(p.read_text())
+    except tomllib.TOMLDecodeError as e:
+        raise UserError(f"{p.name}: not valid TOML ({e})") from None
+    cfg = parse_config(doc, p.name, p.parent)
+    check(cfg, p.name)
+    return cfg
+
+
+def _number(file: str, key: str, value) -> float:
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        raise UserError(f"{file}: '{key}' must be a number, not {value!r}")
+    return float(value)
+
+
+def parse_config(doc: dict, file: str, source: Path) -> AblationConfig:
+    for k in doc:
+        if k not in _KEYS:
+            raise UserError(f"{file}: unknown key '{k}' (known: {', '.join(sorted(_KEYS))})")
+    recordings = []
+    for i, r in enumerate(doc.get("recordings", [])):
+        unknown = set(r) - {"path", "name", "import"}
+        if unknown:
+            raise UserError(f"{file}: recordings[{i}]: unknown key '{sorted(unknown)[0]}'")
+        if "path" not in r:
+            raise UserError(f"{file}: recordings[{i}]: missing key 'path'")
+        recordings.append(RecordingSpec(str(r["path"]), r.get("name"), r.get("import")))
+    training = None
+    if "training" in doc:
+        tr = doc["training"]
+        known = set(TrainingSpec.__dataclass_fields__)
+        for k in tr:
+            if k not in known:
+                raise UserError(f"{file}: training: unknown key '{k}' (known: {', '.join(sorted(known))})")
+        training = TrainingSpec(**tr)
+    return AblationConfig(
+        seeds=list(doc.get("seeds", [0])),
+        policies=[str(p) for p in doc.get("policies", ["fixed"])],
+        variants=[str(v) for v in doc.get("variants", [])],
+        scenarios=[s["name"] if isinstance(s, dict) else s for s in doc.get("scenarios", [])],
+        recordings=recordings,
+        duration=_number(file, "duration", doc.get("duration", 120.0)),
+        path=str(doc.get("path", "lawnmower")),
+        training=training,
+        models={k: str(v) for k, v in doc.get("models", {}).items()},
+        source=source,
+    )
+
+
+def check(cfg: AblationConfig, file: str = "config") -> None:
+    """Fail before any work: unknown policies, variants without a model, missing recordings, bad scenarios."""
+    from eval.ablation.plan import method
+
+    if not cfg.scenarios and not cfg.recordings:
+        raise UserError(f"{file}: nothing to run: add [[scenarios]] or [[recordings]]")
+    if not cfg.seeds or not all(isinstance(s, int) and not isinstance(s, bool) and s >= 0 for s in cfg.seeds):
+        raise UserError(f"{file}: 'seeds' must be a non-empty list of integers >= 0")
+    if not 0 < cfg.duration <= 86_400:
+        raise UserError(f"{file}: 'duration' must be in (0, 86400] s, not {cfg.duration:g}")
+    for pol in cfg.policies:
+        try:
+            method(pol)
+        except UserError as e:
+            raise UserError(f"{file}: policies: {e}") from None
+    if cfg.path not in PATHS:
+        raise UserError(f"{file}: 'path' is '{cfg.path}', known: {', '.join(PATHS)}")
+    for v in cfg.variants:
+        if v not in VARIANTS:
+            raise UserError(f"{file}: variants: unknown variant '{v}' (known: {', '.join(VARIANTS)})")
+    if cfg.needs_detector():
+        if not cfg.variants:
+            raise UserError(f"{file}: a novelty policy is listed but 'variants' is empty")
+        for v in cfg.variants:
+            if v not in cfg.models and cfg.training is None:
+                raise UserError(f"{file}: variant '{v}' has no model: give [models] {v} = FILE or a [training] table")
+    for v, m in cfg.models.items():
+        if v not in VARIANTS:
+            raise UserError(f"{file}: models: unknown variant '{v}'")
+        if not (cfg.source / m).is_file():
+            raise UserError(f"{file}: models.{v}: no such model file '{m}'")
+    for name in cfg.scenarios:
+        cfg.scenario(name)
+    _check_training(cfg.training, file)
+    _check_recordings(cfg, file)
+
+
+def _check_training(tr: TrainingSpec | None, file: str) -> None:
+    if tr is None:
+        return
+    if not (isinstance(tr.trajectories, int) and tr.trajectories >= 1):
+        raise UserError(f"{file}: training.trajectories must be an integer >= 1, not {tr.trajectories!r}")
+    if not (isinstance(tr.epochs, int) and tr.epochs >= 1):
+        raise UserError(f"{file}: training.epochs must be an integer >= 1, not {tr.epochs!r}")
+    if not (isinstance(tr.seed, int) and tr.seed >= 0):
+        raise UserError(f"{file}: training.seed must be an integer >= 0, not {tr.seed!r}")
+    if not (isinstance(tr.duration, int | float) and 0 < tr.duration <= 86_400):
+        raise UserError(f"{file}: training.duration must be in (0, 86400] s, not {tr.duration!r}")
+    if not (isinstance(tr.corruption, int | float) and 0 <= tr.corruption <= 1):
+        raise UserError(f"{file}: training.corruption must be a share in [0, 1], not {tr.corruption!r}")
+
+
+def _check_recordings(cfg: AblationConfig, file: str) -> None:
+    from data.importers import IMPORTERS
+
+    for i, r in enumerate(cfg.recordings):
+        path = cfg.source / r.path
+        if not path.exists():
+            raise UserError(f"{file}: recordings[{i}]: no such recording '{r.path}'")
+        if r.importer is not None:
+            if r.importer not in IMPORTERS:
+                known = ", ".join(IMPORTERS)
+                raise UserError(f"{file}: recordings[{i}]: unknown importer '{r.importer}' (known: {known})")
+        elif not (path / "meta.json").is_file():
+            raise UserError(f"{file}: recordings[{i}]: '{r.path}' is not a recording (give import = \"labyrinth\")")

@@ -1,0 +1,245 @@
+"""The ablation's plan: what each listed policy is (a filter policy or a baseline), the recordings
+and detectors it needs (simulated, imported, trained: all cached under OUT), and the units of work."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from dataclasses import asdict, astuple, dataclass
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+from data.calibration import ScoreScale
+from data.recording import Recording, load_recording
+from data.sim import simulate_trajectory
+from eval.ablation.config import AblationConfig, TrainingSpec
+from eval.trajectory_io import Trajectory
+from localization.policies import make_policy
+
+CACHE_VERSION = 6
+TRAINING_PATHS = ("lawnmower", "loop", "random")
+
+
+@dataclass(frozen=True)
+class Unit:
+    """One run: a recording on disk, a policy, a variant ('-' when the policy reads no detector)."""
+
+    scenario: str
+    seed: int
+    policy: str
+    variant: str
+    recording: str
+    recording_digest: str
+    model: str
+    model_digest: str
+    residual_scale: ScoreScale | None  # the residual scorer's calibration; None when no policy reads it
+    simulated: bool
+    scenario_source: str = ""  # the scenario's built-in name or file, as the config gave it ('' if real)
+
+    def key(self) -> str:
+        scale = None if self.residual_scale is None else [round(v, 9) for v in astuple(self.residual_scale)]
+        text = json.dumps([CACHE_VERSION, self.recording_digest, self.policy, self.variant, self.model_digest, scale])
+        return hashlib.sha256(text.encode()).hexdigest()[:20]
+
+
+@dataclass(frozen=True)
+class Outcome:
+    """What a method gives the metrics: the trajectory, the NIS of used ranges, restarts."""
+
+    trajectory: Trajectory
+    nis: np.ndarray | None = None
+    reinitialisations: int = 0
+
+
+class FilterPolicy:
+    """A covariance policy run through the EKF (``localization.policies``)."""
+
+    logged = True  # drawn in Rerun
+
+    def __init__(self, name: str):
+        self.chain = make_policy(name)
+
+    @property
+    def reads_novelty(self) -> bool:
+        return "novelty" in self.chain.reads
+
+    @property
+    def reads_residual(self) -> bool:
+        return "residual" in self.chain.reads
+
+    def variants(self, cfg: AblationConfig, simulated: bool) -> list[str]:
+        """The detector variants it runs with on a recording; [] where it cannot run: the oracles
+        need the simulator's truth, and a real recording's room has no nominal map to train on."""
+        if (self.chain.needs_truth or self.reads_novelty) and not simulated:
+            return []
+        return list(cfg.variants) if self.reads_novelty else ["-"]
+
+    def run(self, rec: Recording, unit: Unit) -> Outcome:
+        from eval.pipeline import run
+        from novelty.detector import EPSNoDe
+
+        det = EPSNoDe.load(unit.model) if unit.model else None
+        res = run(rec, unit.policy, det, residual=unit.residual_scale)
+        nis = res.diagnostics["nis"][res.diagnostics["used"] == 1]
+        trajectory = Trajectory(res.t, res.position[:, :2], res.heading, res.position_cov)
+        return Outcome(trajectory, nis, len(res.events["reinitialisations"]))
+
+
+class Baseline:
+    """A method without the filter; its ``track`` gives times and positions."""
+
+    reads_novelty = reads_residual = logged = False
+
+    def variants(self, cfg: AblationConfig, simulated: bool) -> list[str]:
+        return ["-"]
+
+    def run(self, rec: Recording, unit: Unit) -> Outcome:
+        t, p = self.track(rec)
+        return Outcome(Trajectory(t, p[:, :2], np.zeros(len(t)), None))
+
+
+class DeadReckoning(Baseline):
+    """Odometry alone, from where the plain filter initialised (its first estimate)."""
+
+    def track(self, rec: Recording) -> tuple[np.ndarray, np.ndarray]:
+        from eval.pipeline import run
+        from localization.baselines import dead_reckoning
+
+        ref = run(rec, "fixed")
+        return dead_reckoning(rec, np.array([ref.x[0, 0], ref.x[0, 1], ref.heading[0]]), ref.t[0])
+
+
+class Multilateration(Baseline):
+    """Gauss-Newton fixes alone."""
+
+    def track(self, rec: Recording) -> tuple[np.ndarray, np.ndarray]:
+        from localization.baselines import multilateration_track
+
+        return multilateration_track(rec)
+
+
+BASELINES: dict[str, Baseline] = {"odometry-only": DeadReckoning(), "multilateration": Multilateration()}
+
+
+def method(name: str) -> FilterPolicy | Baseline:
+    """What a name in ``policies`` runs: a baseline, else a filter policy (which checks the name)."""
+    return BASELINES[name] if name in BASELINES else FilterPolicy(name)
+
+
+def _digest_dir(path: Path) -> str:
+    h = hashlib.sha256()
+    for f in sorted(path.iterdir()):
+        if f.is_file():
+            h.update(f.name.encode())
+            h.update(f.read_bytes())
+    return h.hexdigest()[:16]
+
+
+@dataclass(frozen=True)
+class Item:
+    """A recording the ablation runs on."""
+
+    scenario: str
+    seed: int
+    path: Path
+    simulated: bool
+    source: str = ""
+
+
+def recordings(cfg: AblationConfig, out: Path) -> list[Item]:
+    """Simulate the scenarios' trajectories and import the real recordings (cached under ``out``)."""
+    from data.importers import IMPORTERS
+
+    items = []
+    for name in cfg.scenarios:
+        scenario = cfg.scenario(name)
+        for seed in cfg.seeds:
+            d = out / "recordings" / f"{scenario.name}-{cfg.path}-{cfg.duration:g}s-seed{seed}"
+            if not (d / "meta.json").is_file():
+                simulate_trajectory(scenario, seed, path=cfg.path, duration=cfg.duration).save(d)
+            items.append(Item(scenario.name, seed, d, True, name))
+    for r in cfg.recordings:
+        src = cfg.source / r.path
+        name = r.name or src.name
+        d = src
+        if r.importer is not None:
+            d = out / "recordings" / f"{name}-imported"
+            if not (d / "meta.json").is_file():
+                IMPORTERS[r.importer](src).save(d)
+        items.append(Item(name, 0, d, False))
+    return items
+
+
+def training_recordings(cfg: AblationConfig, out: Path) -> list[Path]:
+    """The nominal trajectories of ``[training]``, and one more kept apart to calibrate ``residual``."""
+    tr = cfg.training or TrainingSpec()
+    scenario = cfg.scenario(tr.scenario)
+    paths = []
+    for k in range(tr.trajectories + 1):
+        seed = 100 + k
+        kind = TRAINING_PATHS[k % len(TRAINING_PATHS)]
+        d = out / "recordings" / f"train-{scenario.name}-{kind}-{tr.duration:g}s-seed{seed}"
+        if not (d / "meta.json").is_file():
+            simulate_trajectory(scenario, seed, path=kind, duration=tr.duration).save(d)
+        paths.append(d)
+    return paths
+
+
+def train_detectors(cfg: AblationConfig, out: Path, progress: bool) -> dict[str, Path]:
+    from novelty.detector import EPSNoDe
+
+    models: dict[str, Path] = {v: cfg.source / m for v, m in cfg.models.items()}
+    missing = [v for v in cfg.variants if v not in models]
+    if not missing:
+        return models
+    paths = training_recordings(cfg, out)[:-1]
+    recs = [load_recording(p) for p in paths]
+    tr = cfg.training
+    key = [CACHE_VERSION, [_digest_dir(p) for p in paths], tr.epochs, tr.seed, tr.corruption]
+    digest = hashlib.sha256(json.dumps(key).encode()).hexdigest()[:12]
+    for v in tqdm(missing, desc="training detectors", unit="model", disable=None if progress else True):
+        f = out / "models" / f"{v}-{digest}.pt"
+        if not f.is_file():
+            EPSNoDe(v, epochs=tr.epochs, seed=tr.seed, corruption=tr.corruption).fit(recs).save(f)
+        models[v] = f
+    return models
+
+
+def prepare(cfg: AblationConfig, out: Path, progress: bool = True) -> tuple[list[Unit], dict]:
+    """Every unit of the ablation, with what it needs made; and what was made (for run.json)."""
+    from localization.ranges import residual_calibration
+
+    out.mkdir(parents=True, exist_ok=True)
+    items = recordings(cfg, out)
+    methods = {p: method(p) for p in cfg.policies}
+    models = train_detectors(cfg, out, progress) if cfg.needs_detector() else {}
+    residual = None
+    if any(m.reads_residual for m in methods.values()):
+        residual = residual_calibration(load_recording(training_recordings(cfg, out)[-1]))
+    digests = {it.path: _digest_dir(it.path) for it in items}
+    model_digest = {v: hashlib.sha256(p.read_bytes()).hexdigest()[:16] for v, p in models.items()}
+    units = [
+        Unit(
+            it.scenario,
+            it.seed,
+            pol,
+            v,
+            str(it.path),
+            digests[it.path],
+            str(models[v]) if v in models else "",
+            model_digest.get(v, ""),
+            residual,
+            it.simulated,
+            it.source,
+        )  # fmt: skip
+        for it in items
+        for pol, m in methods.items()
+        for v in m.variants(cfg, it.simulated)
+    ]
+    made = {
+        "models": {k: str(v) for k, v in models.items()},
+        "residual_calibration": None if residual is None else asdict(residual),
+    }
+    return units, made

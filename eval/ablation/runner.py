@@ -1,0 +1,83 @@
+"""Running the ablation's units: one unit's metrics (importable, so any executor can call it), and
+the cache under OUT/cache that lets a re-run skip what it has."""
+
+from __future__ import annotations
+
+import json
+import time
+from collections.abc import Callable, Iterator
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+from data.atomic import atomic_file
+from data.recording import load_recording
+from eval.ablation.plan import Unit, method
+
+RESULT_COLUMNS = (
+    "scenario",
+    "policy",
+    "variant",
+    "seed",
+    "ate_rmse",
+    "ate_mean",
+    "ate_median",
+    "ate_p95",
+    "ate_max",
+    "rpe_1m_rmse",
+    "nees_in_band",
+    "nis_in_band",
+    "reinitialisations",
+    "runtime_s",
+)
+
+
+def run_unit(unit: Unit) -> dict:
+    """One run; returns its results.csv row (and its cache ``key``)."""
+    from eval.evaluate import run_metrics
+
+    rec = load_recording(unit.recording)
+    t0 = time.perf_counter()
+    outcome = method(unit.policy).run(rec, unit)
+    runtime = time.perf_counter() - t0
+    m = run_metrics(rec, outcome.trajectory, outcome.nis)
+    ate, cons = m.get("ate", {}), m.get("consistency", {})
+    return {
+        "scenario": unit.scenario,
+        "policy": unit.policy,
+        "variant": unit.variant,
+        "seed": unit.seed,
+        **{f"ate_{k}": ate.get(k, np.nan) for k in ("rmse", "mean", "median", "p95", "max")},
+        "rpe_1m_rmse": m.get("rpe_1m", {}).get("rmse", np.nan),
+        "nees_in_band": cons.get("nees_in_band", np.nan),
+        "nis_in_band": cons.get("nis_in_band", np.nan),
+        "reinitialisations": outcome.reinitialisations,
+        "runtime_s": runtime,
+        "key": unit.key(),
+    }
+
+
+def execute(
+    units: list[Unit], out: Path, map_unordered: Callable[[Callable, list], Iterator[dict]], progress: bool = True
+) -> list[dict]:
+    """Run the units not cached yet; return every row, in the order of ``units``."""
+    cache = out / "cache"
+    cache.mkdir(parents=True, exist_ok=True)
+    rows: dict[str, dict] = {}
+    todo = []
+    for u in units:
+        f = cache / f"{u.key()}.json"
+        if f.is_file():
+            rows[u.key()] = json.loads(f.read_text())
+        else:
+            todo.append(u)
+    disable = None if progress else True
+    bar = tqdm(total=len(units), initial=len(units) - len(todo), desc="ablation", unit="run", disable=disable)
+    for row in map_unordered(run_unit, todo):
+        with atomic_file(cache / f"{row['key']}.json") as f:
+            json.dump(row, f)
+        rows[row["key"]] = row
+        bar.update()
+    bar.close()
+    return [rows[u.key()] for u in units]
