@@ -1,5 +1,9 @@
 """The recording: what a robot's UWB tag, wheel encoders and motion capture logged in one session.
 
+(Longer than the ~400 lines a module here keeps to: the schemas, their row and column checks, the
+in-memory loader and the streaming reader share those checks and their messages, which name file,
+line and column; split apart, each would need the others' internals.)
+
 On disk a recording is a directory (the format is documented in the README)::
 
     meta.json          format version, source, frame, units (and scenario + seed when simulated)

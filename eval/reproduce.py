@@ -91,6 +91,12 @@ def reproduce(
     steps.close()
     results["seconds"] = time.perf_counter() - t0
 
+    _write(out, results, maps, variants)
+    return results
+
+
+def _write(out: str | Path, results: dict, maps: dict, variants: tuple[str, ...]) -> None:
+    """The figures, results.json and report.md, into ``out`` at once."""
     scenario = load_scenario("nominal")
     with atomic_dir(out) as tmp:
         figures.save(
@@ -117,7 +123,6 @@ def reproduce(
         )
         (tmp / "results.json").write_text(json.dumps(results, indent=2) + "\n")
         (tmp / "report.md").write_text(report_markdown(results, variants))
-    return results
 
 
 def _rows(variants: tuple[str, ...]) -> list[tuple[str, str]]:
@@ -160,20 +165,7 @@ def report_markdown(results: dict, variants: tuple[str, ...]) -> str:
         cells = [f"{d[c]['auroc']:.3f} / {d[c]['ap']:.3f} ({d[c]['positives']} of {d[c]['n']})" for c in CASES]
         lines.append(f"| {label} | " + " | ".join(cells) + " |")
     if "kolakowski" in results:
-        lines += [
-            "",
-            "## Real CIRs (Kolakowski): trained on LOS links only, held-out links, AUROC (mean +- std "
-            "over link splits)",
-            "",
-            "| Architecture | LOS vs NLOS | LOS vs NDP NLOS |",
-            "|---|---|---|",
-        ]
-        for v in variants:
-            k = results["kolakowski"][v]
-            lines.append(
-                f"| EPSNoDe_{v.upper()} | {k['los_vs_nlos']['mean']:.3f} +- {k['los_vs_nlos']['std']:.3f} | "
-                f"{k['los_vs_ndp']['mean']:.3f} +- {k['los_vs_ndp']['std']:.3f} |"
-            )
+        lines += _kolakowski_table(results["kolakowski"], variants)
     lines += [
         "",
         "![e_total heat maps](heatmaps.png)",
@@ -188,3 +180,20 @@ def report_markdown(results: dict, variants: tuple[str, ...]) -> str:
         "",
     ]
     return "\n".join(lines)
+
+
+def _kolakowski_table(kolakowski: dict, variants: tuple[str, ...]) -> list[str]:
+    lines = [
+        "",
+        "## Real CIRs (Kolakowski): trained on LOS links only, held-out links, AUROC (mean +- std over link splits)",
+        "",
+        "| Architecture | LOS vs NLOS | LOS vs NDP NLOS |",
+        "|---|---|---|",
+    ]
+    for v in variants:
+        k = kolakowski[v]
+        lines.append(
+            f"| EPSNoDe_{v.upper()} | {k['los_vs_nlos']['mean']:.3f} +- {k['los_vs_nlos']['std']:.3f} | "
+            f"{k['los_vs_ndp']['mean']:.3f} +- {k['los_vs_ndp']['std']:.3f} |"
+        )
+    return lines

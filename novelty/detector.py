@@ -1,5 +1,9 @@
 """EPSNoDe as an estimator: fit on nominal recordings, score anything, save and load one file.
 
+(Longer than the ~400 lines a module here keeps to: fitting, scoring, the error estimate and the
+model file all read and write the one fitted state of the estimator, as a scikit-learn estimator
+keeps its fit, predict and persistence together.)
+
 Scores follow the paper: per anchor e_i = |y_hat_i - y_i| on anchor i's range feature (reported in
 metres: the standardised error times that feature's nominal standard deviation), and
 e_total = sqrt(sum_i e_i^2). ``block`` scores use each anchor's whole feature block (the range and,

@@ -320,3 +320,25 @@ def test_labyrinth_policies_run(labyrinth_dir) -> None:
     odo = np.sqrt(np.mean((p[:, 0] - np.interp(t, gt.t, gt.x)) ** 2 + (p[:, 1] - np.interp(t, gt.t, gt.y)) ** 2))
     assert all(v < 0.3 for v in out.values()), out
     assert min(out.values()) < multi < odo  # fusion beats either sensor alone
+
+
+def test_gauss_newton_and_leave_one_out_known_answers() -> None:
+    from localization.multilateration import gauss_newton, leave_one_out_residuals
+
+    anchors = np.array([[0.0, 0.0, 2.0], [4.0, 0.0, 2.5], [0.0, 3.0, 1.5], [4.0, 3.0, 2.0]])
+    tag = np.array([1.5, 1.0, 0.3])
+    exact = np.linalg.norm(anchors - tag, axis=1)
+    biased = exact + np.array([0.0, 0.5, 0.0, 0.0])  # anchor 2 behind an obstacle
+    three = np.r_[exact[:3], np.nan]  # anchor 4 not heard
+    ranges = np.vstack([exact, biased, three])
+    x0 = np.tile(anchors[:, :2].mean(axis=0), (3, 1))
+    p, rms = gauss_newton(anchors, ranges, tag[2], x0)
+    np.testing.assert_allclose(p[[0, 2]], [tag[:2], tag[:2]], atol=1e-9)  # exact ranges: the tag itself
+    assert rms[0] < 1e-9 and rms[2] < 1e-9 and rms[1] > 0.05  # the biased epoch does not fit
+    loo = leave_one_out_residuals(anchors, ranges, tag[2], p)
+    np.testing.assert_allclose(loo[0], 0.0, atol=1e-9)
+    # Without anchor 2 the other three fix the tag exactly, so its residual is its bias; each other
+    # anchor's fix includes the biased range and leaves a residual of its own.
+    assert loo[1, 1] == pytest.approx(0.5, abs=1e-9)
+    assert np.all(loo[1, [0, 2, 3]] > 0.01)
+    assert np.all(np.isnan(loo[2]))  # three anchors: no fix without one of them

@@ -244,7 +244,8 @@ def test_reproduce_writes_the_tables_for_plain_and_denoising(tmp_path: Path) -> 
     assert set(res["detection"]) == {"rng", "rng+denoising"}
     for name in ("rng", "rng+denoising"):
         assert set(res["kl"][name]) == {"case-a", "case-b", "case-c"}
-        assert 0.0 <= res["detection"][name]["case-b"]["auroc"] <= 1.0
+        # Under the plate the biases are metres: even three epochs rank them above the clean ranges.
+        assert res["detection"][name]["case-b"]["auroc"] > 0.7, res["detection"][name]["case-b"]
     report = (tmp_path / "rep" / "report.md").read_text()
     assert "| EPSNoDe_RNG |" in report and "| EPSNoDe_RNG, denoising (epsnode) |" in report
     written = {p.name for p in (tmp_path / "rep").iterdir()}
