@@ -137,17 +137,18 @@ def _csv_difference(a: Path, b: Path) -> float:
     return worst
 
 
+def _commands(path: Path) -> list[dict]:
+    """A run's commands.json with its own folder written as OUT, so that two runs compare."""
+    return json.loads(path.read_text().replace(json.dumps(str(path.parent))[1:-1], "OUT"))
+
+
 def _commands_difference(a: Path, b: Path) -> list[str]:
-    """Commands whose status or output differ (stdout lines that carry a wall time are skipped)."""
-    ca, cb = json.loads(a.read_text()), json.loads(b.read_text())
-    bad = []
+    """Commands whose status, stdout or stderr differ."""
+    ca, cb = _commands(a), _commands(b)
     if [c["argv"] for c in ca] != [c["argv"] for c in cb]:
         return ["the two runs ran different commands"]
-    for x, y in zip(ca, cb, strict=True):
-        strip = lambda s: [ln for ln in s.splitlines() if " in " not in ln or "Ran in" not in ln]  # noqa: E731
-        if x["status"] != y["status"] or x["stderr"] != y["stderr"] or strip(x["stdout"]) != strip(y["stdout"]):
-            bad.append(" ".join(x["argv"]))
-    return bad
+    keys = ("status", "stdout", "stderr")
+    return [" ".join(x["argv"]) for x, y in zip(ca, cb, strict=True) if any(x[k] != y[k] for k in keys)]
 
 
 def compare(before: Path, after: Path) -> int:
