@@ -323,9 +323,9 @@ def test_search_is_resumable(nominal, tmp_path: Path, capsys) -> None:
     assert rc == 0 and out2 == out
     assert (tmp_path / "s" / "results.jsonl").read_text().splitlines() == lines  # nothing retrained
     assert {json.loads(x)["batch_size"] for x in lines} == {16}
-    with pytest.raises(SystemExit) as e:  # Table 1's grid has the paper's variants only
-        run_cli(capsys, "search", *recs, "--features", "rng-fp", "--out", tmp_path / "t")
-    assert e.value.code == 2 and "invalid choice: 'rng-fp'" in capsys.readouterr().err
+    # Table 1's grid has the paper's variants only
+    rc, _, err = run_cli(capsys, "search", *recs, "--features", "rng-fp", "--out", tmp_path / "t")
+    assert rc == 2 and "invalid choice: 'rng-fp'" in err and err.count("\n") == 1
 
 
 def test_kolakowski_links(kolakowski_recording) -> None:
