@@ -62,25 +62,14 @@ def reproduce(
         "detection": {},
         "training": {},
     }
-    maps: dict = {}
     # The paper's plain autoencoders, then (beyond the paper) the same ones trained as denoising
     # autoencoders, epsnode's default; the figures show the paper's.
     runs = [(v, v, 0.0) for v in variants] + [(f"{v}+denoising", v, corruption) for v in variants]
-    for name, v, corruption in runs:
-        det = EPSNoDe(v, epochs=epochs, seed=seed, corruption=corruption).fit(nominal)
-        results["training"][name] = {
-            "n_features": det.n_features_in_,
-            "epochs": det.result_.epochs,
-            "val_loss": det.result_.best_val_loss,
-        }
+    maps: dict = {}
+    for name, v, share in runs:
+        det = EPSNoDe(v, epochs=epochs, seed=seed, corruption=share).fit(nominal)
         steps.update()
-        for c, rec in cases.items():
-            scores = det.score_recording(rec)
-            results["kl"].setdefault(name, {})[c] = map_divergence(rec, scores)
-            results["detection"].setdefault(name, {})[c] = bias_detection(rec, scores)
-            if corruption == 0.0:
-                maps[(v, c)] = grid_maps(rec, scores)
-            steps.update()
+        maps.update(_score_cases(det, name, cases, results, steps.update))
     if kolakowski is not None:
         results["kolakowski"] = {}
         for v in variants:
@@ -93,6 +82,25 @@ def reproduce(
 
     _write(out, results, maps, variants)
     return results
+
+
+def _score_cases(det: EPSNoDe, name: str, cases: dict, results: dict, step) -> dict:
+    """One detector's training figures, map divergence and detection on every case, into
+    ``results``; returns its grid maps if it is a plain (paper) autoencoder."""
+    results["training"][name] = {
+        "n_features": det.n_features_in_,
+        "epochs": det.result_.epochs,
+        "val_loss": det.result_.best_val_loss,
+    }
+    maps = {}
+    for c, rec in cases.items():
+        scores = det.score_recording(rec)
+        results["kl"].setdefault(name, {})[c] = map_divergence(rec, scores)
+        results["detection"].setdefault(name, {})[c] = bias_detection(rec, scores)
+        if det.corruption == 0.0:
+            maps[(det.features, c)] = grid_maps(rec, scores)
+        step()
+    return maps
 
 
 def _write(out: str | Path, results: dict, maps: dict, variants: tuple[str, ...]) -> None:
