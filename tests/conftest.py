@@ -11,6 +11,8 @@ ROOT = Path(__file__).resolve().parents[1]
 SHARED_DATA = Path(os.environ.get("EPSNODE_SHARED_DATA", ROOT.parent / "shared" / "data"))
 LABYRINTH = SHARED_DATA / "labyrinth"
 KOLAKOWSKI = SHARED_DATA / "kolakowski-cirs-2018"
+HANYANG = SHARED_DATA / "hanyang" / "Dynamic_measurements"
+HANYANG_RUNS = [f"{c}/Trajectory_A/Case_{k}" for c in ("LOS", "NLOS") for k in (1, 2)]
 
 
 def require(path: Path) -> Path:
@@ -34,3 +36,8 @@ def kolakowski_recording(kolakowski_dir):
     from data.importers import import_kolakowski
 
     return import_kolakowski(kolakowski_dir, progress=False)
+
+
+@pytest.fixture(scope="session")
+def hanyang_dir() -> Path:
+    return require(HANYANG)

@@ -1,8 +1,9 @@
 """Importers of public UWB datasets into the recording format."""
 
+from data.importers.hanyang import import_hanyang
 from data.importers.kolakowski import import_kolakowski
 from data.importers.labyrinth import import_labyrinth
 
-IMPORTERS = {"labyrinth": import_labyrinth, "kolakowski": import_kolakowski}
+IMPORTERS = {"labyrinth": import_labyrinth, "kolakowski": import_kolakowski, "hanyang": import_hanyang}
 
-__all__ = ["IMPORTERS", "import_kolakowski", "import_labyrinth"]
+__all__ = ["IMPORTERS", "import_hanyang", "import_kolakowski", "import_labyrinth"]
