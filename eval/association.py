@@ -21,21 +21,36 @@ class Pairs:
     index: np.ndarray  # (n,) indices into the estimate
 
 
+# A pair may span a ground-truth interval up to this many times the reference's median interval.
+GAP_FACTOR = 3.0
+
+
+def default_max_gap(t_gt: np.ndarray) -> float:
+    """The longest ground-truth interval a pair may be interpolated across: ``GAP_FACTOR`` times the
+    reference's own median sampling interval (1 Hz GNSS: 3 s; 100 Hz motion capture: 30 ms), so a
+    pair never bridges what that reference itself would call a dropout."""
+    dt = np.diff(np.asarray(t_gt, float))
+    dt = dt[dt > 0]
+    return GAP_FACTOR * float(np.median(dt)) if len(dt) else 0.0
+
+
 def associate(
     t_est: np.ndarray,
     p_est: np.ndarray,
     t_gt: np.ndarray,
     p_gt: np.ndarray,
     yaw_gt: np.ndarray | None = None,
-    max_gap: float = 0.1,
+    max_gap: float | None = None,
     offset: float = 0.0,
 ) -> Pairs:
     """Interpolate ground truth at the estimate's stamps (+ ``offset``).
 
     Positions are interpolated linearly, yaw on the circle. A stamp whose two neighbouring
-    ground-truth samples are more than ``max_gap`` seconds apart (or that lies outside the ground
-    truth) gets no pair.
+    ground-truth samples are more than ``max_gap`` seconds apart (default: :func:`default_max_gap`
+    of the reference), or that lies outside the ground truth, gets no pair.
     """
+    if max_gap is None:
+        max_gap = default_max_gap(t_gt)
     t = np.asarray(t_est, float) + offset
     j = np.searchsorted(t_gt, t)
     inside = (j > 0) & (j < len(t_gt))
@@ -78,3 +93,18 @@ def align(estimate: np.ndarray, truth: np.ndarray, method: str = "none") -> tupl
     R, t, s = umeyama(estimate, truth, with_scale=method == "umeyama-scale")
     aligned = s * estimate @ R.T + t
     return aligned, {"rotation": R.tolist(), "translation": t.tolist(), "scale": s}
+
+
+def no_pairs_reason(t_est: np.ndarray, t_gt: np.ndarray, max_gap: float | None, offset: float = 0.0) -> str:
+    """Why no estimate stamp found a ground-truth partner, in one line."""
+    if len(t_est) == 0 or len(t_gt) == 0:
+        return f"no ATE: the {'estimate' if len(t_est) == 0 else 'ground truth'} is empty"
+    gap = default_max_gap(t_gt) if max_gap is None else max_gap
+    e0, e1 = float(np.min(t_est)) + offset, float(np.max(t_est)) + offset
+    g0, g1 = float(np.min(t_gt)), float(np.max(t_gt))
+    if e1 < g0 or e0 > g1:
+        return (
+            f"no ATE: the estimate spans {e0:.3f}-{e1:.3f} s, the ground truth {g0:.3f}-{g1:.3f} s: "
+            "they do not overlap (is one clock offset? see --offset)"
+        )
+    return f"no ATE: every estimate stamp falls in a ground-truth gap longer than {gap:.3g} s (see --max-gap)"

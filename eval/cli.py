@@ -182,6 +182,8 @@ def _localize(args: argparse.Namespace) -> None:
     print(msg + (f"; skipped {skipped}" if skipped else ""))
     if s.ate is not None:
         print(f"ATE RMSE {s.ate['rmse']:.3f} m (p95 {s.ate['p95']:.3f} m) against the recording's ground truth")
+    elif "no ground truth" not in s.ate_note:
+        print(s.ate_note)
     if mode:
         from data import load_recording
         from eval.rerun_log import log_single_run
@@ -197,9 +199,10 @@ def _evaluate_args(s: argparse.ArgumentParser) -> None:
         "--align", default="none", choices=Registry(registered_alignments), metavar="HOW", help="one of: %(choices)s"
     )
     s.add_argument(
-        "--max-gap", type=real(0.0, None, open_lo=True), default=0.1,
-        help="no pair across a ground-truth gap longer than this [s]",
-    )  # fmt: skip
+        "--max-gap",
+        type=real(0.0, None, open_lo=True),
+        help="no pair across a ground-truth gap longer than this [s] (default: 3 x the reference's median interval)",
+    )
     s.add_argument("--offset", type=real(), default=0.0, help="added to the estimate's stamps [s]")
 
 

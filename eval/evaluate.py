@@ -11,7 +11,7 @@ from data.atomic import atomic_dir
 from data.errors import RecordingError
 from data.recording import GROUND_TRUTH, Recording, Table, load_recording, read_table
 from eval import figures, metrics
-from eval.association import align, associate
+from eval.association import align, associate, no_pairs_reason
 from eval.trajectory_io import Trajectory, read_trajectory
 
 CELL = 0.5  # error-map cell [m]
@@ -33,7 +33,7 @@ def evaluate_arrays(
     traj: Trajectory,
     gt: Table,
     alignment: str = "none",
-    max_gap: float = 0.1,
+    max_gap: float | None = None,
     offset: float = 0.0,
     nis: np.ndarray | None = None,
 ) -> tuple[dict, dict]:
@@ -48,7 +48,7 @@ def evaluate_arrays(
         offset=offset,
     )
     if len(pairs.t) == 0:
-        raise RecordingError("no estimate stamp lies within the ground truth (check --offset and --max-gap)")
+        raise RecordingError(no_pairs_reason(traj.t, gt.t, max_gap, offset))
     est, transform = align(pairs.estimate, pairs.truth, alignment)
     err = np.linalg.norm(est - pairs.truth, axis=1)
     out = {
@@ -70,7 +70,7 @@ def evaluate(
     ground_truth: str | Path,
     out: str | Path,
     alignment: str = "none",
-    max_gap: float = 0.1,
+    max_gap: float | None = None,
     offset: float = 0.0,
 ) -> dict:
     traj = read_trajectory(estimate)

@@ -15,7 +15,7 @@ import numpy as np
 from data.atomic import atomic_dir
 from data.calibration import ScoreScale
 from data.recording import GROUND_TRUTH, ODOMETRY, RANGES, Recording, RecordingFiles, Table
-from eval.association import associate
+from eval.association import associate, default_max_gap, no_pairs_reason
 from eval.metrics import error_statistics
 from eval.trajectory_io import RunWriter
 from localization.ekf import Config, Result, Run
@@ -68,7 +68,8 @@ class StreamSummary:
     ranges: int
     used: int
     events: dict
-    ate: dict | None  # against the recording's ground truth, if it has one
+    ate: dict | None  # against the recording's ground truth, if it has one and any state pairs with it
+    ate_note: str = ""  # why there is no ATE, in one line
     result: Result | None = None  # the whole run, if it was asked for
 
 
@@ -99,6 +100,7 @@ def localize_files(
     errors: list[np.ndarray] = []
     kept = []
     states = n_ranges = n_used = 0
+    span = (np.inf, -np.inf)  # of the states
     with atomic_dir(out) as tmp:
         writer = RunWriter(tmp, r.motion)
         try:
@@ -106,6 +108,8 @@ def localize_files(
                 pos = r.motion.position(chunk.x, head.tag_height)
                 writer.write(chunk.t, pos, r.motion.heading(chunk.x), chunk.P, chunk.diagnostics)
                 states += len(chunk.t)
+                if len(chunk.t):
+                    span = (min(span[0], chunk.t[0]), max(span[1], chunk.t[-1]))
                 n_ranges += len(chunk.diagnostics["used"])
                 n_used += int(np.sum(chunk.diagnostics["used"]))
                 if truth is not None:
@@ -115,9 +119,14 @@ def localize_files(
         finally:
             writer.close()
         r.localizer.require_initialised()
-    ate = error_statistics(np.concatenate(errors)) if truth is not None and errors else None
+    ate, note = None, "no ATE: the recording has no ground truth"
+    paired = np.concatenate(errors) if errors else np.zeros(0)
+    if truth is not None and len(paired):
+        ate, note = error_statistics(paired), ""
+    elif truth is not None:
+        note = no_pairs_reason(np.array(span), np.array(truth.span), truth.max_gap)
     result = r.result(kept) if keep else None
-    return StreamSummary(Path(out), r.motion.name, states, n_ranges, n_used, r.events, ate, result)
+    return StreamSummary(Path(out), r.motion.name, states, n_ranges, n_used, r.events, ate, note, result)
 
 
 class TruthCursor:
@@ -129,6 +138,8 @@ class TruthCursor:
         self._t = np.zeros(0)
         self._p = np.zeros((0, 2))
         self._done = False
+        self.max_gap: float | None = None  # from the reference's first chunk: its own rate
+        self.span = (np.inf, -np.inf)  # of the truth read so far
 
     def errors(self, t: np.ndarray, p: np.ndarray) -> np.ndarray:
         # Hold every truth sample up to the first one after the last stamp (its right neighbour).
@@ -137,11 +148,15 @@ class TruthCursor:
             if c is None:
                 self._done = True
             else:
+                if self.max_gap is None:
+                    self.max_gap = default_max_gap(c.t)
+                if len(c.t):
+                    self.span = (min(self.span[0], c.t[0]), max(self.span[1], c.t[-1]))
                 self._t = np.r_[self._t, c.t]
                 self._p = np.r_[self._p, np.column_stack([c.x, c.y])]
         if len(self._t) == 0:
             return np.zeros(0)
-        pairs = associate(t, p, self._t, self._p)
+        pairs = associate(t, p, self._t, self._p, max_gap=self.max_gap)
         # Keep the last sample at or before the next chunk's first stamp (its left neighbour).
         keep = max(int(np.searchsorted(self._t, t[-1], side="right")) - 1, 0)
         self._t, self._p = self._t[keep:], self._p[keep:]

@@ -286,3 +286,37 @@ def test_localize_with_rerun_writes_what_the_streamed_run_writes(tmp_path: Path,
     assert viewed.replace(str(tmp_path / "b"), "OUT") == streamed.replace(str(tmp_path / "a"), "OUT")
     for name in ("trajectory.csv", "diagnostics.csv", "trajectory.tum"):
         assert (tmp_path / "a" / name).read_bytes() == (tmp_path / "b" / name).read_bytes(), name
+
+
+@pytest.mark.parametrize("rate_hz", [1, 8, 100, 1000])
+def test_evaluate_pairs_with_a_reference_at_its_own_rate(rate_hz: int, tmp_path: Path, capsys) -> None:
+    """The association gap follows the reference's rate: 1 Hz GNSS and 1 kHz mocap both give a number."""
+    import json
+
+    from data import GROUND_TRUTH, make_table
+    from data.recording import write_columns
+
+    rec = simulate_trajectory("nominal", 6, duration=20.0)
+    rec.save(tmp_path / "rec")
+    assert run_cli(capsys, "localize", tmp_path / "rec", "--out", tmp_path / "run")[0] == 0
+    gt = rec.ground_truth
+    t = np.arange(gt.t[0], gt.t[-1], 1.0 / rate_hz)
+    ref = make_table(GROUND_TRUTH, t=t, x=np.interp(t, gt.t, gt.x), y=np.interp(t, gt.t, gt.y))
+    write_columns(tmp_path / "gt.csv", ["t", "x", "y"], [ref.t, ref.x, ref.y])
+    rc, out, err = run_cli(capsys, "evaluate", tmp_path / "run", tmp_path / "gt.csv", "--out", tmp_path / "ev")
+    assert rc == 0, err
+    m = json.loads((tmp_path / "ev" / "metrics.json").read_text())
+    assert np.isfinite(m["ate"]["rmse"]) and m["ate"]["rmse"] < 0.1
+    assert m["pairs"] >= 0.9 * (m["pairs"] + m["unpaired"])  # all but the states past its last sample
+
+
+def test_no_ate_is_one_line_saying_why(tmp_path: Path, capsys) -> None:
+    rec = simulate_trajectory("nominal", 6, duration=10.0)
+    rec.save(tmp_path / "rec")
+    assert run_cli(capsys, "localize", tmp_path / "rec", "--out", tmp_path / "run")[0] == 0
+    args = ["evaluate", tmp_path / "run", tmp_path / "rec", "--out", tmp_path / "ev", "--offset", "1000"]
+    rc, out, err = run_cli(capsys, *args)
+    assert rc == 2 and err.count("\n") == 1 and "do not overlap" in err and "nan" not in err.lower()
+    args[-1] = "0.0037"  # between two motion-capture samples, so no stamp matches one exactly
+    rc, out, err = run_cli(capsys, *args, "--max-gap", "1e-6")
+    assert rc == 2 and "gap longer than 1e-06 s" in err
