@@ -32,6 +32,9 @@ def summarize(rec: Recording, name: str = "") -> str:
         lines.append(f"  cir           {rec.cir.shape[0]:>7} rows of {rec.cir.shape[1]} samples")
     if rec.grid is not None:
         lines.append(f"  grid          {len(rec.grid):>7} points")
+    for table in (rec.anchors, rec.ranges, rec.odometry, rec.ground_truth, rec.grid):
+        if table is not None and table.extra:
+            lines.append(f"  extra columns {table.schema.file}: {', '.join(table.extra)} (kept, not read)")
     err = range_errors(rec)
     src = "true_range column" if "true_range" in rec.ranges else "ground truth"
     lines.append("anchors" + (f"  (range - true distance [m], from the {src})" if err is not None else ""))

@@ -107,19 +107,36 @@ CHANNEL_NAMES = {0: "LOS", 1: "NLOS", 2: "NDP NLOS"}
 class Table:
     """Named 1-D numpy columns of equal length, in schema order. ``table.t``, ``table["t"]``."""
 
-    def __init__(self, schema: Schema, columns: dict[str, np.ndarray]):
-        n = {len(v) for v in columns.values()}
+    def __init__(self, schema: Schema, columns: dict[str, np.ndarray], extra: dict[str, np.ndarray] | None = None):
+        extra = dict(extra or {})
+        n = {len(v) for v in (*columns.values(), *extra.values())}
         if len(n) > 1:
             raise RecordingError(f"{schema.file}: columns have different lengths {sorted(n)}")
-        unknown = set(columns) - {c.name for c in schema.columns}
+        known = {c.name for c in schema.columns}
+        unknown = set(columns) - known
         if unknown:
             raise RecordingError(f"{schema.file}: unknown column(s) {sorted(unknown)}")
+        if set(extra) & known:
+            raise RecordingError(
+                f"{schema.file}: '{sorted(set(extra) & known)[0]}' is a known column, not an extra one"
+            )
         self.schema = schema
         self.columns = {
             c.name: np.asarray(columns[c.name], dtype=np.int64 if c.dtype is int else np.float64)
             for c in schema.columns
             if c.name in columns
         }
+        # Columns the format does not know (a user's tag id, a vendor's quality flag): kept as the
+        # text they were, written back on save, read by nothing in epsnode.
+        self.extra = {k: np.asarray(v, dtype=str) for k, v in extra.items()}
+
+    @staticmethod
+    def concat(parts: list[Table]) -> Table:
+        """The rows of ``parts`` (same schema and columns) one after the other."""
+        first = parts[0]
+        cols = {k: np.concatenate([p.columns[k] for p in parts]) for k in first.columns}
+        extra = {k: np.concatenate([p.extra[k] for p in parts]) for k in first.extra}
+        return Table(first.schema, cols, extra)
 
     def __getattr__(self, name: str) -> np.ndarray:
         try:
@@ -141,18 +158,24 @@ class Table:
 
     def select(self, mask: np.ndarray) -> Table:
         """Rows where ``mask`` holds (a boolean mask or an index array)."""
-        return Table(self.schema, {k: v[mask] for k, v in self.columns.items()})
+        return Table(
+            self.schema, {k: v[mask] for k, v in self.columns.items()}, {k: v[mask] for k, v in self.extra.items()}
+        )
 
     def with_columns(self, **columns: np.ndarray) -> Table:
-        return Table(self.schema, {**self.columns, **columns})
+        return Table(self.schema, {**self.columns, **columns}, self.extra)
 
     def __eq__(self, other: object) -> bool:
         if not isinstance(other, Table) or other.schema != self.schema or other.columns.keys() != self.columns.keys():
             return False
-        return all(np.array_equal(v, other.columns[k]) for k, v in self.columns.items())
+        if other.extra.keys() != self.extra.keys():
+            return False
+        same = all(np.array_equal(v, other.columns[k]) for k, v in self.columns.items())
+        return same and all(np.array_equal(v, other.extra[k]) for k, v in self.extra.items())
 
     def __repr__(self) -> str:
-        return f"Table({self.schema.file}, {len(self)} rows, columns={list(self.columns)})"
+        extra = f", extra={list(self.extra)}" if self.extra else ""
+        return f"Table({self.schema.file}, {len(self)} rows, columns={list(self.columns)}{extra})"
 
 
 @dataclass
@@ -238,6 +261,17 @@ def _format_column(values: np.ndarray) -> np.ndarray:
     return values.astype(str)
 
 
+def _format_cells(values: np.ndarray) -> np.ndarray:
+    """Numbers as :func:`_format_column`; text (an extra column) quoted as CSV needs it."""
+    if values.dtype.kind != "U":
+        return _format_column(values)
+    needs = np.char.find(values, ",") >= 0
+    for ch in ('"', "\n", "\r"):
+        needs |= np.char.find(values, ch) >= 0
+    quoted = np.char.add(np.char.add('"', np.char.replace(values, '"', '""')), '"')
+    return np.where(needs, quoted, values)
+
+
 def write_columns(path: Path, names: list[str], columns: list[np.ndarray], chunk: int = 10_000) -> None:
     """A CSV with a header from equal-length columns; numbers in their shortest exact form.
 
@@ -252,13 +286,13 @@ def append_columns(f, columns: list[np.ndarray], chunk: int = 10_000) -> None:
     """Append rows of equal-length columns to an open CSV file, as :func:`write_columns` does."""
     n = len(columns[0]) if columns else 0
     for lo in range(0, n, chunk):
-        rows = np.column_stack([_format_column(np.asarray(c[lo : lo + chunk])) for c in columns])
+        rows = np.column_stack([_format_cells(np.asarray(c[lo : lo + chunk])) for c in columns])
         f.write("\n".join(",".join(r) for r in rows) + "\n")
 
 
 def write_table(path: Path, table: Table) -> None:
-    names = list(table.columns)
-    write_columns(path, names, [table.columns[k] for k in names])
+    names = list(table.columns) + list(table.extra)
+    write_columns(path, names, [table.columns[k] for k in table.columns] + [table.extra[k] for k in table.extra])
 
 
 def read_table(path: Path, schema: Schema) -> Table:
@@ -266,7 +300,7 @@ def read_table(path: Path, schema: Schema) -> Table:
     chunks = list(iter_table(path, schema))
     if len(chunks) == 1:
         return chunks[0]
-    return Table(schema, {k: np.concatenate([c.columns[k] for c in chunks]) for k in chunks[0].columns})
+    return Table.concat(chunks)
 
 
 def iter_table(path: Path, schema: Schema, chunk_rows: int = 1 << 62) -> Iterator[Table]:
@@ -315,10 +349,8 @@ def iter_table(path: Path, schema: Schema, chunk_rows: int = 1 << 62) -> Iterato
 def _check_header(name: str, schema: Schema, header: list[str]) -> None:
     if not header:
         raise RecordingError(f"{name}: empty file, expected a header line")
-    known = {c.name for c in schema.columns}
-    for h in header:
-        if h not in known:
-            raise RecordingError(f"{name} line 1: unknown column '{h}' (known: {', '.join(sorted(known))})")
+    if any(not h for h in header):
+        raise RecordingError(f"{name} line 1: column {header.index('') + 1} has no name")
     if len(set(header)) != len(header):
         raise RecordingError(f"{name} line 1: a column appears twice")
     missing = [c.name for c in schema.columns if c.required and c.name not in header]
@@ -332,8 +364,12 @@ def _check_header(name: str, schema: Schema, header: list[str]) -> None:
 def _parse_rows(name: str, schema: Schema, header: list[str], body: list[list[str]], first_line: int) -> Table:
     """Columns of numbers from rows of cells; ``first_line`` is the file line of ``body[0]``."""
     columns: dict[str, np.ndarray] = {}
+    extra: dict[str, np.ndarray] = {}
     for j, h in enumerate(header):
         col = schema.column(h)
+        if col is None:  # a column the format does not know: kept as text
+            extra[h] = np.array([r[j] for r in body], dtype=str) if body else np.zeros(0, dtype=str)
+            continue
         cells = [r[j].strip() for r in body]
         try:
             values = np.array(cells, dtype=np.float64) if cells else np.zeros(0)
@@ -351,7 +387,7 @@ def _parse_rows(name: str, schema: Schema, header: list[str], body: list[list[st
                 raise RecordingError(f"{name} line {i + first_line}, column '{h}': '{cells[i]}' is not an integer")
             values = values.astype(np.int64)
         columns[h] = values
-    return Table(schema, columns)
+    return Table(schema, columns, extra)
 
 
 # -- validation ------------------------------------------------------------------------------------

@@ -109,7 +109,7 @@ class RangeContext:
 
     def rows(self, chunk: Table) -> RangeRows:
         """``chunk`` with the context rows in front, its fixes computed (the tail is not moved on)."""
-        rows = chunk if self.tail is None or not len(self.tail) else _concat(self.tail, chunk)
+        rows = chunk if self.tail is None or not len(self.tail) else Table.concat([self.tail, chunk])
         slot = anchor_slots(self.anchor_ids, rows.anchor_id)
         finite = (slot >= 0) & np.isfinite(rows.range)
         n = len(rows)
@@ -150,10 +150,6 @@ class RangeContext:
         keep = np.array(sorted(int(ix[-1]) for ix in last if len(ix)), np.int64)
         self.tail = rows.table.select(keep)
         return buf[n_tail:]
-
-
-def _concat(a: Table, b: Table) -> Table:
-    return Table(b.schema, {k: np.concatenate([a.columns[k], v]) for k, v in b.columns.items()})
 
 
 def range_residual_scores(rec: Recording, window: float = 0.5) -> np.ndarray:

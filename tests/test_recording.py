@@ -231,3 +231,42 @@ def test_info_reports_range_errors_from_truth(tmp_path: Path, capsys) -> None:
     assert "from the true_range column" in out
     # every range is 2.5 with true distance 2.4: mean 0.100, std 0.000
     assert "   0.100   0.000   0.100" in out
+
+
+def test_extra_columns_are_kept_listed_and_ignored(tmp_path, capsys) -> None:
+    """A user's own columns (a tag id, a note with a comma) survive load and save, `epsnode info`
+    lists them, the filter reads none of them; a malformed known column is still an error."""
+    import csv
+
+    from data.sim import simulate_trajectory
+    from tests.helpers import run_cli
+
+    rec = simulate_trajectory("nominal", 2, duration=8.0)
+    rec.save(tmp_path / "plain")
+    rec.save(tmp_path / "rec")
+    path = tmp_path / "rec" / "ranges.csv"
+    rows = list(csv.reader(path.open()))
+    rows[0] += ["tag_id", "note"]
+    for k, r in enumerate(rows[1:]):
+        r += [f"tag-{k % 2}", 'said "hi", twice' if k == 3 else ""]
+    with path.open("w", newline="") as f:
+        csv.writer(f).writerows(rows)
+    loaded = load_recording(tmp_path / "rec")
+    assert list(loaded.ranges.extra) == ["tag_id", "note"]
+    assert loaded.ranges.extra["tag_id"][1] == "tag-1" and loaded.ranges.extra["note"][3] == 'said "hi", twice'
+    loaded.save(tmp_path / "again")
+    assert load_recording(tmp_path / "again").ranges == loaded.ranges  # kept through save, quoting included
+    rc, out, _ = run_cli(capsys, "info", tmp_path / "rec")
+    assert rc == 0 and "extra columns ranges.csv: tag_id, note" in out
+    for name in ("plain", "rec"):
+        assert (
+            run_cli(capsys, "localize", tmp_path / name, "--policy", "gating", "--out", tmp_path / f"run-{name}")[0]
+            == 0
+        )
+    for f in ("trajectory.csv", "diagnostics.csv"):
+        assert (tmp_path / "run-plain" / f).read_bytes() == (tmp_path / "run-rec" / f).read_bytes()
+    rows[5][2] = "far"
+    with path.open("w", newline="") as f:
+        csv.writer(f).writerows(rows)
+    with pytest.raises(RecordingError, match="ranges.csv line 6, column 'range': 'far' is not a number"):
+        load_recording(tmp_path / "rec")
