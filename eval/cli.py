@@ -147,7 +147,10 @@ def _localize_args(s: argparse.ArgumentParser) -> None:
 
     s.add_argument("recording", type=Path)
     s.add_argument(
-        "--policy", type=policy_name, default="fixed", help=f"one of {', '.join(POLICIES)}; compose with '+'"
+        "--policy",
+        type=policy_name,
+        default="gating",
+        help=f"one of {', '.join(POLICIES)}; compose with '+' (default: gating, which no outlier drags away)",
     )
     s.add_argument("--model", type=Path, help="EPSNoDe model for the novelty policies")
     s.add_argument(

@@ -50,6 +50,18 @@ class Config:
     divergence_window: int = 30
     divergence_fraction: float = 0.8
     window: float = 0.5  # epoch window for multilateration fixes [s]
+    # A model without a heading starts once this many consecutive self-consistent fixes lie within
+    # init_spread [m] of their median, from that median (one fix may be a mirror image of the tag).
+    init_fixes: int = 5
+    init_spread: float = 1.0
+    # Where no epoch window holds three anchors (one range a second, round robin), start from each
+    # anchor's latest range over init_window [s], if their fix's RMS stays within init_window_rms [m].
+    init_window: float = 5.0
+    init_window_rms: float = 0.5
+    # A range shorter than predicted by more than short_sigmas sigma (sqrt S) and short_floor [m]
+    # is impossible (ranges only ever come out long): not used, counted.
+    short_sigmas: float = 5.0
+    short_floor: float = 2.0
 
 
 @dataclass
@@ -87,7 +99,11 @@ def range_sigma(meta: dict, config: Config | None = None) -> float:
 
 
 def choose_motion(name: str = "auto", has_odometry: bool = True, q_cv: float = 0.5) -> MotionModel:
-    """The motion model by name (``MOTIONS``); ``auto`` takes odometry when the recording has it."""
+    """The motion model by name (``MOTIONS``); ``auto`` takes odometry when the recording has it,
+    else a constant velocity. The ``+offset`` models add the range offset every anchor shares (an
+    uncalibrated antenna delay) as a state: on Labyrinth it halves the error (0.16 -> 0.08 m, the
+    offset found is 0.10 m), but a burst of NLoS ranges on some anchors leaks into it and outlives
+    the burst, and with one range a second it is hardly observable, so it is not the default."""
     if name == "auto":
         name = "odometry" if has_odometry else "cv2d"
     if name not in MOTIONS:
@@ -131,8 +147,13 @@ class Localizer:
                 cfg.divergence_fraction,
                 float(chi2.ppf(0.99, df=1)),
                 sigma,
+                cfg.init_spread,
+                cfg.short_sigmas,
+                cfg.short_floor,
+                cfg.init_window_rms,
             ]
         )
+        self._fixbuf = np.zeros((max(int(cfg.init_fixes), 1), 3))
         self.x = np.zeros(motion.dim)
         self.P = np.zeros((motion.dim, motion.dim))
         self._u = compiled.new_input()
@@ -162,6 +183,7 @@ class Localizer:
             "nonfinite_range": int(ev[compiled.E_NONFINITE_RANGE]),
             "time_backwards": int(ev[compiled.E_BACKWARDS]),
             "nonfinite_odometry": int(ev[compiled.E_NONFINITE_ODO]),
+            "impossible_short_range": int(ev[compiled.E_SHORT]),
             "reinitialisations": list(self.reinitialisations),
             "initialised_at": self.initialised_at,
         }
@@ -186,7 +208,7 @@ class Localizer:
             i, j, n_out, n_diag, n_reinit = compiled.run_chunk(
                 odo, odo_done, rng, rng_done, self.anchors, self.tag_height, self.motion.compiled, self._params,
                 self._index, self._init_var, self._stages, self._cfg, self.x, self.P, self._u, self._state,
-                self._ring, self._ev, out, diag, reinit,
+                self._ring, self._ev, out, diag, reinit, self._fixbuf,
             )  # fmt: skip
             self.reinitialisations += reinit[:n_reinit].tolist()
             odo, rng = odo[i:], rng[j:]
@@ -239,7 +261,7 @@ class Run:
         self.motion = choose_motion(cfg.motion, has_odometry, cfg.q_cv)
         self.tag_height = head.tag_height
         anchors, ids = head.anchor_positions, head.anchor_ids
-        self.context = RangeContext(anchors, ids, head.tag_height, cfg.window, self.chain, scorers)
+        self.context = RangeContext(anchors, ids, head.tag_height, cfg.window, self.chain, scorers, cfg.init_window)
         sigma = range_sigma(head.meta, cfg)
         self.localizer = Localizer(anchors, ids, head.tag_height, self.motion, self.chain, sigma, cfg)
 

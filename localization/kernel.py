@@ -10,9 +10,10 @@ numpy models to 1e-9 and the whole run to filterpy's EKF to 1e-9.
 Layouts (column indices are the constants below):
 
 - odometry buffer ``odo`` (n, 7): t, v, omega, var_v, var_omega, cov_v_omega, ok (1 = finite row);
-- range buffer ``rng`` (n, 10): t, slot (-1 = unknown anchor), range, score (what the policy read,
+- range buffer ``rng`` (n, 14): t, slot (-1 = unknown anchor), range, score (what the policy read,
   for the diagnostics), added variance and bias (the policy's state-independent part), fix x,
-  fix y, fix RMS, enough (1 = a multilateration fix from three or more anchors);
+  fix y, fix RMS, enough (1 = a multilateration fix from three or more anchors), and the same
+  fix over the longer init window (for starting where ranges are too sparse for the first);
 - ``u`` (5,): the odometry input held since the last valid row (v, omega and their (co)variances);
 - ``state`` (N_STATE,): the scalars that carry over from one chunk to the next;
 - output rows ``out``: t, event kind (0 odometry, 1 range), x (dim), P (dim * dim, row-major);
@@ -31,7 +32,8 @@ from localization.policies import STAGE_GATING, STAGE_GEMAN_MCCLURE, STAGE_HUBER
 O_T, O_V, O_W, O_VAR_V, O_VAR_W, O_COV, O_OK = range(7)
 N_ODO = 7
 R_T, R_SLOT, R_RANGE, R_SCORE, R_EXTRA_VAR, R_BIAS, R_FIX_X, R_FIX_Y, R_FIX_RMS, R_ENOUGH = range(10)
-N_RNG = 10
+R_WIN_X, R_WIN_Y, R_WIN_RMS, R_WIN_ENOUGH = range(10, 14)  # the same over the longer init window
+N_RNG = 14
 # What the loop records for every range update (``ekf.DIAGNOSTIC_COLUMNS`` is read off it).
 DIAG_DTYPE = np.dtype(
     [
@@ -67,17 +69,23 @@ DIAG_DTYPE = np.dtype(
     S_NIS_COUNT,
     S_NIS_HEAD,
     S_INITIALISED_AT,
-) = range(11)
-N_STATE = 11
+    S_N_FIXES,
+    S_START_RMS,
+    S_START_LOOSE,
+) = range(14)
+N_STATE = 14
 # Event counters.
-E_UNKNOWN, E_NONFINITE_RANGE, E_BACKWARDS, E_NONFINITE_ODO = range(4)
-N_EVENTS = 4
+E_UNKNOWN, E_NONFINITE_RANGE, E_BACKWARDS, E_NONFINITE_ODO, E_SHORT = range(5)
+N_EVENTS = 5
 # The model's StateIndex as an array.
-I_X, I_Y, I_Z, I_HEADING = range(4)
+I_X, I_Y, I_Z, I_HEADING, I_OFFSET = range(5)
 
 
-# config: init_distance, init_timeout, divergence_window, divergence_fraction, nis_bound, sigma
-C_INIT_DISTANCE, C_INIT_TIMEOUT, C_DIV_WINDOW, C_DIV_FRACTION, C_NIS_BOUND, C_SIGMA = range(6)
+# config: init_distance, init_timeout, divergence_window, divergence_fraction, nis_bound, sigma,
+# init_spread (how far the start's fixes may lie from their median), short_sigmas and short_floor
+# (see run_chunk)
+(C_INIT_DISTANCE, C_INIT_TIMEOUT, C_DIV_WINDOW, C_DIV_FRACTION, C_NIS_BOUND, C_SIGMA) = range(6)
+C_INIT_SPREAD, C_SHORT, C_SHORT_M, C_WIN_RMS = range(6, 10)
 
 
 def new_state() -> np.ndarray:
@@ -135,6 +143,9 @@ def range_model(x, anchor, index, tag_h):
     H[index[I_Y]] = dy / rs
     if index[I_Z] >= 0:
         H[index[I_Z]] = dz / rs
+    if index[I_OFFSET] >= 0:  # a range offset every anchor's range shares (antenna delay)
+        r += x[index[I_OFFSET]]
+        H[index[I_OFFSET]] = 1.0
     return r, H
 
 
@@ -180,6 +191,44 @@ def _emit(out, n_out, t, kind, x, P):
 
 
 @njit(cache=True)
+def _started(st, t, reinit, n_reinit):
+    """Mark the filter started at ``t``; a start after the first is a re-initialisation, recorded."""
+    st[S_INITIALISED] = 1.0
+    if np.isnan(st[S_INITIALISED_AT]):
+        st[S_INITIALISED_AT] = t
+    else:
+        reinit[n_reinit] = t
+        n_reinit += 1
+    return n_reinit
+
+
+@njit(cache=True)
+def _agreed_start(fixbuf, st, fx, fy, rms, spread):
+    """Keep the last ``len(fixbuf)`` self-consistent fixes; True once they all lie within
+    ``spread`` of their median, which (with their largest RMS) is left in S_START_X/Y (S_START_RMS).
+
+    One epoch's ranges can fit a mirror image of the tag as well as the tag (outdoors the anchors
+    stand clustered); fixes that agree over several epochs do not.
+    """
+    n = int(st[S_N_FIXES])
+    if n == fixbuf.shape[0]:
+        for q in range(n - 1):
+            fixbuf[q, :] = fixbuf[q + 1, :]
+        n -= 1
+    fixbuf[n, 0], fixbuf[n, 1], fixbuf[n, 2] = fx, fy, rms
+    n += 1
+    st[S_N_FIXES] = n
+    if n < fixbuf.shape[0]:
+        return False
+    mx, my = np.median(fixbuf[:, 0]), np.median(fixbuf[:, 1])
+    for q in range(n):
+        if np.hypot(fixbuf[q, 0] - mx, fixbuf[q, 1] - my) > spread:
+            return False
+    st[S_START_X], st[S_START_Y], st[S_START_RMS] = mx, my, np.max(fixbuf[:, 2])
+    return True
+
+
+@njit(cache=True)
 def _start(x, P, index, init_var, fx, fy, tag_h, heading, var_heading, rms):
     x[:] = 0.0
     x[index[I_X]], x[index[I_Y]] = fx, fy
@@ -196,14 +245,14 @@ _DIAG = types.Array(from_dtype(DIAG_DTYPE), 1, "C")
 _RUN_CHUNK_SIGNATURE = types.UniTuple(types.int64, 5)(
     _F8_2D, types.boolean, _F8_2D, types.boolean, _F8_2D, types.float64,
     types.FunctionType(PREDICT_SIGNATURE), _F8_1D, types.int64[::1], _F8_1D, _F8_2D, _F8_1D,
-    _F8_1D, _F8_2D, _F8_1D, _F8_1D, _F8_1D, types.int64[::1], _F8_2D, _DIAG, _F8_1D,
+    _F8_1D, _F8_2D, _F8_1D, _F8_1D, _F8_1D, types.int64[::1], _F8_2D, _DIAG, _F8_1D, _F8_2D,
 )  # fmt: skip
 
 
 @njit(_RUN_CHUNK_SIGNATURE, cache=True)
 def run_chunk(
     odo, odo_done, rng, rng_done, anchors, tag_h, predict, mp, index, init_var, stages, cfg,
-    x, P, u, st, ring, ev, out, diag, reinit,
+    x, P, u, st, ring, ev, out, diag, reinit, fixbuf,
 ):  # fmt: skip
     """Process the events of the two buffers in time order until one runs dry (and is not done).
 
@@ -274,20 +323,32 @@ def run_chunk(
             st[S_T_NOW] = t
             # Start, as a restart does, only from a self-consistent fix: four ranges of which one
             # is an NLoS range give a fix metres off, and a heading from it that never recovers.
+            if not enough and rng[k, R_WIN_ENOUGH] > 0 and rng[k, R_WIN_RMS] < cfg[C_WIN_RMS]:
+                # Ranges too sparse for a fix in the epoch window (one anchor a second, round robin):
+                # each anchor's latest range over the longer window, if they still agree.
+                fx, fy, rms = rng[k, R_WIN_X], rng[k, R_WIN_Y], rng[k, R_WIN_RMS]
+                consistent = loose = True
+            else:
+                loose = False
             if not consistent:
+                continue
+            if not needs_heading:
+                if _agreed_start(fixbuf, st, fx, fy, rms, cfg[C_INIT_SPREAD]):
+                    _start(x, P, index, init_var, st[S_START_X], st[S_START_Y], tag_h, 0.0, 0.0, st[S_START_RMS])
+                    n_reinit = _started(st, t, reinit, n_reinit)
                 continue
             if st[S_HAVE_START] == 0:
                 st[S_HAVE_START], st[S_START_X], st[S_START_Y], st[S_T_FIRST_FIX] = 1.0, fx, fy, t
-                if not needs_heading:
-                    _start(x, P, index, init_var, fx, fy, tag_h, 0.0, 0.0, rms)
-                    st[S_INITIALISED], st[S_INITIALISED_AT] = 1.0, t
+                st[S_START_LOOSE] = 1.0 if loose else 0.0
                 continue
             moved = st[S_TRAVELLED] >= cfg[C_INIT_DISTANCE]
             if moved or t - st[S_T_FIRST_FIX] >= cfg[C_INIT_TIMEOUT]:
                 # A constant turn's chord points along the mean heading: add half the turn.
                 heading = np.arctan2(fy - st[S_START_Y], fx - st[S_START_X]) + 0.5 * st[S_TURNED] if moved else 0.0
-                _start(x, P, index, init_var, fx, fy, tag_h, heading, 0.3**2 if moved else np.pi**2, rms)
-                st[S_INITIALISED], st[S_INITIALISED_AT] = 1.0, t
+                # A chord between fixes from stale ranges says little of the heading: leave it open.
+                known = moved and not loose and st[S_START_LOOSE] == 0
+                _start(x, P, index, init_var, fx, fy, tag_h, heading, 0.3**2 if known else np.pi**2, rms)
+                n_reinit = _started(st, t, reinit, n_reinit)
             continue
         if dt > 0:
             predict(x, P, u, dt, mp)
@@ -300,6 +361,16 @@ def run_chunk(
         y = y0 - bias
         S = S0 + R
         nis = y * y / S
+        # No physics shortens a range: NLoS and multipath only lengthen it. A range far shorter than
+        # the prediction (a firmware outlier, -7 to -19 m on the outdoor Hanyang runs) is impossible
+        # whatever the policy: it is not used, and counted. "Far" is both many sigma and metres: a
+        # plain filter dragged by NLoS ranges predicts its line-of-sight ranges up to a metre or so
+        # too long, and dropping those would leave it only the NLoS ones. (A lost filter sees such
+        # ranges too; the divergence check below still reads them and restarts it.)
+        if use and y < -max(cfg[C_SHORT] * np.sqrt(S), cfg[C_SHORT_M]):
+            use = False
+            gate_nis, gate_thr = nis, -cfg[C_SHORT]
+            ev[E_SHORT] += 1
         if use:
             update(x, P, y, H, R)
         # Divergence is judged on every range, used or gated (a lost filter gates everything
@@ -314,10 +385,11 @@ def run_chunk(
                 if ring[q] > cfg[C_NIS_BOUND]:
                     above += 1
             if above / window >= cfg[C_DIV_FRACTION]:
-                x[index[I_X]], x[index[I_Y]] = fx, fy
-                initial_P(P, index, init_var, 0.5**2, rms)
-                reinit[n_reinit] = t
-                n_reinit += 1
+                # Lost: start again from scratch, as at the beginning - a fix, and a heading from
+                # the next metres of motion. Resetting only the position keeps a heading that may be
+                # half a turn off (a robot carried and turned), and a covariance that believes it.
+                st[S_INITIALISED], st[S_HAVE_START], st[S_N_FIXES] = 0.0, 0.0, 0.0
+                st[S_TRAVELLED], st[S_TURNED] = 0.0, 0.0
                 st[S_NIS_COUNT], st[S_NIS_HEAD] = 0.0, 0.0
         dg = diag[n_diag]
         dg.t, dg.slot, dg.range, dg.predicted, dg.innovation = t, slot, z, h, y

@@ -45,15 +45,17 @@ class OdometryInput:
 @dataclass(frozen=True)
 class StateIndex:
     """Where the filter finds position and heading in a state; -1 = not a state of this model
-    (``z``: the tag's fixed height; ``heading``: no heading state, so none to initialise)."""
+    (``z``: the tag's fixed height; ``heading``: no heading state, so none to initialise;
+    ``offset``: no range offset, i.e. ranges taken as unbiased)."""
 
     x: int = 0
     y: int = 1
     z: int = -1
     heading: int = -1
+    offset: int = -1  # a constant offset every range shares (an uncalibrated antenna delay) [m]
 
     def array(self) -> np.ndarray:
-        return np.array([self.x, self.y, self.z, self.heading], np.int64)
+        return np.array([self.x, self.y, self.z, self.heading, self.offset], np.int64)
 
 
 class MotionModel:
@@ -111,8 +113,11 @@ def _predict_odometry(x, P, u, dt, mp):
     c, s = np.cos(th), np.sin(th)
     d = v * dt
     turn = w * dt
-    F = np.array([[1.0, 0.0, -d * s], [0.0, 1.0, d * c], [0.0, 0.0, 1.0]])
-    G = np.array([[c, -0.5 * d * s], [s, 0.5 * d * c], [0.0, 1.0]])
+    n = x.shape[0]  # 3, or 4 with a range offset (a random walk of mp[5] [m^2/s])
+    F = np.eye(n)
+    F[0, 2], F[1, 2] = -d * s, d * c
+    G = np.zeros((n, 2))
+    G[0, 0], G[0, 1], G[1, 0], G[1, 1], G[2, 1] = c, -0.5 * d * s, s, 0.5 * d * c, 1.0
     var_d = var_v * dt**2 + mp[0] * abs(d)
     var_turn = var_w * dt**2 + mp[1] * abs(turn) + mp[2] * abs(d)
     cu = np.array([[var_d, cov_vw * dt**2], [cov_vw * dt**2, var_turn]])
@@ -120,6 +125,8 @@ def _predict_odometry(x, P, u, dt, mp):
     Q[0, 0] += mp[3] * dt
     Q[1, 1] += mp[3] * dt
     Q[2, 2] += mp[4] * dt
+    if n > 3:
+        Q[3, 3] += mp[5] * dt
     x[0] += d * c
     x[1] += d * s
     x[2] += turn
@@ -137,9 +144,6 @@ class DiffDrive(MotionModel):
     the motion, this part does not depend on the odometry rate.
     """
 
-    name = "odometry"
-    dim = 3
-    index = StateIndex(x=0, y=1, heading=2)
     uses_odometry = True
     compiled = staticmethod(_predict_odometry)
 
@@ -150,7 +154,13 @@ class DiffDrive(MotionModel):
         k_drift: float = 2e-4,
         q_position: float = 1e-4,
         q_heading: float = 1e-6,
+        offset: bool = False,
     ):
+        # ``offset``: a fourth state, the range offset all anchors share (see ``RANGE_OFFSET``).
+        self.offset = offset
+        self.dim = 4 if offset else 3
+        self.name = "odometry+offset" if offset else "odometry"
+        self.index = StateIndex(x=0, y=1, heading=2, offset=3 if offset else -1)
         self.k_d = k_d
         self.k_turn = k_turn
         self.k_drift = k_drift
@@ -160,32 +170,39 @@ class DiffDrive(MotionModel):
         self.q_heading = q_heading
 
     def params(self) -> np.ndarray:
-        return np.array([self.k_d, self.k_turn, self.k_drift, self.q_position, self.q_heading])
+        return np.array([self.k_d, self.k_turn, self.k_drift, self.q_position, self.q_heading, RANGE_OFFSET.q])
+
+    def initial_variances(self) -> np.ndarray:
+        return np.r_[np.zeros(3), [RANGE_OFFSET.prior_sd**2] * self.offset]
 
     def predict(self, x: np.ndarray, u: OdometryInput, dt: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         th = x[2] + 0.5 * u.omega * dt
         c, s = np.cos(th), np.sin(th)
         d = u.v * dt
         turn = u.omega * dt
-        x_new = np.array([x[0] + d * c, x[1] + d * s, x[2] + turn])
-        F = np.array([[1.0, 0.0, -d * s], [0.0, 1.0, d * c], [0.0, 0.0, 1.0]])
+        x_new = np.array([x[0] + d * c, x[1] + d * s, x[2] + turn, *x[3:]])
+        F = np.eye(self.dim)
+        F[:3, :3] = [[1.0, 0.0, -d * s], [0.0, 1.0, d * c], [0.0, 0.0, 1.0]]
         # G = d f / d (d, dtheta): the noise of the step's distance and turn.
-        G = np.array([[c, -0.5 * d * s], [s, 0.5 * d * c], [0.0, 1.0]])
+        G = np.zeros((self.dim, 2))
+        G[:3] = [[c, -0.5 * d * s], [s, 0.5 * d * c], [0.0, 1.0]]
         var_d = u.var_v * dt**2 + self.k_d * abs(d)
         var_turn = u.var_omega * dt**2 + self.k_turn * abs(turn) + self.k_drift * abs(d)
         cov_u = np.array([[var_d, u.cov_v_omega * dt**2], [u.cov_v_omega * dt**2, var_turn]])
-        Q = G @ cov_u @ G.T + np.diag([self.q_position, self.q_position, self.q_heading]) * dt
+        walk = [self.q_position, self.q_position, self.q_heading] + [RANGE_OFFSET.q] * self.offset
+        Q = G @ cov_u @ G.T + np.diag(walk) * dt
         return x_new, F, Q
 
 
 @njit(PREDICT_SIGNATURE, cache=True)
 def _predict_cv(x, P, u, dt, mp):
-    n = x.shape[0] // 2
+    n = int(mp[1])  # position dimensions; a state beyond 2n is the range offset (random walk mp[2])
     q = mp[0]
-    F = np.eye(2 * n)
+    m = x.shape[0]
+    F = np.eye(m)
     for i in range(n):
         F[i, n + i] = dt
-    Q = np.zeros((2 * n, 2 * n))
+    Q = np.zeros((m, m))
     for i in range(n):
         Q[i, i] = q * dt**3 / 3
         Q[i, n + i] = q * dt**2 / 2
@@ -193,6 +210,8 @@ def _predict_cv(x, P, u, dt, mp):
         Q[n + i, n + i] = q * dt
     for i in range(2 * n):
         Q[i, i] += 1e-9 * max(dt, 1e-3)
+    if m > 2 * n:
+        Q[2 * n, 2 * n] += mp[2] * dt
     x[:] = F @ x
     P[:, :] = F @ P @ F.T + Q
 
@@ -202,26 +221,31 @@ class ConstantVelocity(MotionModel):
 
     compiled = staticmethod(_predict_cv)
 
-    def __init__(self, dims: int = 2, q: float = 0.5):
+    def __init__(self, dims: int = 2, q: float = 0.5, offset: bool = False):
         self.dims = dims
-        self.dim = 2 * dims
+        self.offset = offset
+        self.dim = 2 * dims + offset
         self.q = q
-        self.name = f"cv{dims}d"
-        self.index = StateIndex(x=0, y=1, z=2 if dims == 3 else -1)
+        self.name = f"cv{dims}d" + ("+offset" if offset else "")
+        self.index = StateIndex(x=0, y=1, z=2 if dims == 3 else -1, offset=2 * dims if offset else -1)
 
     def params(self) -> np.ndarray:
-        return np.array([self.q])
+        return np.array([self.q, self.dims, RANGE_OFFSET.q])
 
     def initial_variances(self) -> np.ndarray:
-        return np.r_[np.zeros(self.dims), np.ones(self.dims)]  # speeds within ~1 m/s of rest
+        # Speeds within ~1 m/s of rest; the offset as its prior says.
+        return np.r_[np.zeros(self.dims), np.ones(self.dims), [RANGE_OFFSET.prior_sd**2] * self.offset]
 
     def predict(self, x: np.ndarray, u: None, dt: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         n = self.dims
-        F = np.eye(2 * n)
-        F[:n, n:] = dt * np.eye(n)
+        F = np.eye(self.dim)
+        F[:n, n : 2 * n] = dt * np.eye(n)
         q = self.q
         block = np.array([[dt**3 / 3, dt**2 / 2], [dt**2 / 2, dt]]) * q
-        Q = np.kron(block, np.eye(n)) + 1e-9 * np.eye(2 * n) * max(dt, 1e-3)
+        Q = np.zeros((self.dim, self.dim))
+        Q[: 2 * n, : 2 * n] = np.kron(block, np.eye(n)) + 1e-9 * np.eye(2 * n) * max(dt, 1e-3)
+        if self.offset:
+            Q[2 * n, 2 * n] = RANGE_OFFSET.q * dt
         return F @ x, F, Q
 
     def heading(self, x: np.ndarray) -> np.ndarray:
@@ -231,10 +255,23 @@ class ConstantVelocity(MotionModel):
         return np.arctan2(x[..., n + 1], x[..., n])
 
 
+@dataclass(frozen=True)
+class RangeOffsetPrior:
+    """The range offset state of the ``+offset`` models: a prior of 0 +- ``prior_sd`` [m] (DW1000
+    antenna delays left uncalibrated come out 0.1-0.3 m), a slow random walk ``q`` [m^2/s]."""
+
+    prior_sd: float = 0.3
+    q: float = 1e-6
+
+
+RANGE_OFFSET = RangeOffsetPrior()
+
 # Every motion model by name: a factory given the constant-velocity noise q_cv [m^2/s^3].
 MOTIONS: dict[str, Callable[[float], MotionModel]] = {
     "odometry": lambda q_cv: DiffDrive(),
+    "odometry+offset": lambda q_cv: DiffDrive(offset=True),
     "cv2d": lambda q_cv: ConstantVelocity(2, q_cv),
+    "cv2d+offset": lambda q_cv: ConstantVelocity(2, q_cv, offset=True),
     "cv3d": lambda q_cv: ConstantVelocity(3, q_cv),
 }
 
@@ -250,4 +287,7 @@ def range_model(x: np.ndarray, anchor: np.ndarray, motion: MotionModel, tag_heig
     for k, col in enumerate((i.x, i.y, i.z)):
         if col >= 0:
             H[0, col] = diff[k] / r_safe
+    if i.offset >= 0:
+        r += float(np.asarray(x)[i.offset])
+        H[0, i.offset] = 1.0
     return r, H

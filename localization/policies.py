@@ -82,6 +82,10 @@ ORACLE_NEEDS_TRUTH = "the oracle policies need the truth: a recording with 'bias
 
 
 def gate_reason(nis: float, threshold: float) -> str:
+    """Why a range was not used: the gate's NIS over its threshold; a negative threshold -k marks a
+    range more than k sigma shorter than predicted (``kernel.run_chunk``: impossible)."""
+    if threshold < 0:
+        return f"short: {np.sqrt(nis):.1f} sigma below the prediction (> {-threshold:g})"
     return f"nis {nis:.1f} > {threshold:.2f}"
 
 

@@ -54,6 +54,10 @@ class RangeRows:
     fix_rms: np.ndarray
     anchors: np.ndarray
     tag_height: float
+    # The same over the longer init window, where the epoch window has too few anchors (else a copy).
+    window_enough: np.ndarray | None = None
+    window_fixes: np.ndarray | None = None
+    window_rms: np.ndarray | None = None
 
 
 # A scorer gives each range row's error estimate [m] (NaN: none): the small interface to any detector.
@@ -97,6 +101,7 @@ class RangeContext:
         window: float,
         chain: Chain,
         scorers: Mapping[str, Scorer] | None = None,
+        init_window: float | None = None,
     ):
         self.scorers = {"residual": ResidualScorer(), **(scorers or {})}
         require_scores(chain, self.scorers)
@@ -104,6 +109,7 @@ class RangeContext:
         self.anchor_ids = np.asarray(anchor_ids)
         self.tag_height = tag_height
         self.window = window
+        self.init_window = max(init_window or window, window)
         self.chain = chain
         self.tail: Table | None = None
 
@@ -111,19 +117,35 @@ class RangeContext:
         """``chunk`` with the context rows in front, its fixes computed (the tail is not moved on)."""
         rows = chunk if self.tail is None or not len(self.tail) else Table.concat([self.tail, chunk])
         slot = anchor_slots(self.anchor_ids, rows.anchor_id)
+        m, enough, fixes, fix_rms = self._fixes(rows, slot, self.window)
+        w_enough, w_fixes, w_rms = enough, fixes, fix_rms
+        if self.init_window > self.window and not enough.all():
+            _, w_enough, w_fixes, w_rms = self._fixes(rows, slot, self.init_window, ~enough)
+            w_enough, w_fixes, w_rms = (
+                enough | w_enough,
+                np.where(enough[:, None], fixes, w_fixes),
+                np.where(enough, fix_rms, w_rms),
+            )
+        return RangeRows(rows, slot, m, enough, fixes, fix_rms, self.anchors, self.tag_height, w_enough, w_fixes, w_rms)
+
+    def _fixes(self, rows: Table, slot: np.ndarray, window: float, where: np.ndarray | None = None):
+        """Each row's latest range per anchor within ``window`` and, where three or more anchors
+        have one (and ``where`` holds), their Gauss-Newton fix and its RMS residual."""
         finite = (slot >= 0) & np.isfinite(rows.range)
         n = len(rows)
         m = np.full((n, len(self.anchors)), np.nan)
         idx = np.flatnonzero(finite)
         if len(idx):
-            m[idx] = epoch_matrix(rows.t[idx], slot[idx], rows.range[idx], len(self.anchors), self.window)
+            m[idx] = epoch_matrix(rows.t[idx], slot[idx], rows.range[idx], len(self.anchors), window)
         enough = np.sum(np.isfinite(m), axis=1) >= 3
+        if where is not None:
+            enough &= where
         fixes = np.full((n, 2), np.nan)
         fix_rms = np.full(n, np.nan)
         if enough.any():
             x0 = np.tile(self.anchors[:, :2].mean(axis=0), (int(enough.sum()), 1))
             fixes[enough], fix_rms[enough] = gauss_newton(self.anchors, m[enough], self.tag_height, x0)
-        return RangeRows(rows, slot, m, enough, fixes, fix_rms, self.anchors, self.tag_height)
+        return m, enough, fixes, fix_rms
 
     def buffer(self, chunk: Table) -> np.ndarray:
         """Range rows of the compiled loop for ``chunk`` (see ``kernel``)."""
@@ -145,6 +167,9 @@ class RangeContext:
         buf[:, kernel.R_FIX_X : kernel.R_FIX_Y + 1] = rows.fixes
         buf[:, kernel.R_FIX_RMS] = rows.fix_rms
         buf[:, kernel.R_ENOUGH] = rows.enough
+        buf[:, kernel.R_WIN_X : kernel.R_WIN_Y + 1] = rows.window_fixes
+        buf[:, kernel.R_WIN_RMS] = rows.window_rms
+        buf[:, kernel.R_WIN_ENOUGH] = rows.window_enough
         # The next chunk's context: the last finite row of every anchor.
         last = [np.flatnonzero(finite & (rows.slot == s)) for s in range(len(self.anchors))]
         keep = np.array(sorted(int(ix[-1]) for ix in last if len(ix)), np.int64)

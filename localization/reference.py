@@ -57,7 +57,8 @@ def filterpy_replay(rec: Recording, run: Result) -> tuple[np.ndarray, np.ndarray
     """States x (n, dim) and covariances P (n, dim, dim) of ``run`` recomputed with filterpy.
 
     For recordings whose time never goes backwards. Where the run re-initialised, the replay
-    restarts from the run's state too (a re-initialisation is a reset, not filter arithmetic).
+    starts again from the run's first state after it (a re-initialisation is a reset, not filter
+    arithmetic).
     """
     motion = run.motion
     if motion.uses_odometry:
@@ -65,12 +66,19 @@ def filterpy_replay(rec: Recording, run: Result) -> tuple[np.ndarray, np.ndarray
         valid = np.flatnonzero(odo[:, O_OK] > 0)
     anchors = dict(zip(rec.anchor_ids.tolist(), rec.anchor_positions, strict=True))
     d = run.diagnostics
-    restarts = set(run.events.get("reinitialisations", []))
+    restarts = np.sort(run.events.get("reinitialisations", []))
     kf = FilterpyEKF(run.x[0], run.P[0])
     xs, Ps = [run.x[0].copy()], [run.P[0].copy()]
     n_range = int(run.kind[0] == 1)
     for k in range(1, len(run.t)):
         dt = run.t[k] - run.t[k - 1]
+        if np.any((restarts > run.t[k - 1]) & (restarts <= run.t[k])):
+            # The filter was lost and started again in between: this state begins anew, as the first.
+            kf = FilterpyEKF(run.x[k], run.P[k])
+            n_range += int(run.kind[k] == 1)
+            xs.append(run.x[k].copy())
+            Ps.append(run.P[k].copy())
+            continue
         u = None
         if motion.uses_odometry:
             # The speeds held at t: the last valid odometry row at or before it (ties: odometry first).
@@ -84,8 +92,6 @@ def filterpy_replay(rec: Recording, run: Result) -> tuple[np.ndarray, np.ndarray
             h, H = range_model(kf.x, anchors[int(d["anchor_id"][i])], motion, rec.tag_height)
             if d["used"][i]:
                 kf.update(d["range"][i] - h - d["bias_correction"][i], H, d["R"][i])
-            if run.t[k] in restarts:
-                kf = FilterpyEKF(run.x[k], run.P[k])
         xs.append(kf.x.copy())
         Ps.append(np.array(kf.P))
     return np.array(xs), np.array(Ps)

@@ -38,7 +38,11 @@ def position_errors(rec: Recording, res) -> np.ndarray:
 
 
 @settings(max_examples=40, deadline=None)
-@given(seed=st.integers(0, 10**6), steps=st.integers(5, 60), motion_name=st.sampled_from(["odometry", "cv2d", "cv3d"]))
+@given(
+    seed=st.integers(0, 10**6),
+    steps=st.integers(5, 60),
+    motion_name=st.sampled_from(["odometry", "odometry+offset", "cv2d", "cv2d+offset", "cv3d"]),
+)
 def test_compiled_steps_match_the_numpy_models_and_filterpy(seed: int, steps: int, motion_name: str) -> None:
     """The compiled predict and update against models.py in numpy and filterpy's EKF; P stays SPD."""
     rng = np.random.default_rng(seed)

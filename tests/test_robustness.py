@@ -1,0 +1,178 @@
+"""A filter that never runs away: after a kidnap, an outage, gross outliers or a burst of biased
+ranges, every policy's estimate is back inside its own 2-sigma ellipse of the truth within 5 s."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from data import ODOMETRY, RANGES, make_table
+from data.sim import simulate_trajectory
+from localization.ekf import localize
+
+POLICIES = ["fixed", "gating", "robust", "residual"]
+
+
+@pytest.fixture(scope="module")
+def run():
+    return simulate_trajectory("nominal", 21, duration=90.0)
+
+
+def mahalanobis(rec, res) -> tuple[np.ndarray, np.ndarray]:
+    """Per state: the position error's Mahalanobis distance under the state's own covariance, and its norm."""
+    gt = rec.ground_truth
+    e = np.column_stack(
+        [res.position[:, 0] - np.interp(res.t, gt.t, gt.x), res.position[:, 1] - np.interp(res.t, gt.t, gt.y)]
+    )
+    d2 = np.einsum("ni,nij,nj->n", e, np.linalg.inv(res.P[:, :2, :2]), e)
+    return np.sqrt(d2), np.linalg.norm(e, axis=1)
+
+
+def assert_recovers(rec, res, t_end: float, within: float = 5.0) -> None:
+    """Inside the 2-sigma ellipse at some state within ``within`` s of ``t_end``, and for the 5 s after
+    that at least 80 % of the time (a consistent filter: 86 %), with the error small."""
+    d, err = mahalanobis(rec, res)
+    first = (res.t >= t_end) & (res.t <= t_end + within)
+    assert np.any(d[first] <= 2.0), f"not back inside 2 sigma within {within} s (best {d[first].min():.1f} sigma)"
+    after = (res.t > t_end + within) & (res.t <= t_end + within + 5.0)
+    assert np.mean(d[after] <= 2.0) >= 0.8, f"{np.mean(d[after] <= 2.0):.0%} inside 2 sigma after"
+    assert np.max(err[after]) < 0.3
+
+
+def _with(rec, ranges=None, odometry=None):
+    return replace(rec, ranges=ranges or rec.ranges, odometry=odometry or rec.odometry)
+
+
+@pytest.mark.parametrize("policy", POLICIES)
+def test_kidnap(run, policy: str) -> None:
+    """The robot is carried about 5 m while its wheels say it stands and no range comes."""
+    gt = run.ground_truth
+    path = np.r_[0.0, np.cumsum(np.hypot(np.diff(gt.x), np.diff(gt.y)))]
+    t1 = 40.0
+    t2 = float(np.interp(np.interp(t1, gt.t, path) + 5.0, path, gt.t))
+    r, o = run.ranges, run.odometry
+    odo = {k: v.copy() for k, v in o.columns.items()}
+    carried = (o.t > t1) & (o.t < t2)
+    odo["v_right"][carried] = 0.0
+    odo["v_left"][carried] = 0.0
+    rec = _with(run, r.select(~((r.t > t1) & (r.t < t2))), make_table(ODOMETRY, **odo))
+    res = localize(rec, policy)
+    d, err = mahalanobis(rec, res)
+    assert np.max(err[(res.t > t1) & (res.t <= t2)]) > 1.0  # it really was lost
+    assert_recovers(rec, res, t2)
+
+
+@pytest.mark.parametrize("policy", POLICIES)
+def test_a_30_s_outage(run, policy: str) -> None:
+    r = run.ranges
+    rec = _with(run, r.select(~((r.t > 30.0) & (r.t < 60.0))))
+    assert_recovers(rec, localize(rec, policy), 60.0)
+
+
+@pytest.mark.parametrize("policy", POLICIES)
+def test_one_range_in_20_a_gross_outlier(run, policy: str) -> None:
+    """Firmware outliers as the outdoor Hanyang runs have them: ranges reported metres short."""
+    rng = np.random.default_rng(5)
+    cols = {k: v.copy() for k, v in run.ranges.columns.items()}
+    hit = np.arange(len(cols["range"])) % 20 == 7
+    cols["range"][hit] = np.maximum(cols["range"][hit] - rng.uniform(3.0, 15.0, hit.sum()), 0.0)
+    rec = _with(run, make_table(RANGES, **cols))
+    res = localize(rec, policy)
+    d, err = mahalanobis(rec, res)
+    late = res.t > 10.0
+    assert np.mean(d[late] <= 2.0) >= 0.8 and np.sqrt(np.mean(err[late] ** 2)) < 0.1
+    if policy == "fixed":  # the others reject or down-weight them first
+        assert res.events["impossible_short_range"] >= 0.5 * hit.sum()
+
+
+@pytest.mark.parametrize("policy", POLICIES)
+def test_a_20_s_burst_of_biased_ranges(run, policy: str) -> None:
+    """For 20 s every range of two anchors comes 1-3 m long (a person leaning on them, a shelf moved)."""
+    rng = np.random.default_rng(6)
+    cols = {k: v.copy() for k, v in run.ranges.columns.items()}
+    burst = (cols["t"] > 30.0) & (cols["t"] < 50.0) & np.isin(cols["anchor_id"], run.anchor_ids[:2])
+    cols["range"][burst] += rng.uniform(1.0, 3.0, burst.sum())
+    rec = _with(run, make_table(RANGES, **cols))
+    assert_recovers(rec, localize(rec, policy), 50.0)
+
+
+SIX_ANCHORS = """
+name = "six-anchors"
+extends = "nominal"
+[[anchors]]
+id = 1
+position = [1.2, 1.0, 2.0]
+[[anchors]]
+id = 2
+position = [5.8, 1.0, 2.1]
+[[anchors]]
+id = 3
+position = [5.8, 4.8, 2.0]
+[[anchors]]
+id = 4
+position = [1.2, 4.8, 2.1]
+[[anchors]]
+id = 5
+position = [3.5, 0.6, 2.4]
+[[anchors]]
+id = 6
+position = [3.5, 5.3, 1.6]
+"""
+
+
+@pytest.mark.parametrize("motion", ["auto", "cv2d"])
+def test_one_range_a_second_round_robin_over_six_anchors(tmp_path, motion: str) -> None:
+    """No epoch window ever holds three anchors: the filter starts from the longer init window."""
+    from localization.ekf import Config
+
+    (tmp_path / "six.toml").write_text(SIX_ANCHORS)
+    from data.sim import load_scenario
+
+    rec = simulate_trajectory(load_scenario(tmp_path / "six.toml"), 3, duration=90.0, twr_rate_hz=1.0)
+    assert len(rec.anchors) == 6 and np.median(np.diff(rec.ranges.t)) == pytest.approx(1.0, abs=0.05)
+    res = localize(rec, "gating", config=Config(motion=motion))
+    assert res.events["initialised_at"] < 10.0
+    d, err = mahalanobis(rec, res)
+    late = res.t > 30.0
+    assert np.sqrt(np.mean(err[late] ** 2)) < (0.15 if motion == "auto" else 0.6)  # tracks
+
+
+def test_hanyang_outdoor_runs_without_an_imu(hanyang_dir, tmp_path, capsys) -> None:
+    """On each shared outdoor run (4 clustered anchors, the tag out to 50 m, gross outliers, no
+    odometry): the default policy's 2-D ATE is at most the authors' IMU-aided ESKF's, and no
+    classical policy runs away (each within 2x the default's)."""
+    import re
+
+    from tests.conftest import HANYANG_RUNS
+    from tests.helpers import run_cli
+
+    for run in HANYANG_RUNS:
+        rec_dir = tmp_path / run.replace("/", "-")
+        assert run_cli(capsys, "import", "hanyang", hanyang_dir / run, "--out", rec_dir)[0] == 0
+        text = (hanyang_dir / run / "RMSD_results.txt").read_text()
+        eskf_2d = float(re.search(r"ESKF RMSE_2d: ([0-9.]+)", text).group(1))
+        ate = {}
+        for policy in (None, "fixed", "gating", "robust", "residual"):
+            args = ["localize", rec_dir, "--out", tmp_path / f"run-{policy}"] + (["--policy", policy] if policy else [])
+            rc, out, err = run_cli(capsys, *args)
+            assert rc == 0, err
+            ate[policy] = float(re.search(r"ATE RMSE ([0-9.]+) m", out).group(1))
+        assert ate[None] <= eskf_2d, (run, ate, eskf_2d)
+        assert all(a <= 2 * ate[None] for a in ate.values()), (run, ate)
+
+
+def test_labyrinth_with_its_range_offset_as_a_state(labyrinth_dir) -> None:
+    """Labyrinth's ranges all run about 10 cm long (median residual 7-15 cm per anchor): with that
+    offset as a filter state the default policy's ATE halves, below libRSF's best online 0.119 m."""
+    from data.importers import import_labyrinth
+    from localization.ekf import Config
+
+    rec = import_labyrinth(labyrinth_dir)
+    plain = localize(rec, "gating")
+    res = localize(rec, "gating", config=Config(motion="odometry+offset"))
+    _, err = mahalanobis(rec, res)
+    _, err_plain = mahalanobis(rec, plain)
+    assert np.sqrt(np.mean(err**2)) <= 0.12 < np.sqrt(np.mean(err_plain**2))
+    assert 0.05 < res.x[-1, res.motion.index.offset] < 0.15  # found, not given
