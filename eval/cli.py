@@ -40,15 +40,29 @@ def _import_args(s: argparse.ArgumentParser) -> None:
     s.add_argument("dataset", choices=Registry(lambda: IMPORTERS), metavar="DATASET", help="one of: %(choices)s")
     s.add_argument("src", type=Path, help="the dataset's folder")
     s.add_argument("--out", type=Path, required=True, help="recording directory to write")
+    s.add_argument(
+        "--time-offset",
+        type=real(-3600.0, 3600.0),
+        help="hanyang: add this to the range stamps [s] instead of the offset measured against the reference",
+    )
 
 
 @command("import", "convert a public dataset into a recording", _import_args)
 def _import(args: argparse.Namespace) -> None:
+    import inspect
+
     from data.importers import IMPORTERS
 
-    rec = IMPORTERS[args.dataset](args.src)
+    importer = IMPORTERS[args.dataset]
+    options = {}
+    if args.time_offset is not None:
+        if "time_offset" not in inspect.signature(importer).parameters:
+            raise UserError(f"import {args.dataset}: --time-offset is for datasets whose clocks differ (hanyang)")
+        options["time_offset"] = args.time_offset
+    rec = importer(args.src, **options)
     rec.save(args.out)
-    print(f"wrote {args.out}: {len(rec.ranges)} ranges, {len(rec.anchors)} anchors")
+    extra = f"; range clock offset {rec.meta['time_offset_s']:+.4f} s" if "time_offset_s" in rec.meta else ""
+    print(f"wrote {args.out}: {len(rec.ranges)} ranges, {len(rec.anchors)} anchors{extra}")
 
 
 def _info_args(s: argparse.ArgumentParser) -> None:
