@@ -8,6 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from data.errors import UserError
 from data.sim import simulate_trajectory
 from eval import metrics
 from eval.ablation import summarize
@@ -320,3 +321,25 @@ def test_no_ate_is_one_line_saying_why(tmp_path: Path, capsys) -> None:
     args[-1] = "0.0037"  # between two motion-capture samples, so no stamp matches one exactly
     rc, out, err = run_cli(capsys, *args, "--max-gap", "1e-6")
     assert rc == 2 and "gap longer than 1e-06 s" in err
+
+
+def test_ablation_of_a_scenario_file_writes_its_rrd_and_a_failure_leaves_nothing(
+    tmp_path: Path, capsys, monkeypatch
+) -> None:
+    """The Rerun view loads a scenario given as a file by that file (not by its name), and a
+    recording that fails half-way leaves no ablation.rrd.tmp behind."""
+    (tmp_path / "room.toml").write_text('name = "my-room"\nextends = "nominal"\n')
+    cfg = tmp_path / "a.toml"
+    cfg.write_text('seeds = [0]\npolicies = ["fixed"]\nduration = 10.0\n[[scenarios]]\nname = "room.toml"\n')
+    rc, _, err = run_cli(capsys, "ablate", cfg, "--out", tmp_path / "out", "--workers", "1")
+    assert rc == 0, err
+    assert (tmp_path / "out" / "ablation.rrd").is_file() and not (tmp_path / "out" / "ablation.rrd.tmp").exists()
+    assert "/world/room" in entity_counts(tmp_path / "out" / "ablation.rrd")
+
+    def broken(*args, **kwargs):
+        raise UserError("the view broke")
+
+    monkeypatch.setattr("eval.ablation.rerun.log_runs", broken)
+    rc, _, err = run_cli(capsys, "ablate", cfg, "--out", tmp_path / "out2", "--workers", "1")
+    assert rc == 2 and "the view broke" in err
+    assert not (tmp_path / "out2" / "ablation.rrd.tmp").exists() and not (tmp_path / "out2" / "ablation.rrd").exists()
