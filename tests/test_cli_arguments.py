@@ -15,7 +15,7 @@ from eval.cli import build_parser, main
 VALUES = ("0", "-1", "nan", "inf", "1e308")
 # Commands cheap enough to run for real whenever their options are accepted; the others (hours of
 # simulation and training at worst) are checked at parse time, that the value arrives as given.
-RUN = {"simulate", "train", "localize", "evaluate"}
+RUN = {"import", "simulate", "train", "localize", "evaluate"}
 
 
 def numeric_options() -> list[tuple[str, str]]:
@@ -41,6 +41,7 @@ def files(tmp_path_factory) -> dict[str, Path]:
 def base_args(command: str, f: dict[str, Path], out: Path) -> list[str]:
     rec, run = str(f["rec"]), str(f["run"])
     return {
+        "import": ["labyrinth", str(f["root"] / "no-such-dataset"), "--out", str(out)],
         "simulate": ["nominal", "--kind", "trajectory", "--duration", "2", "--out", str(out)],
         "simulate-paper": ["--out", str(out)],
         "train": [rec, "--epochs", "1", "--out", str(out / "m.pt")],
@@ -55,8 +56,8 @@ def base_args(command: str, f: dict[str, Path], out: Path) -> list[str]:
 
 def test_every_command_with_a_numeric_option_is_covered() -> None:
     covered = {c for c, _ in numeric_options()}
-    assert covered == {"simulate", "simulate-paper", "train", "localize", "evaluate", "search", "reproduce",
-                       "ablate", "demo"}  # fmt: skip
+    assert covered == {"import", "simulate", "simulate-paper", "train", "localize", "evaluate", "search",
+                       "reproduce", "ablate", "demo"}  # fmt: skip
     assert len(numeric_options()) >= 30
     assert set(COMMANDS) >= covered
 
