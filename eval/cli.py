@@ -171,6 +171,9 @@ def _localize_args(s: argparse.ArgumentParser) -> None:
         "--motion", default="auto", choices=Registry(registered_motions), metavar="MODEL", help="one of: %(choices)s"
     )
     s.add_argument("--sigma", type=real(0.0, 100.0, open_lo=True), help="range std [m] (default: the recording's)")
+    s.add_argument(
+        "--smooth", action="store_true", help="also smooth the run (Rauch-Tung-Striebel): the best offline trajectory"
+    )
     s.add_argument("--out", type=Path, required=True)
     rerun_args(s)
 
@@ -188,7 +191,7 @@ def _localize(args: argparse.Namespace) -> None:
     config = Config(sigma=args.sigma, motion=args.motion)
     mode, target = _rerun_mode(args)
     # The run streams from the files to the files; only the Rerun view keeps it all in memory.
-    s = localize_files(args.recording, args.policy, args.out, det, config, keep=mode is not None)
+    s = localize_files(args.recording, args.policy, args.out, det, config, keep=mode is not None, smooth=args.smooth)
     used = f"{s.used} of {s.ranges} ranges used"
     ev = s.events
     msg = (
@@ -198,7 +201,10 @@ def _localize(args: argparse.Namespace) -> None:
     skipped = {k: v for k, v in ev.items() if isinstance(v, int) and v}
     print(msg + (f"; skipped {skipped}" if skipped else ""))
     if s.ate is not None:
-        print(f"ATE RMSE {s.ate['rmse']:.3f} m (p95 {s.ate['p95']:.3f} m) against the recording's ground truth")
+        smoothed = f" smoothed (filtered: {s.ate_filtered['rmse']:.3f} m)" if s.ate_filtered else ""
+        print(
+            f"ATE RMSE {s.ate['rmse']:.3f} m (p95 {s.ate['p95']:.3f} m){smoothed} against the recording's ground truth"
+        )
     elif "no ground truth" not in s.ate_note:
         print(s.ate_note)
     if mode:

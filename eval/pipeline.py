@@ -70,7 +70,8 @@ class StreamSummary:
     events: dict
     ate: dict | None  # against the recording's ground truth, if it has one and any state pairs with it
     ate_note: str = ""  # why there is no ATE, in one line
-    result: Result | None = None  # the whole run, if it was asked for
+    result: Result | None = None  # the whole run, if it was asked for (smoothed, if smoothing)
+    ate_filtered: dict | None = None  # smoothing: the filter's own ATE, beside the smoothed ``ate``
 
 
 def localize_files(
@@ -81,6 +82,7 @@ def localize_files(
     config: Config | None = None,
     chunk_rows: int = CHUNK_ROWS,
     keep: bool = False,
+    smooth: bool = False,
 ) -> StreamSummary:
     """``epsnode localize``: stream a recording directory through the filter into ``out``.
 
@@ -88,6 +90,9 @@ def localize_files(
     files are written as the states come (into a temporary directory renamed at the end), and the
     ATE against ground truth is accumulated on the way, so memory does not grow with the log.
     ``keep`` also keeps the whole run in memory (``StreamSummary.result``, for the Rerun view).
+    ``smooth`` keeps it to smooth it (``localization.smoother``): trajectory.csv and .tum then hold
+    the smoothed states and covariances, diagnostics.csv the forward pass's decisions, and ``ate`` is
+    the smoothed trajectory's (``ate_filtered`` the filter's).
     """
     files = RecordingFiles(recording)
     head = files.head()
@@ -106,7 +111,8 @@ def localize_files(
         try:
             for chunk in r.chunks(odometry, files.chunks(RANGES, chunk_rows)):
                 pos = r.motion.position(chunk.x, head.tag_height)
-                writer.write(chunk.t, pos, r.motion.heading(chunk.x), chunk.P, chunk.diagnostics)
+                if not smooth:
+                    writer.write(chunk.t, pos, r.motion.heading(chunk.x), chunk.P, chunk.diagnostics)
                 states += len(chunk.t)
                 if len(chunk.t):
                     span = (min(span[0], chunk.t[0]), max(span[1], chunk.t[-1]))
@@ -114,19 +120,40 @@ def localize_files(
                 n_used += int(np.sum(chunk.diagnostics["used"]))
                 if truth is not None:
                     errors.append(truth.errors(chunk.t, pos[:, :2]))
-                if keep:
+                if keep or smooth:
                     kept.append(chunk)
+            r.localizer.require_initialised()
+            result = r.result(kept) if keep or smooth else None
+            if smooth:
+                from localization.smoother import smooth as rts
+
+                result = rts(replace(head, odometry=_whole(files, ODOMETRY)), result)
+                writer.write(result.t, result.position, result.heading, result.P, result.diagnostics)
         finally:
             writer.close()
-        r.localizer.require_initialised()
-    ate, note = None, "no ATE: the recording has no ground truth"
+    ate, note = _ate(errors, truth, span)
+    filtered = None
+    if smooth and files.has(GROUND_TRUTH):
+        filtered = ate
+        cursor = TruthCursor(files.chunks(GROUND_TRUTH, chunk_rows))
+        ate, note = _ate([cursor.errors(result.t, result.position[:, :2])], cursor, span)
+    summary = StreamSummary(Path(out), r.motion.name, states, n_ranges, n_used, r.events, ate, note, result)
+    summary.ate_filtered = filtered
+    return summary
+
+
+def _whole(files: RecordingFiles, schema) -> Table | None:
+    return Table.concat(list(files.chunks(schema, CHUNK_ROWS))) if files.has(schema) else None
+
+
+def _ate(errors: list[np.ndarray], truth: TruthCursor | None, span: tuple) -> tuple[dict | None, str]:
+    """ATE statistics of the paired error norms, or None and why not (one line)."""
+    if truth is None:
+        return None, "no ATE: the recording has no ground truth"
     paired = np.concatenate(errors) if errors else np.zeros(0)
-    if truth is not None and len(paired):
-        ate, note = error_statistics(paired), ""
-    elif truth is not None:
-        note = no_pairs_reason(np.array(span), np.array(truth.span), truth.max_gap)
-    result = r.result(kept) if keep else None
-    return StreamSummary(Path(out), r.motion.name, states, n_ranges, n_used, r.events, ate, note, result)
+    if len(paired):
+        return error_statistics(paired), ""
+    return None, no_pairs_reason(np.array(span), np.array(truth.span), truth.max_gap)
 
 
 class TruthCursor:

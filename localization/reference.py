@@ -13,9 +13,8 @@ import numpy as np
 
 from data.recording import Recording
 from localization.ekf import Result
-from localization.kernel import O_COV, O_OK, O_V, O_VAR_V, O_VAR_W, O_W
-from localization.models import OdometryInput, range_model
-from localization.ranges import odometry_buffer
+from localization.models import range_model
+from localization.smoother import held_inputs
 
 
 class FilterpyEKF:
@@ -61,9 +60,7 @@ def filterpy_replay(rec: Recording, run: Result) -> tuple[np.ndarray, np.ndarray
     arithmetic).
     """
     motion = run.motion
-    if motion.uses_odometry:
-        odo = odometry_buffer(rec.odometry)
-        valid = np.flatnonzero(odo[:, O_OK] > 0)
+    inputs = held_inputs(rec, run)
     anchors = dict(zip(rec.anchor_ids.tolist(), rec.anchor_positions, strict=True))
     d = run.diagnostics
     restarts = np.sort(run.events.get("reinitialisations", []))
@@ -79,13 +76,8 @@ def filterpy_replay(rec: Recording, run: Result) -> tuple[np.ndarray, np.ndarray
             xs.append(run.x[k].copy())
             Ps.append(run.P[k].copy())
             continue
-        u = None
-        if motion.uses_odometry:
-            # The speeds held at t: the last valid odometry row at or before it (ties: odometry first).
-            row = odo[valid[np.searchsorted(odo[valid, 0], run.t[k], side="right") - 1]]
-            u = OdometryInput(row[O_V], row[O_W], row[O_VAR_V], row[O_VAR_W], row[O_COV])
         if run.kind[k] == 0 or dt > 0:
-            kf.predict(*motion.predict(kf.x, u, dt))
+            kf.predict(*motion.predict(kf.x, inputs[k], dt))
         if run.kind[k] == 1:
             i = n_range
             n_range += 1
