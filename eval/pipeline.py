@@ -137,9 +137,7 @@ def localize_files(
         filtered = ate
         cursor = TruthCursor(files.chunks(GROUND_TRUTH, chunk_rows))
         ate, note = _ate([cursor.errors(result.t, result.position[:, :2])], cursor, span)
-    summary = StreamSummary(Path(out), r.motion.name, states, n_ranges, n_used, r.events, ate, note, result)
-    summary.ate_filtered = filtered
-    return summary
+    return StreamSummary(Path(out), r.motion.name, states, n_ranges, n_used, r.events, ate, note, result, filtered)
 
 
 def _whole(files: RecordingFiles, schema) -> Table | None:
