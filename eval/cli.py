@@ -45,6 +45,7 @@ def _import_args(s: argparse.ArgumentParser) -> None:
         type=real(-3600.0, 3600.0),
         help="hanyang: add this to the range stamps [s] instead of the offset measured against the reference",
     )
+    s.add_argument("--map", type=Path, help="rosbag: the import map (TOML: topics, fields, anchors)")
 
 
 @command("import", "convert a public dataset into a recording", _import_args)
@@ -54,11 +55,14 @@ def _import(args: argparse.Namespace) -> None:
     from data.importers import IMPORTERS
 
     importer = IMPORTERS[args.dataset]
-    options = {}
-    if args.time_offset is not None:
-        if "time_offset" not in inspect.signature(importer).parameters:
-            raise UserError(f"import {args.dataset}: --time-offset is for datasets whose clocks differ (hanyang)")
-        options["time_offset"] = args.time_offset
+    takes = inspect.signature(importer).parameters
+    options = {k: v for k, v in (("time_offset", args.time_offset), ("map", args.map)) if v is not None}
+    for k in options:
+        if k not in takes:
+            raise UserError(f"import {args.dataset}: --{k.replace('_', '-')} is not an option of this importer")
+    for k, p in takes.items():
+        if k != "src" and p.default is inspect.Parameter.empty and k not in options:
+            raise UserError(f"import {args.dataset} needs --{k.replace('_', '-')}")
     rec = importer(args.src, **options)
     rec.save(args.out)
     extra = f"; range clock offset {rec.meta['time_offset_s']:+.4f} s" if "time_offset_s" in rec.meta else ""

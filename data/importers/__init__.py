@@ -3,7 +3,13 @@
 from data.importers.hanyang import import_hanyang
 from data.importers.kolakowski import import_kolakowski
 from data.importers.labyrinth import import_labyrinth
+from data.importers.rosbag import import_rosbag
 
-IMPORTERS = {"labyrinth": import_labyrinth, "kolakowski": import_kolakowski, "hanyang": import_hanyang}
+IMPORTERS = {
+    "labyrinth": import_labyrinth,
+    "kolakowski": import_kolakowski,
+    "hanyang": import_hanyang,
+    "rosbag": import_rosbag,
+}
 
-__all__ = ["IMPORTERS", "import_hanyang", "import_kolakowski", "import_labyrinth"]
+__all__ = ["IMPORTERS", "import_hanyang", "import_kolakowski", "import_labyrinth", "import_rosbag"]
