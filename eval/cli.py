@@ -45,7 +45,9 @@ def _import_args(s: argparse.ArgumentParser) -> None:
         type=real(-3600.0, 3600.0),
         help="hanyang: add this to the range stamps [s] instead of the offset measured against the reference",
     )
-    s.add_argument("--map", type=Path, help="rosbag: the import map (TOML: topics, fields, anchors)")
+    s.add_argument(
+        "--map", type=Path, help="rosbag, csv: the import map (TOML: topics or files, fields, units, anchors)"
+    )
 
 
 @command("import", "convert a public dataset into a recording", _import_args)

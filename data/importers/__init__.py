@@ -3,6 +3,7 @@
 from data.importers.hanyang import import_hanyang
 from data.importers.kolakowski import import_kolakowski
 from data.importers.labyrinth import import_labyrinth
+from data.importers.mapped_csv import import_csv
 from data.importers.rosbag import import_rosbag
 
 IMPORTERS = {
@@ -10,6 +11,7 @@ IMPORTERS = {
     "kolakowski": import_kolakowski,
     "hanyang": import_hanyang,
     "rosbag": import_rosbag,
+    "csv": import_csv,
 }
 
-__all__ = ["IMPORTERS", "import_hanyang", "import_kolakowski", "import_labyrinth", "import_rosbag"]
+__all__ = ["IMPORTERS", "import_csv", "import_hanyang", "import_kolakowski", "import_labyrinth", "import_rosbag"]
