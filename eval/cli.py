@@ -159,6 +159,10 @@ def _rerun_mode(args: argparse.Namespace) -> tuple[str | None, str | None]:
         from eval.rerun_log import DEFAULT_VIEWER_URL, check_viewer
 
         check_viewer(rest[0] if rest else DEFAULT_VIEWER_URL)
+    if mode == "spawn":
+        from eval.rerun_log import viewer_executable
+
+        viewer_executable()
     return mode, (rest[0] if rest else None)
 
 

@@ -45,7 +45,7 @@ def open_stream(mode: str, target: str | None = None, app: str = "epsnode") -> r
     """
     stream = rr.RecordingStream(app, recording_id=app)  # a fixed id: the same run gives the same recording
     if mode == "spawn":
-        stream.spawn()
+        rr.spawn(executable_path=str(viewer_executable()), recording=stream)
     elif mode == "save":
         if not target:
             raise UserError("--rerun save needs a file: --rerun save OUT.rrd")
@@ -61,6 +61,24 @@ def open_stream(mode: str, target: str | None = None, app: str = "epsnode") -> r
 
 
 DEFAULT_VIEWER_URL = "rerun+http://127.0.0.1:9876/proxy"  # where `rerun` listens by default
+
+
+def viewer_executable() -> Path:
+    """The Rerun viewer: on PATH, or beside this interpreter (a venv's bin, which need not be on
+    PATH: `.venv/bin/epsnode ... --rerun spawn`); a one-line error if there is none."""
+    import shutil
+    import sys
+
+    found = shutil.which("rerun")
+    if found:
+        return Path(found)
+    beside = Path(sys.executable).parent / "rerun"
+    if beside.is_file():
+        return beside
+    raise UserError(
+        f"--rerun spawn: no Rerun viewer found (not on PATH, nor beside {sys.executable}); "
+        "install rerun-sdk, or use --rerun save FILE.rrd"
+    )
 
 
 def check_viewer(url: str) -> None:

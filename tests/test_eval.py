@@ -343,3 +343,19 @@ def test_ablation_of_a_scenario_file_writes_its_rrd_and_a_failure_leaves_nothing
     rc, _, err = run_cli(capsys, "ablate", cfg, "--out", tmp_path / "out2", "--workers", "1")
     assert rc == 2 and "the view broke" in err
     assert not (tmp_path / "out2" / "ablation.rrd.tmp").exists() and not (tmp_path / "out2" / "ablation.rrd").exists()
+
+
+def test_rerun_spawn_finds_the_viewer_beside_the_interpreter(tmp_path: Path, capsys, monkeypatch) -> None:
+    import sys
+
+    from eval import rerun_log
+
+    monkeypatch.setenv("PATH", str(tmp_path))  # not on PATH: as `.venv/bin/epsnode` runs it
+    beside = Path(sys.executable).parent / "rerun"
+    if beside.is_file():
+        assert rerun_log.viewer_executable() == beside
+    monkeypatch.setattr(sys, "executable", str(tmp_path / "python"))  # nowhere at all
+    simulate_trajectory("nominal", 4, duration=10.0).save(tmp_path / "rec")
+    rc, out, err = run_cli(capsys, "localize", tmp_path / "rec", "--out", tmp_path / "run", "--rerun", "spawn")
+    assert rc == 2 and err.count("\n") == 1 and "no Rerun viewer found" in err
+    assert not (tmp_path / "run").exists()  # known before any work
