@@ -24,13 +24,13 @@ A cell that is not a number names its file, line and column.
 from __future__ import annotations
 
 import csv
-import tomllib
 from pathlib import Path
 
 import numpy as np
 
 from data.errors import RecordingError
 from data.recording import ANCHORS, GROUND_TRUTH, ODOMETRY, RANGES, Recording, Table, make_table
+from data.tomlfile import read_toml
 
 TIME_UNITS = {"s": 1, "ms": 10**3, "us": 10**6, "ns": 10**9}
 LENGTH_UNITS = {"m": 1.0, "cm": 0.01, "mm": 0.001}
@@ -81,15 +81,7 @@ def _stamps(path: Path, head, rows, spec: dict, where: str) -> np.ndarray:
 def import_csv(src: str | Path, map: str | Path) -> Recording:  # noqa: A002 - the user's word for it
     """Read the CSV files in ``src`` into a :class:`Recording` by the import map ``map``."""
     src, map_path = Path(src), Path(map)
-    if not map_path.is_file():
-        raise RecordingError(f"{map_path}: no such import map")
-    try:
-        doc = tomllib.loads(map_path.read_text())
-    except tomllib.TOMLDecodeError as e:
-        raise RecordingError(f"{map_path.name}: not valid TOML ({e})") from None
-    unknown = set(doc) - {"anchors", "tag_height", *STREAMS}
-    if unknown:
-        raise RecordingError(f"{map_path.name}: unknown key '{sorted(unknown)[0]}'")
+    doc = read_toml(map_path, "import map", {"anchors", "tag_height", *STREAMS}, RecordingError)
     if "anchors" not in doc or "ranges" not in doc:
         raise RecordingError(f"{map_path.name}: needs 'anchors' and a [ranges] table")
     read = {}

@@ -30,7 +30,6 @@ Time is seconds since the first stamp of any stream (its Unix nanoseconds in ``m
 from __future__ import annotations
 
 import csv
-import tomllib
 from collections.abc import Callable
 from pathlib import Path
 
@@ -38,6 +37,7 @@ import numpy as np
 
 from data.errors import RecordingError
 from data.recording import ANCHORS, GROUND_TRUTH, ODOMETRY, RANGES, Recording, make_table
+from data.tomlfile import read_toml
 
 MAP_KEYS = {"anchors", "tag_height", "range_variance", "ranges", "odometry", "ground_truth", "types"}
 
@@ -70,15 +70,7 @@ def _stamp_ns(msg: object, path: str | None, bag_ns: int, where: str) -> int:
 
 
 def _read_map(path: Path) -> dict:
-    if not path.is_file():
-        raise RecordingError(f"{path}: no such import map")
-    try:
-        doc = tomllib.loads(path.read_text())
-    except tomllib.TOMLDecodeError as e:
-        raise RecordingError(f"{path.name}: not valid TOML ({e})") from None
-    for k in doc:
-        if k not in MAP_KEYS:
-            raise RecordingError(f"{path.name}: unknown key '{k}' (known: {', '.join(sorted(MAP_KEYS))})")
+    doc = read_toml(path, "import map", MAP_KEYS, RecordingError)
     for k in ("anchors", "ranges"):
         if k not in doc:
             raise RecordingError(f"{path.name}: missing key '{k}'")

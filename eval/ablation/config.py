@@ -28,7 +28,6 @@ Besides the filter's policies, ``policies`` may name the baselines of ``eval.abl
 
 from __future__ import annotations
 
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -36,6 +35,7 @@ import tomli_w
 
 from data.errors import UserError
 from data.sim import PATHS, Scenario, load_scenario
+from data.tomlfile import read_toml
 from novelty import DEFAULT_CORRUPTION, VARIANTS
 
 
@@ -106,13 +106,7 @@ _KEYS = {"seeds", "policies", "variants", "scenarios", "recordings", "duration",
 def load_config(path: str | Path) -> AblationConfig:
     """Read and check an ablation config; every error names the file and key."""
     p = Path(path)
-    if not p.is_file():
-        raise UserError(f"{p}: no such ablation config")
-    try:
-        doc = tomllib.loads(p.read_text())
-    except tomllib.TOMLDecodeError as e:
-        raise UserError(f"{p.name}: not valid TOML ({e})") from None
-    cfg = parse_config(doc, p.name, p.parent)
+    cfg = parse_config(read_toml(p, "ablation config", _KEYS), p.name, p.parent)
     check(cfg, p.name)
     return cfg
 
@@ -124,9 +118,6 @@ def _number(file: str, key: str, value) -> float:
 
 
 def parse_config(doc: dict, file: str, source: Path) -> AblationConfig:
-    for k in doc:
-        if k not in _KEYS:
-            raise UserError(f"{file}: unknown key '{k}' (known: {', '.join(sorted(_KEYS))})")
     recordings = []
     for i, r in enumerate(doc.get("recordings", [])):
         unknown = set(r) - {"path", "name", "import"}
