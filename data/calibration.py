@@ -11,7 +11,6 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.optimize import nnls
 
 from data.errors import UserError
 
@@ -60,6 +59,8 @@ def calibrate_scores(
     ok = np.all(np.isfinite(excess), axis=1) & np.isfinite(err)
     if not np.any(excess[ok] > 0.0):
         raise UserError("cannot calibrate a score policy: no synthetic error scores above the nominal q95")
+    from scipy.optimize import nnls  # here: loading a recording or running the filter needs no scipy.optimize
+
     alpha, _ = nnls(excess[ok], err[ok])
     return tuple(ScoreScale(float(a), q) for a, q in zip(alpha, offsets, strict=True))
 

@@ -4,7 +4,6 @@ comparisons of runs over seeds."""
 from __future__ import annotations
 
 import numpy as np
-from scipy.stats import chi2, wilcoxon
 
 
 def ate(estimate: np.ndarray, truth: np.ndarray) -> dict:
@@ -71,6 +70,8 @@ def in_band(values: np.ndarray, dof: int, probability: float = 0.95) -> float:
     v = v[np.isfinite(v)]
     if len(v) == 0:
         return float("nan")
+    from scipy.stats import chi2  # here, not at import: `epsnode localize` never needs scipy.stats
+
     lo = chi2.ppf((1 - probability) / 2, dof)
     hi = chi2.ppf(1 - (1 - probability) / 2, dof)
     return float(np.mean((v >= lo) & (v <= hi)))
@@ -106,6 +107,8 @@ def paired_comparison(a: np.ndarray, b: np.ndarray) -> dict:
         se, p = float("nan"), float("nan")
     else:
         se = float(np.std(d, ddof=1) / np.sqrt(n))
+        from scipy.stats import wilcoxon
+
         p = 1.0 if not np.any(d) else float(wilcoxon(d).pvalue)
     return {
         "n": n,

@@ -24,7 +24,6 @@ from collections.abc import Iterable, Iterator, Mapping
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy.stats import chi2
 
 from data.errors import UserError
 from data.recording import Recording, Table
@@ -38,6 +37,11 @@ from localization.ranges import RangeContext, Scorer, odometry_buffer
 DIAGNOSTIC_COLUMNS = tuple(
     {"slot": "anchor_id", "gate_nis": "gate"}.get(n, n) for n in compiled.DIAG_DTYPE.names if n != "gate_threshold"
 )
+
+
+# The NIS bound of the divergence rule: chi^2(1)'s 0.99 quantile, written out so that a run needs no
+# scipy.stats import (half a second of start-up); tests/test_ekf.py holds it to scipy's value.
+DIVERGENCE_NIS = 6.6348966010212145
 
 
 @dataclass
@@ -145,7 +149,7 @@ class Localizer:
                 cfg.init_timeout,
                 cfg.divergence_window,
                 cfg.divergence_fraction,
-                float(chi2.ppf(0.99, df=1)),
+                DIVERGENCE_NIS,
                 sigma,
                 cfg.init_spread,
                 cfg.short_sigmas,

@@ -119,9 +119,11 @@ class Gating(Policy):
 
     @property
     def threshold(self) -> float:
-        from scipy.stats import chi2
+        # chi^2(1)'s quantile as scipy.stats.chi2.ppf computes it (2 P^-1(1/2, p)), from
+        # scipy.special: scipy.stats would add half a second to every run's start.
+        from scipy.special import gammaincinv
 
-        return float(chi2.ppf(self.probability, df=1))
+        return float(2.0 * gammaincinv(0.5, self.probability))
 
     def stage(self) -> tuple[int, float, float]:
         return (STAGE_GATING, self.threshold, 0.0)

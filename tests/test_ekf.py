@@ -346,3 +346,9 @@ def test_gauss_newton_and_leave_one_out_known_answers() -> None:
     assert loo[1, 1] == pytest.approx(0.5, abs=1e-9)
     assert np.all(loo[1, [0, 2, 3]] > 0.01)
     assert np.all(np.isnan(loo[2]))  # three anchors: no fix without one of them
+
+
+def test_the_divergence_bound_is_the_chi2_quantile() -> None:
+    from localization.ekf import DIVERGENCE_NIS
+
+    assert DIVERGENCE_NIS == float(chi2.ppf(0.99, df=1))
