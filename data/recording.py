@@ -295,6 +295,17 @@ def write_table(path: Path, table: Table) -> None:
     write_columns(path, names, [table.columns[k] for k in table.columns] + [table.extra[k] for k in table.extra])
 
 
+def read_anchors(path: Path) -> Table:
+    """An anchors file (``anchor_id,x,y,z``) read and checked as a recording's anchors.csv is;
+    importers read their users' anchor files with it."""
+    if not path.is_file():
+        raise RecordingError(f"{path}: no such anchors file")
+    anchors = read_table(path, ANCHORS)
+    check_rows(anchors)
+    check_anchors(anchors)
+    return anchors
+
+
 def read_table(path: Path, schema: Schema) -> Table:
     """Parse a CSV with a header, check columns and numbers, name the line and column of any error."""
     chunks = list(iter_table(path, schema))
@@ -547,9 +558,7 @@ class RecordingFiles:
                 raise RecordingError(f"{root}: required file {required.file} is missing")
         self.root = root
         self.meta = meta
-        self.anchors = read_table(root / ANCHORS.file, ANCHORS)
-        check_rows(self.anchors)
-        check_anchors(self.anchors)
+        self.anchors = read_anchors(root / ANCHORS.file)
         self.grid = self._read(GRID)
         if self.grid is not None:
             check_rows(self.grid)

@@ -29,7 +29,7 @@ from pathlib import Path
 import numpy as np
 
 from data.errors import RecordingError
-from data.recording import ANCHORS, GROUND_TRUTH, ODOMETRY, RANGES, Recording, Table, make_table
+from data.recording import GROUND_TRUTH, ODOMETRY, RANGES, Recording, Table, make_table, read_anchors
 from data.tomlfile import read_toml
 
 TIME_UNITS = {"s": 1, "ms": 10**3, "us": 10**6, "ns": 10**9}
@@ -105,7 +105,7 @@ def import_csv(src: str | Path, map: str | Path) -> Recording:  # noqa: A002 - t
     if "tag_height" in doc:
         meta["tag_height"] = float(doc["tag_height"])
     return Recording(
-        anchors=_anchors(src / doc["anchors"]),
+        anchors=read_anchors(src / doc["anchors"]),
         ranges=tables["ranges"],
         odometry=tables.get("odometry"),
         ground_truth=tables.get("ground_truth"),
@@ -149,9 +149,3 @@ def _table(kind: str, spec: dict, where: str, path: Path, head, rows, stamps, fi
             if h not in used:
                 extra[h] = np.array([r[j] if j < len(r) else "" for r in rows], dtype=str)
     return Table(schema, make_table(schema, t=t, **cols).columns, extra)
-
-
-def _anchors(path: Path) -> Table:
-    head, rows = _read(path)
-    cols = {k: _column(path, head, rows, k) for k in ("x", "y", "z")}
-    return make_table(ANCHORS, anchor_id=_column(path, head, rows, "anchor_id", integer=True).astype(np.int64), **cols)

@@ -29,14 +29,13 @@ Time is seconds since the first stamp of any stream (its Unix nanoseconds in ``m
 
 from __future__ import annotations
 
-import csv
 from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
 
 from data.errors import RecordingError
-from data.recording import ANCHORS, GROUND_TRUTH, ODOMETRY, RANGES, Recording, make_table
+from data.recording import GROUND_TRUTH, ODOMETRY, RANGES, Recording, make_table, read_anchors
 from data.tomlfile import read_toml
 
 MAP_KEYS = {"anchors", "tag_height", "range_variance", "ranges", "odometry", "ground_truth", "types"}
@@ -94,18 +93,6 @@ def _typestore(doc: dict, root: Path, name: str):
     return store
 
 
-def _anchors(path: Path):
-    if not path.is_file():
-        raise RecordingError(f"{path}: no such anchors file")
-    with open(path, newline="") as f:
-        rows = list(csv.DictReader(f))
-    try:
-        cols = {k: np.array([float(r[k]) for r in rows]) for k in ("anchor_id", "x", "y", "z")}
-    except (KeyError, ValueError) as e:
-        raise RecordingError(f"{path.name}: needs numeric columns anchor_id,x,y,z ({e})") from None
-    return make_table(ANCHORS, **{**cols, "anchor_id": cols["anchor_id"].astype(np.int64)})
-
-
 def import_rosbag(src: str | Path, map: str | Path) -> Recording:  # noqa: A002 - the user's word for it
     """Read a bag (ROS 1 file or ROS 2 directory) into a :class:`Recording` by the import map ``map``."""
     from rosbags.highlevel import AnyReader
@@ -145,7 +132,7 @@ def import_rosbag(src: str | Path, map: str | Path) -> Recording:  # noqa: A002 
         if k in doc:
             meta[k] = float(doc[k])
     return Recording(
-        anchors=_anchors(map_path.parent / doc["anchors"]),
+        anchors=read_anchors(map_path.parent / doc["anchors"]),
         ranges=tables["ranges"],
         odometry=tables.get("odometry"),
         ground_truth=tables.get("ground_truth"),
