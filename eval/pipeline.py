@@ -18,7 +18,7 @@ from data.recording import GROUND_TRUTH, ODOMETRY, RANGES, Recording, RecordingF
 from eval.association import associate, default_max_gap, no_pairs_reason
 from eval.metrics import error_statistics
 from eval.trajectory_io import RunWriter
-from localization.ekf import Config, Result, Run
+from localization.ekf import Config, Result, Run, localize
 from localization.ranges import RangeRows, ResidualScorer, Scorer
 
 if TYPE_CHECKING:  # torch loads only when a detector is really used
@@ -51,10 +51,8 @@ def run(
     config: Config | None = None,
     residual: ScoreScale | None = None,
 ) -> Result:
-    """Localise the in-memory ``rec`` with ``policy`` (one chunk through ``localization.ekf.Run``)."""
-    has_odo = rec.odometry is not None and len(rec.odometry) > 0
-    r = Run(rec, has_odo, policy, scorers(rec, detector, residual, rec.cir), config)
-    return r.result(list(r.chunks([rec.odometry] if has_odo else [], [rec.ranges])))
+    """Localise the in-memory ``rec`` with ``policy``, the novelty policies reading ``detector``."""
+    return localize(rec, policy, scorers(rec, detector, residual, rec.cir), config)
 
 
 CHUNK_ROWS = 10_000  # rows of ranges.csv / odometry.csv read at a time by the streaming localiser
@@ -101,6 +99,9 @@ def localize_files(
         chunk_rows = 1 << 62  # a campaign's vectors group each grid point's rows wherever they are: one chunk
     r = Run(head, files.has(ODOMETRY), policy, scorers(head, detector, None, cir), config)
     odometry = files.chunks(ODOMETRY, chunk_rows) if files.has(ODOMETRY) else iter(())
+    odometry_read: list[Table] = []  # the smoother needs the held inputs again: keep what streams by
+    if smooth:
+        odometry = _keeping(odometry, odometry_read)
     truth = TruthCursor(files.chunks(GROUND_TRUTH, chunk_rows)) if files.has(GROUND_TRUTH) else None
     errors: list[np.ndarray] = []
     kept = []
@@ -127,7 +128,8 @@ def localize_files(
             if smooth:
                 from localization.smoother import smooth as rts
 
-                result = rts(replace(head, odometry=_whole(files, ODOMETRY)), result)
+                odo = Table.concat(odometry_read) if odometry_read else None
+                result = rts(replace(head, odometry=odo), result)
                 writer.write(result.t, result.position, result.heading, result.P, result.diagnostics)
         finally:
             writer.close()
@@ -140,8 +142,11 @@ def localize_files(
     return StreamSummary(Path(out), r.motion.name, states, n_ranges, n_used, r.events, ate, note, result, filtered)
 
 
-def _whole(files: RecordingFiles, schema) -> Table | None:
-    return Table.concat(list(files.chunks(schema, CHUNK_ROWS))) if files.has(schema) else None
+def _keeping(chunks: Iterator[Table], into: list[Table]) -> Iterator[Table]:
+    """The chunks as they come, each also appended to ``into``."""
+    for chunk in chunks:
+        into.append(chunk)
+        yield chunk
 
 
 def _ate(errors: list[np.ndarray], truth: TruthCursor | None, span: tuple) -> tuple[dict | None, str]:
