@@ -19,12 +19,12 @@ and ``field.rssi_fp`` [dBm]) and ``trajectory.csv`` (``timestamp`` [ns], ``x,y,z
 
 from __future__ import annotations
 
-import csv
 from pathlib import Path
 
 import numpy as np
 
 from data.errors import RecordingError
+from data.importers.csvtext import CsvText, read_csv
 from data.recording import ANCHORS, GROUND_TRUTH, RANGES, Recording, make_table
 
 ANCHOR_FILES = ("A3.csv", "A5.csv", "A9.csv", "A12.csv")
@@ -36,33 +36,8 @@ ANCHOR_COLUMNS = (
 )  # fmt: skip
 
 
-def _read_csv(path: Path, columns: tuple[str, ...]) -> tuple[list[str], list[list[str]]]:
-    if not path.is_file():
-        raise RecordingError(f"{path}: missing (is this a Hanyang run folder, e.g. .../LOS/Trajectory_A/Case_1?)")
-    with open(path, newline="") as f:
-        rows = list(csv.reader(f))
-    if not rows:
-        raise RecordingError(f"{path.name}: empty file")
-    head = [h.strip() for h in rows[0]]
-    for c in columns:
-        if c not in head:
-            raise RecordingError(f"{path.name} line 1: missing column '{c}'")
-    return head, rows[1:]
-
-
-def _numbers(path: Path, head: list[str], rows: list[list[str]], columns: tuple[str, ...]) -> np.ndarray:
-    idx = [head.index(c) for c in columns]
-    out = np.empty((len(rows), len(columns)))
-    for lineno, row in enumerate(rows, start=2):
-        for k, i in enumerate(idx):
-            try:
-                out[lineno - 2, k] = float(row[i])
-            except (ValueError, IndexError):
-                cell = row[i] if i < len(row) else ""
-                raise RecordingError(
-                    f"{path.name} line {lineno}, column '{columns[k]}': '{cell}' is not a number"
-                ) from None
-    return out
+def _read(path: Path) -> CsvText:
+    return read_csv(path, " (is this a Hanyang run folder, e.g. .../LOS/Trajectory_A/Case_1?)")
 
 
 def measure_time_offset(
@@ -92,17 +67,12 @@ def import_hanyang(src: str | Path, time_offset: float | None = None) -> Recordi
     src = Path(src)
     stamps, per_anchor = [], []
     for name in ANCHOR_FILES:
-        head, rows = _read_csv(src / name, ANCHOR_COLUMNS)
-        if not rows:
+        text = _read(src / name)
+        if not text.rows:
             raise RecordingError(f"{name}: no rows")
-        i = head.index("field.stamp")
-        try:
-            stamps.append(np.array([int(r[i]) for r in rows], np.int64))
-        except ValueError:
-            raise RecordingError(f"{name}: column 'field.stamp' must hold integer nanoseconds") from None
-        per_anchor.append(_numbers(src / name, head, rows, ANCHOR_COLUMNS[1:]))
-    head, rows = _read_csv(src / REFERENCE_FILE, ("timestamp", "x", "y", "z"))
-    ref = _numbers(src / REFERENCE_FILE, head, rows, ("timestamp", "x", "y", "z"))
+        stamps.append(text.column("field.stamp", integer=True).astype(np.int64))  # ns: exact
+        per_anchor.append(text.numbers(ANCHOR_COLUMNS[1:]))
+    ref = _read(src / REFERENCE_FILE).numbers(("timestamp", "x", "y", "z"))
     t0 = min(int(s.min()) for s in stamps)
     t0 = min(t0, int(ref[:, 0].min()))
     ref_t = (ref[:, 0] - t0) / 1e9  # the file's stamps are floats already (1.7e18, resolved to 256 ns)

@@ -23,12 +23,12 @@ A cell that is not a number names its file, line and column.
 
 from __future__ import annotations
 
-import csv
 from pathlib import Path
 
 import numpy as np
 
 from data.errors import RecordingError
+from data.importers.csvtext import CsvText, read_csv
 from data.recording import GROUND_TRUTH, ODOMETRY, RANGES, Recording, Table, make_table, read_anchors
 from data.tomlfile import read_toml
 
@@ -42,40 +42,14 @@ STREAMS = {
 OPTIONS = {"file", "t", "time_unit", "epoch", "length_unit"}
 
 
-def _read(path: Path) -> tuple[list[str], list[list[str]]]:
-    if not path.is_file():
-        raise RecordingError(f"{path}: no such file")
-    with open(path, newline="") as f:
-        rows = [r for r in csv.reader(f) if any(c.strip() for c in r)]
-    if not rows:
-        raise RecordingError(f"{path.name}: empty file")
-    return [h.strip() for h in rows[0]], rows[1:]
-
-
-def _column(path: Path, head: list[str], rows: list[list[str]], name: str, integer: bool = False) -> np.ndarray:
-    if name not in head:
-        raise RecordingError(f"{path.name} line 1: no column '{name}' (it has: {', '.join(head)})")
-    j = head.index(name)
-    out = []
-    for line, r in enumerate(rows, start=2):
-        try:
-            out.append(int(r[j]) if integer else float(r[j]))
-        except (ValueError, IndexError):
-            cell = r[j] if j < len(r) else ""
-            raise RecordingError(f"{path.name} line {line}, column '{name}': '{cell}' is not a number") from None
-    return np.array(out, dtype=object if integer else float)
-
-
-def _stamps(path: Path, head, rows, spec: dict, where: str) -> np.ndarray:
+def _stamps(text: CsvText, spec: dict, where: str) -> np.ndarray:
     """The time column as exact integers in its unit (a nanosecond stamp does not fit a float)."""
     if "t" not in spec:
         raise RecordingError(f"{where}: missing key 't' (the time column)")
     unit = spec.get("time_unit", "s")
     if unit not in TIME_UNITS:
         raise RecordingError(f"{where}: time_unit '{unit}' (known: {', '.join(TIME_UNITS)})")
-    if unit == "s":
-        return _column(path, head, rows, spec["t"])
-    return _column(path, head, rows, spec["t"], integer=True)
+    return text.column(spec["t"], integer=unit != "s")
 
 
 def import_csv(src: str | Path, map: str | Path) -> Recording:  # noqa: A002 - the user's word for it
@@ -90,16 +64,9 @@ def import_csv(src: str | Path, map: str | Path) -> Recording:  # noqa: A002 - t
             spec, where = doc[kind], f"{map_path.name} [{kind}]"
             if "file" not in spec:
                 raise RecordingError(f"{where}: missing key 'file'")
-            head, rows = _read(src / spec["file"])
-            read[kind] = (
-                spec,
-                where,
-                src / spec["file"],
-                head,
-                rows,
-                _stamps(src / spec["file"], head, rows, doc[kind], where),
-            )
-    first = min(_ns(min(r[5]), r[0].get("time_unit", "s")) for r in read.values())
+            text = read_csv(src / spec["file"])
+            read[kind] = (spec, where, text, _stamps(text, spec, where))
+    first = min(_ns(min(stamps), spec.get("time_unit", "s")) for spec, _, _, stamps in read.values())
     tables = {kind: _table(kind, *r, first) for kind, r in read.items()}
     meta = {"source": "csv", "units": {"t": "s", "position": "m", "range": "m"}}
     if "tag_height" in doc:
@@ -120,7 +87,7 @@ def _ns(stamp, unit: str) -> int:
     return int(stamp) * (10**9 // TIME_UNITS[unit])
 
 
-def _table(kind: str, spec: dict, where: str, path: Path, head, rows, stamps, first) -> Table:
+def _table(kind: str, spec: dict, where: str, text: CsvText, stamps: np.ndarray, first: int) -> Table:
     schema, required, optional = STREAMS[kind]
     unknown = set(spec) - OPTIONS - set(required) - set(optional) - ({"anchor_id"} if kind == "ranges" else set())
     if unknown:
@@ -136,16 +103,12 @@ def _table(kind: str, spec: dict, where: str, path: Path, head, rows, stamps, fi
     cols = {}
     for name in (*required, *optional):
         if name in spec:
-            values = _column(path, head, rows, spec[name], integer=name == "anchor_id")
+            values = text.column(spec[name], integer=name == "anchor_id")
             if name in ("range", "x", "y", "z"):
                 values = values * LENGTH_UNITS[length]
             cols[name] = values.astype(np.int64) if name == "anchor_id" else values
         elif name in required:
             raise RecordingError(f"{where}: missing key '{name}' (the column that holds it)")
     used = {spec[k] for k in spec if k not in OPTIONS - {"t"}} | {spec["t"]}
-    extra = {}
-    if kind == "ranges":
-        for j, h in enumerate(head):
-            if h not in used:
-                extra[h] = np.array([r[j] if j < len(r) else "" for r in rows], dtype=str)
+    extra = {h: text.text(h) for h in text.head if h not in used} if kind == "ranges" else {}
     return Table(schema, make_table(schema, t=t, **cols).columns, extra)
