@@ -55,9 +55,9 @@ class RangeRows:
     anchors: np.ndarray
     tag_height: float
     # The same over the longer init window, where the epoch window has too few anchors (else a copy).
-    window_enough: np.ndarray | None = None
-    window_fixes: np.ndarray | None = None
-    window_rms: np.ndarray | None = None
+    window_enough: np.ndarray
+    window_fixes: np.ndarray
+    window_rms: np.ndarray
 
 
 # A scorer gives each range row's error estimate [m] (NaN: none): the small interface to any detector.
@@ -120,12 +120,11 @@ class RangeContext:
         m, enough, fixes, fix_rms = self._fixes(rows, slot, self.window)
         w_enough, w_fixes, w_rms = enough, fixes, fix_rms
         if self.init_window > self.window and not enough.all():
-            _, w_enough, w_fixes, w_rms = self._fixes(rows, slot, self.init_window, ~enough)
-            w_enough, w_fixes, w_rms = (
-                enough | w_enough,
-                np.where(enough[:, None], fixes, w_fixes),
-                np.where(enough, fix_rms, w_rms),
-            )
+            # Rows without a fix in the epoch window get one over the longer init window.
+            _, more, more_fixes, more_rms = self._fixes(rows, slot, self.init_window, ~enough)
+            w_enough = enough | more
+            w_fixes = np.where(enough[:, None], fixes, more_fixes)
+            w_rms = np.where(enough, fix_rms, more_rms)
         return RangeRows(rows, slot, m, enough, fixes, fix_rms, self.anchors, self.tag_height, w_enough, w_fixes, w_rms)
 
     def _fixes(self, rows: Table, slot: np.ndarray, window: float, where: np.ndarray | None = None):
