@@ -72,8 +72,9 @@ DIAG_DTYPE = np.dtype(
     S_N_FIXES,
     S_START_RMS,
     S_START_LOOSE,
-) = range(14)
-N_STATE = 14
+    S_NIS_ABOVE,
+) = range(15)
+N_STATE = 15
 # Event counters.
 E_UNKNOWN, E_NONFINITE_RANGE, E_BACKWARDS, E_NONFINITE_ODO, E_SHORT = range(5)
 N_EVENTS = 5
@@ -131,14 +132,14 @@ def apply_stages(stages, y, S0, R, bias):
 
 
 @njit(cache=True)
-def range_model(x, anchor, index, tag_h):
-    """h(x) and its Jacobian row H (dim,) for the position at ``index`` (``models.range_model``)."""
-    dim = x.shape[0]
+def range_model(x, anchor, index, tag_h, H):
+    """h(x), with its Jacobian row written into ``H`` (dim,), for the position at ``index``
+    (``models.range_model``)."""
     z = x[index[I_Z]] if index[I_Z] >= 0 else tag_h
     dx, dy, dz = x[index[I_X]] - anchor[0], x[index[I_Y]] - anchor[1], z - anchor[2]
     r = np.sqrt(dx * dx + dy * dy + dz * dz)
     rs = max(r, 1e-6)
-    H = np.zeros(dim)
+    H[:] = 0.0
     H[index[I_X]] = dx / rs
     H[index[I_Y]] = dy / rs
     if index[I_Z] >= 0:
@@ -146,21 +147,64 @@ def range_model(x, anchor, index, tag_h):
     if index[I_OFFSET] >= 0:  # a range offset every anchor's range shares (antenna delay)
         r += x[index[I_OFFSET]]
         H[index[I_OFFSET]] = 1.0
-    return r, H
+    return r
 
 
 @njit(cache=True)
-def update(x, P, y, H, R):
-    """Scalar Joseph-form update (filterpy's ``ExtendedKalmanFilter.update``, dim_z = 1)."""
-    n = x.shape[0]
-    PHt = P @ H
-    S = H @ PHt + R
-    gain = PHt / S
+def innovation_variance(P, H):
+    """H P H^T for one range."""
+    n = H.shape[0]
+    s = 0.0
     for i in range(n):
-        x[i] += gain[i] * y
-    I_KH = np.eye(n) - np.outer(gain, H)
-    Pn = I_KH @ P @ I_KH.T + np.outer(gain, gain) * R
-    P[:, :] = 0.5 * (Pn + Pn.T)
+        row = 0.0
+        for j in range(n):
+            row += P[i, j] * H[j]
+        s += H[i] * row
+    return s
+
+
+@njit(cache=True)
+def new_work(dim):
+    """Scratch space for :func:`update`, allocated once per chunk rather than once per range."""
+    return np.zeros((dim + 3, dim))
+
+
+@njit(cache=True)
+def update(x, P, y, H, R, work):
+    """Scalar Joseph-form update (filterpy's ``ExtendedKalmanFilter.update``, dim_z = 1):
+    P = (I - K H) P (I - K H)^T + K R K^T, symmetrised.
+
+    Written out over ``work`` (:func:`new_work`) so that a range allocates nothing, and with
+    I - K H applied as the rank-one change it is: T = P - K (P H^T)^T, then T - (T H^T) K^T, which
+    is the same product in O(dim^2) instead of two dim^3 matrix products.
+    """
+    n = x.shape[0]
+    T = work[:n]
+    PHt, K, TH = work[n], work[n + 1], work[n + 2]
+    S = R
+    for i in range(n):
+        acc = 0.0
+        for j in range(n):
+            acc += P[i, j] * H[j]
+        PHt[i] = acc
+        S += H[i] * acc
+    for i in range(n):
+        K[i] = PHt[i] / S
+        x[i] += K[i] * y
+    for i in range(n):
+        acc = 0.0
+        for j in range(n):
+            T[i, j] = P[i, j] - K[i] * PHt[j]  # (I - K H) P, P being symmetric
+            acc += T[i, j] * H[j]
+        TH[i] = acc
+    for i in range(n):
+        for j in range(n):
+            P[i, j] = T[i, j] - TH[i] * K[j] + K[i] * K[j] * R
+    for i in range(n):
+        for j in range(i + 1, n):
+            m = 0.5 * (P[i, j] + P[j, i])
+            P[i, j] = m
+            P[j, i] = m
 
 
 @njit(cache=True)
@@ -267,6 +311,8 @@ def run_chunk(
     needs_heading = index[I_HEADING] >= 0
     sigma2 = cfg[C_SIGMA] ** 2
     window = int(cfg[C_DIV_WINDOW])
+    H = np.zeros(x.shape[0])
+    work = new_work(x.shape[0])
     while True:
         if i < n_o and j < n_r:
             is_odo = odo[i, O_T] <= rng[j, R_T]
@@ -353,8 +399,8 @@ def run_chunk(
         if dt > 0:
             predict(x, P, u, dt, mp)
         st[S_T_NOW] = t
-        h, H = range_model(x, anchors[slot], index, tag_h)
-        S0 = H @ P @ H
+        h = range_model(x, anchors[slot], index, tag_h, H)
+        S0 = innovation_variance(P, H)
         y0 = z - h
         bias = rng[k, R_BIAS]
         R, use, gate_nis, gate_thr = apply_stages(stages, y0, S0, sigma2 + rng[k, R_EXTRA_VAR], bias)
@@ -372,25 +418,27 @@ def run_chunk(
             gate_nis, gate_thr = nis, -cfg[C_SHORT]
             ev[E_SHORT] += 1
         if use:
-            update(x, P, y, H, R)
+            update(x, P, y, H, R, work)
         # Divergence is judged on every range, used or gated (a lost filter gates everything
         # away), with the R the policy chose; the filter restarts only from a self-consistent fix.
+        # The last ``window`` NIS in a ring, with a running count of those above the bound.
         head = int(st[S_NIS_HEAD])
+        if st[S_NIS_COUNT] == window and ring[head] > cfg[C_NIS_BOUND]:
+            st[S_NIS_ABOVE] -= 1
         ring[head] = nis
+        if nis > cfg[C_NIS_BOUND]:
+            st[S_NIS_ABOVE] += 1
         st[S_NIS_HEAD] = (head + 1) % window
         st[S_NIS_COUNT] = min(st[S_NIS_COUNT] + 1, window)
         if st[S_NIS_COUNT] == window and consistent:
-            above = 0
-            for q in range(window):
-                if ring[q] > cfg[C_NIS_BOUND]:
-                    above += 1
+            above = st[S_NIS_ABOVE]
             if above / window >= cfg[C_DIV_FRACTION]:
                 # Lost: start again from scratch, as at the beginning - a fix, and a heading from
                 # the next metres of motion. Resetting only the position keeps a heading that may be
                 # half a turn off (a robot carried and turned), and a covariance that believes it.
                 st[S_INITIALISED], st[S_HAVE_START], st[S_N_FIXES] = 0.0, 0.0, 0.0
                 st[S_TRAVELLED], st[S_TURNED] = 0.0, 0.0
-                st[S_NIS_COUNT], st[S_NIS_HEAD] = 0.0, 0.0
+                st[S_NIS_COUNT], st[S_NIS_HEAD], st[S_NIS_ABOVE] = 0.0, 0.0, 0.0
         dg = diag[n_diag]
         dg.t, dg.slot, dg.range, dg.predicted, dg.innovation = t, slot, z, h, y
         dg.S, dg.nis, dg.R, dg.score = S, nis, R, rng[k, R_SCORE]

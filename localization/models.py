@@ -108,29 +108,43 @@ class MotionModel:
 
 @njit(PREDICT_SIGNATURE, cache=True)
 def _predict_odometry(x, P, u, dt, mp):
+    # DiffDrive.predict written out so that nothing is allocated: F = I except F[0, 2] = a,
+    # F[1, 2] = b, so F P F^T is two row updates then two column updates, in place; Q = G cov_u G^T.
     v, w, var_v, var_w, cov_vw = u[0], u[1], u[2], u[3], u[4]
     th = x[2] + 0.5 * w * dt
     c, s = np.cos(th), np.sin(th)
     d = v * dt
     turn = w * dt
     n = x.shape[0]  # 3, or 4 with a range offset (a random walk of mp[5] [m^2/s])
-    F = np.eye(n)
-    F[0, 2], F[1, 2] = -d * s, d * c
-    G = np.zeros((n, 2))
-    G[0, 0], G[0, 1], G[1, 0], G[1, 1], G[2, 1] = c, -0.5 * d * s, s, 0.5 * d * c, 1.0
+    a, b = -d * s, d * c
+    for j in range(n):
+        P[0, j] += a * P[2, j]
+        P[1, j] += b * P[2, j]
+    for i in range(n):
+        P[i, 0] += a * P[i, 2]
+        P[i, 1] += b * P[i, 2]
     var_d = var_v * dt**2 + mp[0] * abs(d)
     var_turn = var_w * dt**2 + mp[1] * abs(turn) + mp[2] * abs(d)
-    cu = np.array([[var_d, cov_vw * dt**2], [cov_vw * dt**2, var_turn]])
-    Q = G @ cu @ G.T
-    Q[0, 0] += mp[3] * dt
-    Q[1, 1] += mp[3] * dt
-    Q[2, 2] += mp[4] * dt
+    cov = cov_vw * dt**2
+    # Rows of G = d f / d (distance, turn): (c, -d s / 2), (s, d c / 2), (0, 1).
+    g00, g01, g10, g11 = c, -0.5 * d * s, s, 0.5 * d * c
+    q0 = (var_d * g00 + cov * g01, cov * g00 + var_turn * g01)  # cov_u @ G[0]
+    q1 = (var_d * g10 + cov * g11, cov * g10 + var_turn * g11)  # cov_u @ G[1]
+    P[0, 0] += g00 * q0[0] + g01 * q0[1] + mp[3] * dt
+    P[1, 1] += g10 * q1[0] + g11 * q1[1] + mp[3] * dt
+    P[2, 2] += var_turn + mp[4] * dt
+    q01 = g00 * q1[0] + g01 * q1[1]
+    P[0, 1] += q01
+    P[1, 0] += q01
+    P[0, 2] += q0[1]
+    P[2, 0] += q0[1]
+    P[1, 2] += q1[1]
+    P[2, 1] += q1[1]
     if n > 3:
-        Q[3, 3] += mp[5] * dt
+        P[3, 3] += mp[5] * dt
     x[0] += d * c
     x[1] += d * s
     x[2] += turn
-    P[:, :] = F @ P @ F.T + Q
 
 
 class DiffDrive(MotionModel):
@@ -196,24 +210,26 @@ class DiffDrive(MotionModel):
 
 @njit(PREDICT_SIGNATURE, cache=True)
 def _predict_cv(x, P, u, dt, mp):
+    # ConstantVelocity.predict without allocations: F = I plus dt at (i, n + i), so F x and
+    # F P F^T are row then column updates in place.
     n = int(mp[1])  # position dimensions; a state beyond 2n is the range offset (random walk mp[2])
     q = mp[0]
     m = x.shape[0]
-    F = np.eye(m)
     for i in range(n):
-        F[i, n + i] = dt
-    Q = np.zeros((m, m))
+        x[i] += dt * x[n + i]
+        for j in range(m):
+            P[i, j] += dt * P[n + i, j]
     for i in range(n):
-        Q[i, i] = q * dt**3 / 3
-        Q[i, n + i] = q * dt**2 / 2
-        Q[n + i, i] = q * dt**2 / 2
-        Q[n + i, n + i] = q * dt
-    for i in range(2 * n):
-        Q[i, i] += 1e-9 * max(dt, 1e-3)
+        for r in range(m):
+            P[r, i] += dt * P[r, n + i]
+    jitter = 1e-9 * max(dt, 1e-3)
+    for i in range(n):
+        P[i, i] += q * dt**3 / 3 + jitter
+        P[i, n + i] += q * dt**2 / 2
+        P[n + i, i] += q * dt**2 / 2
+        P[n + i, n + i] += q * dt + jitter
     if m > 2 * n:
-        Q[2 * n, 2 * n] += mp[2] * dt
-    x[:] = F @ x
-    P[:, :] = F @ P @ F.T + Q
+        P[2 * n, 2 * n] += mp[2] * dt
 
 
 class ConstantVelocity(MotionModel):

@@ -1,0 +1,78 @@
+"""The limit the filter core is measured against: a minimal compiled loop doing only the EKF's
+arithmetic on the same event buffers (``localization.kernel`` layouts) - odometry predictions of a
+3-state differential drive, scalar range updates with a fixed R - and nothing else: no policy, no
+initialisation, no divergence check, no diagnostics, no output rows. Benchmark code, not a filter.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+from localization import kernel as K
+
+
+@njit(cache=True)
+def minimal_loop(odo, rng, anchors, tag_h, x, P, r_var, q, out):
+    """Merge the two buffers in time order; predict on odometry, update on ranges; each event's
+    state into a row of ``out`` (t, x, P), as a filter must. Returns the number of rows."""
+    i = j = 0
+    n_o, n_r = odo.shape[0], rng.shape[0]
+    t_now = odo[0, K.O_T] if n_o else 0.0
+    v = w = 0.0
+    PH = np.zeros(3)
+    n_out = 0
+    while i < n_o or j < n_r:
+        is_odo = j >= n_r or (i < n_o and odo[i, K.O_T] <= rng[j, K.R_T])
+        t = odo[i, K.O_T] if is_odo else rng[j, K.R_T]
+        dt = t - t_now
+        t_now = t
+        # predict: midpoint integration, F = I + a e0 e2^T + b e1 e2^T, Q diagonal
+        th = x[2] + 0.5 * w * dt
+        c, s = np.cos(th), np.sin(th)
+        d = v * dt
+        a, b = -d * s, d * c
+        for k in range(3):
+            P[0, k] += a * P[2, k]
+            P[1, k] += b * P[2, k]
+        for k in range(3):
+            P[k, 0] += a * P[k, 2]
+            P[k, 1] += b * P[k, 2]
+        for k in range(3):
+            P[k, k] += q * dt
+        x[0] += d * c
+        x[1] += d * s
+        x[2] += w * dt
+        out[n_out, 0] = t
+        if is_odo:
+            v, w = odo[i, K.O_V], odo[i, K.O_W]
+            i += 1
+            _row(out, n_out, x, P)
+            n_out += 1
+            continue
+        slot = int(rng[j, K.R_SLOT])
+        z = rng[j, K.R_RANGE]
+        j += 1
+        dx, dy, dz = x[0] - anchors[slot, 0], x[1] - anchors[slot, 1], tag_h - anchors[slot, 2]
+        r = np.sqrt(dx * dx + dy * dy + dz * dz)
+        h0, h1 = dx / r, dy / r
+        for k in range(3):
+            PH[k] = P[k, 0] * h0 + P[k, 1] * h1
+        S = h0 * PH[0] + h1 * PH[1] + r_var
+        y = z - r
+        for k in range(3):
+            x[k] += PH[k] / S * y
+        for k in range(3):
+            for m in range(3):
+                P[k, m] -= PH[k] * PH[m] / S
+        _row(out, n_out, x, P)
+        n_out += 1
+    return n_out
+
+
+@njit(cache=True)
+def _row(out, n, x, P):
+    for k in range(3):
+        out[n, 1 + k] = x[k]
+        for m in range(3):
+            out[n, 4 + 3 * k + m] = P[k, m]
