@@ -20,7 +20,6 @@ everything and raises :class:`~data.errors.RecordingError` naming file, line and
 
 from __future__ import annotations
 
-import csv
 import json
 import os
 from collections.abc import Iterator
@@ -30,6 +29,7 @@ from pathlib import Path
 import numpy as np
 
 from data.atomic import atomic_dir
+from data.csvio import iter_columns, read_header, write_columns
 from data.errors import RecordingError
 
 FORMAT_VERSION = 1
@@ -253,41 +253,7 @@ def anchor_slots(anchor_ids: np.ndarray, ids: np.ndarray) -> np.ndarray:
     return np.where(anchor_ids[slot] == ids, slot, -1)
 
 
-# -- CSV -----------------------------------------------------------------------------------------------
-
-
-def _format_column(values: np.ndarray) -> np.ndarray:
-    # numpy's str() of a float64 is the shortest repr that round-trips, so saving is lossless.
-    return values.astype(str)
-
-
-def _format_cells(values: np.ndarray) -> np.ndarray:
-    """Numbers as :func:`_format_column`; text (an extra column) quoted as CSV needs it."""
-    if values.dtype.kind != "U":
-        return _format_column(values)
-    needs = np.char.find(values, ",") >= 0
-    for ch in ('"', "\n", "\r"):
-        needs |= np.char.find(values, ch) >= 0
-    quoted = np.char.add(np.char.add('"', np.char.replace(values, '"', '""')), '"')
-    return np.where(needs, quoted, values)
-
-
-def write_columns(path: Path, names: list[str], columns: list[np.ndarray], chunk: int = 10_000) -> None:
-    """A CSV with a header from equal-length columns; numbers in their shortest exact form.
-
-    Rows are formatted ``chunk`` at a time, so a long log never becomes one giant string array.
-    """
-    with open(path, "w", newline="") as f:
-        f.write(",".join(names) + "\n")
-        append_columns(f, columns, chunk)
-
-
-def append_columns(f, columns: list[np.ndarray], chunk: int = 10_000) -> None:
-    """Append rows of equal-length columns to an open CSV file, as :func:`write_columns` does."""
-    n = len(columns[0]) if columns else 0
-    for lo in range(0, n, chunk):
-        rows = np.column_stack([_format_cells(np.asarray(c[lo : lo + chunk])) for c in columns])
-        f.write("\n".join(",".join(r) for r in rows) + "\n")
+# -- CSV (data.csvio does the reading and writing) -------------------------------------------------------
 
 
 def write_table(path: Path, table: Table) -> None:
@@ -317,44 +283,26 @@ def read_table(path: Path, schema: Schema) -> Table:
 def iter_table(path: Path, schema: Schema, chunk_rows: int = 1 << 62) -> Iterator[Table]:
     """:func:`read_table` ``chunk_rows`` rows at a time (at least one table, maybe empty), so that a
     long log streams; errors name the line and column as for the whole file."""
-    name = path.name
-    with open(path, newline="") as f:
-        reader = csv.reader(f)
-        try:
-            header = [h.strip() for h in next(reader, [])]
-        except UnicodeDecodeError as e:
-            raise RecordingError(f"{name}: not a text CSV file ({e.reason})") from None
-        _check_header(name, schema, header)
-        line = 1  # the last line read
-        blank_at = None  # a blank line is allowed only at the end of the file
-        first = True
-        while True:
-            body: list[list[str]] = []
-            body_line = line + 1  # the file line of body[0]
-            try:
-                for row in reader:
-                    line += 1
-                    if not any(cell.strip() for cell in row):
-                        blank_at = blank_at or line
-                        continue
-                    if blank_at is not None:
-                        raise RecordingError(f"{name} line {blank_at}: expected {len(header)} fields, found 0")
-                    if len(row) != len(header):
-                        raise RecordingError(
-                            f"{name} line {line}: expected {len(header)} fields, found {len(row)} (truncated row?)"
-                        )
-                    if not body:
-                        body_line = line
-                    body.append(row)
-                    if len(body) == chunk_rows:
-                        break
-            except UnicodeDecodeError as e:
-                raise RecordingError(f"{name}: not a text CSV file ({e.reason})") from None
-            if body or first:
-                yield _parse_rows(name, schema, header, body, body_line)
-            first = False
-            if len(body) < chunk_rows:
-                return
+    header = read_header(path)
+    _check_header(path.name, schema, header)
+    text = {h for h in header if schema.column(h) is None}  # columns the format does not know: kept as text
+    for columns, first_line in iter_columns(path, header, text, chunk_rows):
+        for h, values in columns.items():
+            col = schema.column(h)
+            if col is not None and col.dtype is int:
+                columns[h] = _integers(path.name, h, values, first_line)
+        known = {h: v for h, v in columns.items() if h not in text}
+        yield Table(schema, known, {h: columns[h] for h in header if h in text})
+
+
+def _integers(name: str, column: str, values: np.ndarray, first_line: int) -> np.ndarray:
+    bad = np.flatnonzero(~np.isfinite(values) | (values != np.round(values)))
+    if len(bad):
+        i = bad[0]
+        raise RecordingError(
+            f"{name} line {i + first_line}, column '{column}': '{float(values[i])!r}' is not an integer"
+        )
+    return values.astype(np.int64)
 
 
 def _check_header(name: str, schema: Schema, header: list[str]) -> None:
@@ -370,35 +318,6 @@ def _check_header(name: str, schema: Schema, header: list[str]) -> None:
     if schema.alternatives and not any(all(a in header for a in alt) for alt in schema.alternatives):
         forms = " or ".join("(" + ",".join(a) + ")" for a in schema.alternatives)
         raise RecordingError(f"{name} line 1: needs the columns {forms}")
-
-
-def _parse_rows(name: str, schema: Schema, header: list[str], body: list[list[str]], first_line: int) -> Table:
-    """Columns of numbers from rows of cells; ``first_line`` is the file line of ``body[0]``."""
-    columns: dict[str, np.ndarray] = {}
-    extra: dict[str, np.ndarray] = {}
-    for j, h in enumerate(header):
-        col = schema.column(h)
-        if col is None:  # a column the format does not know: kept as text
-            extra[h] = np.array([r[j] for r in body], dtype=str) if body else np.zeros(0, dtype=str)
-            continue
-        cells = [r[j].strip() for r in body]
-        try:
-            values = np.array(cells, dtype=np.float64) if cells else np.zeros(0)
-        except ValueError:
-            for i, c in enumerate(cells):
-                try:
-                    float(c)
-                except ValueError:
-                    raise RecordingError(f"{name} line {i + first_line}, column '{h}': '{c}' is not a number") from None
-            raise
-        if col.dtype is int:
-            bad = np.flatnonzero(~np.isfinite(values) | (values != np.round(values)))
-            if len(bad):
-                i = bad[0]
-                raise RecordingError(f"{name} line {i + first_line}, column '{h}': '{cells[i]}' is not an integer")
-            values = values.astype(np.int64)
-        columns[h] = values
-    return Table(schema, columns, extra)
 
 
 # -- validation ------------------------------------------------------------------------------------
@@ -575,8 +494,7 @@ class RecordingFiles:
         """The column names in the header of one table's file ([] if it is absent)."""
         if not self.has(schema):
             return []
-        with open(self.root / schema.file) as f:
-            return [h.strip() for h in f.readline().split(",")]
+        return read_header(self.root / schema.file)
 
     def _read(self, schema: Schema) -> Table | None:
         return read_table(self.root / schema.file, schema) if self.has(schema) else None

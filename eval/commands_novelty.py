@@ -72,7 +72,7 @@ def _score(args: argparse.Namespace) -> None:
 
     from data import load_recording
     from data.atomic import atomic_dir
-    from data.recording import write_columns
+    from data.csvio import write_columns
     from novelty.detector import EPSNoDe
 
     det = EPSNoDe.load(args.model)
@@ -104,7 +104,7 @@ def _maps(args: argparse.Namespace) -> None:
 
     from data import load_recording
     from data.atomic import atomic_dir
-    from data.recording import write_columns
+    from data.csvio import write_columns
     from data.sim import load_scenario
     from eval import figures
     from novelty.detector import EPSNoDe

@@ -1,15 +1,18 @@
-"""Files of a localisation run: trajectory.csv, diagnostics.csv, trajectory.tum (for evo users)."""
+"""Files of a localisation run: trajectory.csv, diagnostics.csv, trajectory.tum (for evo users).
+
+Every number is written in its shortest exact form (``data.csvio``), the TUM file's too: a Unix
+stamp keeps its milliseconds.
+"""
 
 from __future__ import annotations
 
-import csv
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
+from data.csvio import append_columns, read_header, read_numbers
 from data.errors import RecordingError
-from data.recording import append_columns
 from localization.ekf import DIAGNOSTIC_COLUMNS
 from localization.models import MotionModel
 
@@ -40,11 +43,9 @@ class RunWriter:
 
     def __init__(self, out: Path, motion: MotionModel):
         self.heading = motion.index.heading
-        self._files = [
-            open(out / name, "w", newline="") for name in ("trajectory.csv", "diagnostics.csv", "trajectory.tum")
-        ]
-        self._files[0].write(",".join(TRAJECTORY_COLUMNS) + "\n")
-        self._files[1].write(",".join(DIAGNOSTIC_COLUMNS) + "\n")
+        self._files = [open(out / name, "wb") for name in ("trajectory.csv", "diagnostics.csv", "trajectory.tum")]
+        self._files[0].write((",".join(TRAJECTORY_COLUMNS) + "\n").encode())
+        self._files[1].write((",".join(DIAGNOSTIC_COLUMNS) + "\n").encode())
 
     def write(self, t: np.ndarray, position: np.ndarray, heading: np.ndarray, P: np.ndarray, diagnostics: dict) -> None:
         """States (t, position (n, 3), heading, P (n, dim, dim)) and the diagnostics of their updates."""
@@ -58,10 +59,8 @@ class RunWriter:
         append_columns(self._files[1], [diagnostics[k] for k in DIAGNOSTIC_COLUMNS])
         half = heading / 2
         zero = np.zeros(len(t))
-        tum = np.column_stack(
-            [t, position[:, 0], position[:, 1], position[:, 2], zero, zero, np.sin(half), np.cos(half)]
-        )
-        np.savetxt(self._files[2], tum, fmt="%.9g")
+        tum = [t, position[:, 0], position[:, 1], position[:, 2], zero, zero, np.sin(half), np.cos(half)]
+        append_columns(self._files[2], tum, sep=" ")
 
     def close(self) -> None:
         for f in self._files:
@@ -76,22 +75,15 @@ def read_trajectory(path: str | Path) -> Trajectory:
     if not p.is_file():
         raise RecordingError(f"{p}: no such trajectory file")
     if p.suffix == ".csv":
-        with open(p, newline="") as f:
-            rows = list(csv.reader(f))
-        if not rows or not {"t", "x", "y"} <= set(rows[0]):
+        if not {"t", "x", "y"} <= set(read_header(p)):
             raise RecordingError(f"{p.name} line 1: needs columns t,x,y")
-        head = rows[0]
-        try:
-            data = np.array(rows[1:], dtype=float).reshape(-1, len(head))
-        except ValueError:
-            raise RecordingError(f"{p.name}: malformed rows (every row needs {len(head)} numbers)") from None
-        col = {h: data[:, k] for k, h in enumerate(head)}
+        col = read_numbers(p)
         cov = None
         if {"cov_xx", "cov_xy", "cov_yy"} <= set(col):
             cov = np.stack(
                 [np.stack([col["cov_xx"], col["cov_xy"]], -1), np.stack([col["cov_xy"], col["cov_yy"]], -1)], 1
             )
-        theta = col.get("theta", np.zeros(len(data)))
+        theta = col.get("theta", np.zeros(len(col["t"])))
         return Trajectory(col["t"], np.column_stack([col["x"], col["y"]]), theta, cov)
     try:
         data = np.loadtxt(p, ndmin=2)

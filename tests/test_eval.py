@@ -295,7 +295,7 @@ def test_evaluate_pairs_with_a_reference_at_its_own_rate(rate_hz: int, tmp_path:
     import json
 
     from data import GROUND_TRUTH, make_table
-    from data.recording import write_columns
+    from data.csvio import write_columns
 
     rec = simulate_trajectory("nominal", 6, duration=20.0)
     rec.save(tmp_path / "rec")

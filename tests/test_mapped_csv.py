@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 
 from data import load_recording
-from data.recording import write_columns
+from data.csvio import write_columns
 from data.sim import simulate_trajectory
 from tests.helpers import run_cli
 

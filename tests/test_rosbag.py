@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 
 from data import ODOMETRY, RANGES, load_recording, make_table
+from data.csvio import write_columns
 from data.info import summarize
-from data.recording import write_columns
 from data.sim import simulate_trajectory
 from tests.helpers import run_cli
 

@@ -1,0 +1,268 @@
+"""CSV files in columns, read and written with pyarrow.
+
+Reading: pyarrow's streaming CSV reader parses the numbers (correctly rounded) and text, a block at
+a time, into columns of exactly ``chunk_rows`` rows. It is strict - no blank line, no stray space
+around a number, every row its full width - so a file it refuses is read again by the plain reader
+below (Python's ``csv``) from the row where pyarrow stopped: that reader accepts what the format
+allows (spaces around numbers, blank lines at the end) and otherwise names the file, line and
+column of the first error. Files that are well formed never reach it.
+
+Writing: numbers in their shortest exact form, as Python's ``repr`` writes them (``0.1``, ``1.0``,
+``2.5e-05``), so that a value read back is the value written and the same values give the same
+bytes. pyarrow casts the numbers to text (the same shortest digits); where its notation differs
+from ``repr`` (no ``.0`` on an integral value, exponents below 1e-4 and from 1e16) it is rewritten
+in columns, and the few values in neither form go through ``repr`` itself.
+"""
+
+from __future__ import annotations
+
+import csv
+import functools
+import os
+from collections.abc import Iterator
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+from typing import BinaryIO
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.compute as pc
+import pyarrow.csv as pacsv
+
+from data.errors import RecordingError
+
+# pyarrow's default allocator (mimalloc) keeps the pages a streaming read frees: the peak of a long
+# log's run grows by a third with it. The system allocator gives them back at the same speed here.
+pa.set_memory_pool(pa.system_memory_pool())
+
+WRITE_CHUNK = 1 << 13  # rows formatted at a time: memory stays small whatever the length of the log
+READ_BLOCK = 1 << 20  # bytes pyarrow parses at a time
+
+
+# -- writing -------------------------------------------------------------------------------------------
+
+
+def format_numbers(values: np.ndarray) -> pa.Array:
+    """Numbers as text in their shortest exact form, exactly as ``repr`` (and numpy's ``str``) write them."""
+    values = np.asarray(values)
+    if values.dtype.kind in "iub":
+        return pc.cast(pa.array(values.astype(np.int64)), pa.string())
+    v = values.astype(np.float64)
+    text = pc.cast(pa.array(v), pa.string())  # the shortest digits, in pyarrow's notation
+    # Where the notations differ, the values are picked out by magnitude (a double's decimal
+    # exponent grows with it) and rewritten on their own, with plain string kernels.
+    magnitude = np.abs(v)
+    finite = np.isfinite(v)
+    has_exponent = np.asarray(pc.match_substring(text, "e"))
+    with np.errstate(invalid="ignore"):
+        plain = finite & (((magnitude >= 1e-4) & (magnitude < 1e16)) | (v == 0))  # repr writes no exponent
+        integral = plain & ~has_exponent & (v == np.trunc(v))  # repr "1.0", pyarrow "1"
+    if integral.any():
+        text = _rewrite(text, integral, lambda t: pc.binary_join_element_wise(t, ".0", ""))
+    for low, lead, exponent in ((1e-5, 6, "e-05"), (1e-6, 7, "e-06")):  # repr "1.5e-05", pyarrow "0.000015"
+        picked = finite & (magnitude >= low) & (magnitude < 10 * low)
+        if picked.any():
+            rewritten = _to_exponent(magnitude[picked], lead, exponent)
+            negative = v[picked] < 0
+            if negative.any():
+                signed = pc.binary_join_element_wise("-", rewritten, "")
+                rewritten = pc.if_else(pa.array(negative), signed, rewritten)
+            text = pc.replace_with_mask(text, pa.array(picked), rewritten)
+    one_digit = finite & (magnitude >= 1e-9) & (magnitude < 1e-6)  # repr "1.5e-07", pyarrow "1.5e-7"
+    if one_digit.any():
+        text = _rewrite(
+            text, one_digit, lambda t: pc.binary_join_element_wise(pc.utf8_slice_codeunits(t, 0, -1), "0",
+                                                                   pc.utf8_slice_codeunits(t, -1), "")
+        )  # fmt: skip
+    # The rest - pyarrow's exponent form where repr has none (1e+14, 5.6e+14), nan, inf - as repr writes it.
+    odd = (plain & has_exponent) | ~finite
+    if odd.any():
+        text = pc.replace_with_mask(text, pa.array(odd), pa.array([repr(x) for x in v[odd].tolist()], pa.string()))
+    return text
+
+
+def _rewrite(text: pa.Array, mask: np.ndarray, fn) -> pa.Array:
+    selected = pa.array(mask)
+    return pc.replace_with_mask(text, selected, fn(pc.filter(text, selected)))
+
+
+def _to_exponent(magnitude: np.ndarray, lead: int, exponent: str) -> pa.Array:
+    """Positive numbers of one decimal exponent that pyarrow writes "0.000015" (the first digit at
+    index ``lead``) as "1.5e-05"."""
+    text = pc.cast(pa.array(magnitude), pa.string())
+    first, rest = pc.utf8_slice_codeunits(text, lead, lead + 1), pc.utf8_slice_codeunits(text, lead + 1)
+    return pc.replace_substring(pc.binary_join_element_wise(first, ".", rest, exponent, ""), ".e", "e")
+
+
+def format_text(values: np.ndarray) -> pa.Array:
+    """Text cells (a column the format does not know), quoted where CSV needs it."""
+    text = pa.array(np.asarray(values, dtype=str).tolist(), pa.string())
+    needs = pc.match_substring_regex(text, '[,"\r\n]')
+    quoted = pc.binary_join_element_wise('"', pc.replace_substring(text, '"', '""'), '"', "")
+    return pc.if_else(needs, quoted, text)
+
+
+def format_cells(values: np.ndarray) -> pa.Array:
+    values = np.asarray(values)
+    return format_text(values) if values.dtype.kind in "US" else format_numbers(values)
+
+
+def write_columns(path: Path, names: list[str], columns: list[np.ndarray], sep: str = ",") -> None:
+    """A CSV file with a header line from equal-length columns (see :func:`append_columns`)."""
+    with open(path, "wb") as f:
+        f.write((sep.join(names) + "\n").encode())
+        append_columns(f, columns, sep)
+
+
+def append_columns(f: BinaryIO, columns: list[np.ndarray], sep: str = ",") -> None:
+    """Rows of equal-length columns appended to a file opened in binary mode."""
+    n = len(columns[0]) if columns else 0
+    for lo in range(0, n, WRITE_CHUNK):
+        # pyarrow's kernels release the GIL: the columns are formatted side by side.
+        cells = list(_pool().map(format_cells, [c[lo : lo + WRITE_CHUNK] for c in columns]))
+        lines = pc.binary_join_element_wise(pc.binary_join_element_wise(*cells, sep), "", "\n")
+        offsets, data = lines.buffers()[1], lines.buffers()[2]
+        bounds = np.frombuffer(offsets, dtype=np.int32)[lines.offset : lines.offset + len(lines) + 1]
+        f.write(data[int(bounds[0]) : int(bounds[-1])])
+
+
+@functools.cache
+def _pool() -> ThreadPoolExecutor:
+    return ThreadPoolExecutor(max_workers=os.cpu_count() or 1, thread_name_prefix="csvio")
+
+
+# -- reading -------------------------------------------------------------------------------------------
+
+
+def read_header(path: Path) -> list[str]:
+    """The names in a CSV file's first line, stripped ([] for an empty file)."""
+    name = path.name
+    with open(path, newline="") as f:
+        try:
+            return [h.strip() for h in next(csv.reader(f), [])]
+        except UnicodeDecodeError as e:
+            raise RecordingError(f"{name}: not a text CSV file ({e.reason})") from None
+
+
+Columns = dict[str, np.ndarray]
+
+
+def iter_columns(path: Path, header: list[str], text: set[str], chunk_rows: int) -> Iterator[tuple[Columns, int]]:
+    """The rows after the header, ``chunk_rows`` at a time: each column as float64 (as text for
+    the names in ``text``), with the file line of the chunk's first row. At least one chunk, maybe
+    empty; every error names the file, line and column."""
+    done = 0  # rows yielded so far
+    try:
+        for columns in _arrow_chunks(path, header, text, chunk_rows):
+            yield columns, done + 2
+            done += len(next(iter(columns.values())))
+        if done == 0:
+            yield {h: np.zeros(0, dtype=str if h in text else np.float64) for h in header}, 2
+        return
+    except (pa.ArrowInvalid, UnicodeDecodeError):
+        pass  # a file pyarrow refuses: the plain reader says why, or reads what the format allows
+    yield from _plain_chunks(path, header, text, chunk_rows, skip=done)
+
+
+def _arrow_chunks(path: Path, header: list[str], text: set[str], chunk_rows: int) -> Iterator[Columns]:
+    types = {h: pa.string() if h in text else pa.float64() for h in header}
+    reader = pacsv.open_csv(
+        path,
+        read_options=pacsv.ReadOptions(column_names=header, skip_rows=1, block_size=READ_BLOCK, use_threads=False),
+        parse_options=pacsv.ParseOptions(ignore_empty_lines=False),
+        convert_options=pacsv.ConvertOptions(
+            column_types=types, null_values=[], strings_can_be_null=False, quoted_strings_can_be_null=False
+        ),
+    )
+    pending: list[pa.RecordBatch] = []
+    held = 0
+    for batch in reader:
+        pending.append(batch)
+        held += batch.num_rows
+        while held >= chunk_rows:
+            table = pa.Table.from_batches(pending)
+            yield _numpy(table.slice(0, chunk_rows), text)
+            rest = table.slice(chunk_rows)
+            pending, held = rest.to_batches(), rest.num_rows
+    if held:
+        yield _numpy(pa.Table.from_batches(pending), text)
+
+
+def _numpy(table: pa.Table, text: set[str]) -> Columns:
+    out = {}
+    for name, col in zip(table.column_names, table.columns, strict=True):
+        values = col.to_numpy()
+        out[name] = values.astype(str) if name in text else values
+    return out
+
+
+def _plain_chunks(
+    path: Path, header: list[str], text: set[str], chunk_rows: int, skip: int
+) -> Iterator[tuple[Columns, int]]:
+    """Python's ``csv`` reader, for files pyarrow refuses; the first ``skip`` rows were read already."""
+    name = path.name
+    with open(path, newline="") as f:
+        reader = csv.reader(f)
+        try:
+            next(reader, None)
+        except UnicodeDecodeError as e:
+            raise RecordingError(f"{name}: not a text CSV file ({e.reason})") from None
+        line = 1  # the last line read
+        blank_at = None  # a blank line is allowed only at the end of the file
+        first = skip == 0
+        while True:
+            body: list[list[str]] = []
+            body_line = line + 1  # the file line of body[0]
+            try:
+                for row in reader:
+                    line += 1
+                    if not any(cell.strip() for cell in row):
+                        blank_at = blank_at or line
+                        continue
+                    if blank_at is not None:
+                        raise RecordingError(f"{name} line {blank_at}: expected {len(header)} fields, found 0")
+                    if len(row) != len(header):
+                        raise RecordingError(
+                            f"{name} line {line}: expected {len(header)} fields, found {len(row)} (truncated row?)"
+                        )
+                    if skip:
+                        skip -= 1
+                        continue
+                    if not body:
+                        body_line = line
+                    body.append(row)
+                    if len(body) == chunk_rows:
+                        break
+            except UnicodeDecodeError as e:
+                raise RecordingError(f"{name}: not a text CSV file ({e.reason})") from None
+            if body or first:
+                yield _parse_cells(name, header, text, body, body_line), body_line
+            first = False
+            if len(body) < chunk_rows:
+                return
+
+
+def _parse_cells(name: str, header: list[str], text: set[str], body: list[list[str]], first_line: int) -> Columns:
+    columns: Columns = {}
+    for j, h in enumerate(header):
+        if h in text:
+            columns[h] = np.array([r[j] for r in body], dtype=str) if body else np.zeros(0, dtype=str)
+            continue
+        cells = [r[j].strip() for r in body]
+        try:
+            columns[h] = np.array(cells, dtype=np.float64) if cells else np.zeros(0)
+        except ValueError:
+            for i, c in enumerate(cells):
+                try:
+                    float(c)
+                except ValueError:
+                    raise RecordingError(f"{name} line {i + first_line}, column '{h}': '{c}' is not a number") from None
+            raise
+    return columns
+
+
+def read_numbers(path: Path) -> Columns:
+    """A whole CSV file of numbers with a header, every column as float64."""
+    header = read_header(path)
+    chunks = [c for c, _ in iter_columns(path, header, set(), 1 << 62)]
+    return chunks[0]
