@@ -104,8 +104,10 @@ finally:
 """
 
 
-def _peak_child_rss_mb(module: str, *args: str) -> tuple[float, float]:
-    """Wall time and peak RSS [MB] of ``python -m module args`` in a child process."""
+def _peak_child_rss_mb(module: str, *args: str, code: Path | None = None) -> tuple[float, float]:
+    """Wall time and peak RSS [MB] of ``python -m module args`` in a child process (importing the
+    epsnode found in ``code`` if given: another checkout's, ahead of this one)."""
+    env = dict(os.environ, PYTHONPATH=str(code)) if code else None
     with tempfile.NamedTemporaryFile("r", suffix=".hwm") as hwm:
         t0 = time.perf_counter()
         subprocess.run(
@@ -113,6 +115,8 @@ def _peak_child_rss_mb(module: str, *args: str) -> tuple[float, float]:
             check=True,
             stdout=subprocess.DEVNULL,
             stderr=subprocess.DEVNULL,
+            cwd=code,
+            env=env,
         )
         wall = time.perf_counter() - t0
         return wall, int(open(hwm.name).read()) / 1024  # VmHWM is in kB
@@ -176,6 +180,186 @@ def _simulate_long(path: Path, duration: float, n_anchors: int) -> None:
     simulate_trajectory(sc, 0, duration=duration, twr_rate_hz=10.0 * n_anchors).save(path)
 
 
+def _event_buffers(rec):
+    """The odometry and range buffers the compiled loop reads for ``rec``, and the run they are for."""
+    from localization.ekf import Run
+    from localization.ranges import odometry_buffer
+
+    run = Run(rec, True, "fixed")
+    odo = np.ascontiguousarray(odometry_buffer(rec.odometry))
+    rng = np.ascontiguousarray(run.context.buffer(rec.ranges))
+    return run, odo, rng
+
+
+def bench_kernel(quick: bool) -> dict:
+    """The compiled loop alone (``kernel.run_chunk`` over prepared buffers) against the minimal loop
+    of ``benchmarks.kernel_limit`` on the same events: range updates/s and the ratio of the two."""
+    from benchmarks.kernel_limit import minimal_loop
+    from data.sim import simulate_trajectory
+    from localization import kernel as K
+
+    rec = simulate_trajectory("nominal", 0, duration=120.0 if quick else 600.0)
+    run, odo, rng = _event_buffers(rec)
+    L = run.localizer
+    dim = run.motion.dim
+    n_events = len(odo) + len(rng)
+    used = []
+
+    def ours():
+        x, P, u, st = np.zeros(dim), np.zeros((dim, dim)), K.new_input(), K.new_state()
+        out = np.empty((n_events, 2 + dim + dim * dim))
+        diag, reinit = np.empty(len(rng), K.DIAG_DTYPE), np.empty(len(rng))
+        t0 = time.perf_counter()
+        n = K.run_chunk(
+            odo, True, rng, True, L.anchors, L.tag_height, run.motion.compiled, L._params, L._index,
+            L._init_var, L._stages, L._cfg, x, P, u, st, np.zeros_like(L._ring), np.zeros(K.N_EVENTS, np.int64),
+            out, diag, reinit, np.zeros_like(L._fixbuf),
+        )  # fmt: skip
+        elapsed = time.perf_counter() - t0
+        used.append(int(diag["used"][: n[3]].sum()))
+        return elapsed
+
+    def limit():
+        x, P, out = np.array([2.0, 1.5, 0.0]), np.eye(3) * 0.1, np.empty((n_events, 13))
+        t0 = time.perf_counter()
+        minimal_loop(odo, rng, L.anchors, L.tag_height, x, P, 0.05**2, 1e-4, out)
+        return time.perf_counter() - t0
+
+    ours(), limit()  # compile / load the caches
+    t_ours = min(ours() for _ in range(7))
+    t_limit = min(limit() for _ in range(7))
+    return {
+        "kernel_events": n_events,
+        "kernel_range_updates_per_s": used[-1] / t_ours,
+        "kernel_events_per_s": n_events / t_ours,
+        "minimal_loop_events_per_s": n_events / t_limit,
+        "kernel_over_minimal_loop": t_ours / t_limit,
+    }
+
+
+# The code the issue's speed targets are measured against: the commit before the columnar IO and
+# the allocation-free filter core. Run from a git worktree, in the same run as today's code.
+BASELINE_COMMIT = "37bf2e9"
+
+
+def _baseline_worktree(where: Path) -> Path | None:
+    root = Path(__file__).resolve().parents[1]
+    done = subprocess.run(
+        ["git", "-C", str(root), "worktree", "add", "--detach", str(where), BASELINE_COMMIT], capture_output=True
+    )
+    return where if done.returncode == 0 else None
+
+
+def _remove_worktree(where: Path) -> None:
+    root = Path(__file__).resolve().parents[1]
+    subprocess.run(["git", "-C", str(root), "worktree", "remove", "--force", str(where)], capture_output=True)
+
+
+def _best_child(repeat: int, module: str, *args: str, code: Path | None = None) -> tuple[float, float]:
+    runs = [_peak_child_rss_mb(module, *args, code=code) for _ in range(repeat)]
+    return min(w for w, _ in runs), max(m for _, m in runs)
+
+
+def bench_localize_long(quick: bool) -> dict:
+    """``epsnode localize --policy fixed`` on a simulated 30-minute log (5 with --quick), today's
+    code against the baseline commit's, each in fresh processes; the outputs compared."""
+    from data.csvio import read_numbers, write_columns
+
+    minutes = 5 if quick else 30
+    with tempfile.TemporaryDirectory() as d:
+        d = Path(d)
+        _simulate_in_child(d / "rec", 60.0 * minutes, 4)
+        old = _baseline_worktree(d / "baseline")
+        if old is None:
+            return {"skipped": f"no git worktree of {BASELINE_COMMIT} (not a git checkout?)"}
+        try:
+            args = ("localize", str(d / "rec"), "--policy", "fixed")
+            _peak_child_rss_mb("eval.cli", *args, "--out", str(d / "warm-old"), code=old)  # numba's cache
+            _peak_child_rss_mb("eval.cli", *args, "--out", str(d / "warm-new"))
+            t_old, m_old = _best_child(3, "eval.cli", *args, "--out", str(d / "old"), code=old)
+            t_new, m_new = _best_child(3, "eval.cli", *args, "--out", str(d / "new"))
+        finally:
+            _remove_worktree(old)
+        a, b = read_numbers(d / "old" / "trajectory.csv"), read_numbers(d / "new" / "trajectory.csv")
+        # The same states to rounding (the filter core's arithmetic was reordered) ...
+        diff = max(float(np.nanmax(np.abs(a[k] - b[k]))) for k in a)
+        # ... and the same bytes for the same numbers: today's writer gives the baseline's file back.
+        old_text = (d / "old" / "trajectory.csv").read_bytes()
+        write_columns(d / "rewritten.csv", list(a), list(a.values()))
+        same_bytes = (d / "rewritten.csv").read_bytes() == old_text
+    return {
+        f"localize_{minutes}min_baseline_s": t_old,
+        f"localize_{minutes}min_s": t_new,
+        f"localize_{minutes}min_speedup": t_old / t_new,
+        f"localize_{minutes}min_baseline_peak_rss_mb": m_old,
+        f"localize_{minutes}min_peak_rss_mb": m_new,
+        f"localize_{minutes}min_peak_rss_over_baseline": m_new / m_old,
+        f"localize_{minutes}min_max_state_difference": diff,
+        f"localize_{minutes}min_outputs_rewritten_byte_identical": float(same_bytes),
+    }
+
+
+def bench_labyrinth() -> dict:
+    """``epsnode localize`` on the real 30 s Labyrinth recording, wall time of the whole command."""
+    src = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "labyrinth"
+    if not src.is_dir():
+        return {"skipped": f"{src} is absent"}
+    with tempfile.TemporaryDirectory() as d:
+        rec = Path(d) / "lab"
+        subprocess.run(
+            [sys.executable, "-m", "eval.cli", "import", "labyrinth", str(src), "--out", str(rec)],
+            check=True,
+            capture_output=True,
+        )
+        _peak_child_rss_mb("eval.cli", "localize", str(rec), "--out", str(Path(d) / "warm"))
+        wall, rss = _best_child(5, "eval.cli", "localize", str(rec), "--out", str(Path(d) / "out"))
+    return {"localize_labyrinth_wall_s": wall, "localize_labyrinth_peak_rss_mb": rss}
+
+
+def bench_ablation(quick: bool) -> dict:
+    """The ablation's own speed: its units (recordings prepared and cached first) run with 1 and 2
+    local workers, and on a local Ray when Ray is installed; results.csv rows compared.
+
+    A worker starts in about 2 s here (imports, compiled code loaded): the sweep is sized like a
+    real one, tens of seconds of units, so that the figure is the sweep's and not the start-up's.
+    """
+    from eval.ablation import AblationConfig, execute, prepare
+    from eval.executors import local
+
+    cfg = AblationConfig(
+        seeds=list(range(4 if quick else 10)),
+        policies=["fixed", "gating", "robust", "residual"],
+        scenarios=["case-b", "case-c"],
+        duration=120.0 if quick else 600.0,
+    )
+    out: dict = {}
+    with tempfile.TemporaryDirectory() as d:
+        d = Path(d)
+        units, _ = prepare(cfg, d / "prepared", progress=False)
+        results = {}
+        for name, executor in (("1_worker", local(1)), ("2_workers", local(2))):
+            t0 = time.perf_counter()
+            rows = execute(units, d / name, executor, progress=False)
+            out[f"ablation_units_per_s_{name}"] = len(units) / (time.perf_counter() - t0)
+            results[name] = [{k: v for k, v in r.items() if k != "runtime_s"} for r in rows]
+        try:
+            import ray
+
+            from eval.executors import ray as ray_executor
+
+            t0 = time.perf_counter()
+            rows = execute(units, d / "ray", ray_executor(), progress=False)
+            out["ablation_units_per_s_ray"] = len(units) / (time.perf_counter() - t0)
+            results["ray"] = [{k: v for k, v in r.items() if k != "runtime_s"} for r in rows]
+            ray.shutdown()
+        except ImportError:
+            pass
+    out["ablation_units"] = len(units)
+    out["ablation_speedup_2_workers"] = out["ablation_units_per_s_2_workers"] / out["ablation_units_per_s_1_worker"]
+    out["ablation_results_equal_across_executors"] = float(all(r == results["1_worker"] for r in results.values()))
+    return out
+
+
 TARGETS = {
     "ekf_speedup_vs_filterpy": (">=", 10.0),
     "scoring_vectors_per_s": (">=", 1_000_000.0),
@@ -187,6 +371,15 @@ TARGETS = {
     "localize_peak_rss_16x_over_1x": ("<=", 1.25),
     "localize_peak_rss_4x_over_1x": ("<=", 1.25),
     "localize_time_per_1x_16x_vs_4x": ("<=", 1.25),
+    "kernel_range_updates_per_s": (">=", 1_000_000.0),
+    "kernel_over_minimal_loop": ("<=", 2.0),
+    "localize_30min_speedup": (">=", 5.0),
+    "localize_30min_peak_rss_over_baseline": ("<=", 1.0),
+    "localize_30min_max_state_difference": ("<=", 1e-9),
+    "localize_30min_outputs_rewritten_byte_identical": (">=", 1.0),
+    "localize_labyrinth_wall_s": ("<=", 0.5),
+    "ablation_speedup_2_workers": (">=", 1.7),
+    "ablation_results_equal_across_executors": (">=", 1.0),
 }
 
 
@@ -194,24 +387,33 @@ def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m benchmarks", description=__doc__.splitlines()[0])
     p.add_argument("--out", type=Path, default=Path("benchmarks/results.json"))
     p.add_argument("--quick", action="store_true", help="shorter logs, no 16x scaling (a smoke run)")
-    p.add_argument("--skip", nargs="*", default=[], choices=["ekf", "novelty", "simulator", "demo", "scaling"])
+    names = ["ekf", "kernel", "novelty", "simulator", "demo", "scaling", "long", "labyrinth", "ablation"]
+    p.add_argument("--skip", nargs="*", default=[], choices=names)
+    p.add_argument("--only", nargs="*", default=[], choices=names, help="run just these")
     args = p.parse_args(argv)
     results: dict = {
         "machine": {"python": platform.python_version(), "cpus": os.cpu_count(), "platform": platform.platform()}
     }
     for name, fn in (
         ("ekf", lambda: bench_ekf(args.quick)),
+        ("kernel", lambda: bench_kernel(args.quick)),
         ("novelty", lambda: bench_novelty(args.quick)),
         ("simulator", lambda: bench_simulator(args.quick)),
         ("demo", bench_demo),
         ("scaling", lambda: bench_scaling(args.quick)),
+        ("long", lambda: bench_localize_long(args.quick)),
+        ("labyrinth", bench_labyrinth),
+        ("ablation", lambda: bench_ablation(args.quick)),
     ):
-        if name in args.skip:
+        if name in args.skip or (args.only and name not in args.only):
             continue
         print(f"[{name}]", flush=True)
         part = fn()
         results[name] = part
         for k, v in part.items():
+            if isinstance(v, str):  # a part that could not run here, and why
+                print(f"  {k:<48} {v}", flush=True)
+                continue
             line = f"  {k:<48} {v:>14.6g}"
             if k in TARGETS:
                 op, target = TARGETS[k]

@@ -48,6 +48,8 @@ def format_numbers(values: np.ndarray) -> pa.Array:
     if values.dtype.kind in "iub":
         return pc.cast(pa.array(values.astype(np.int64)), pa.string())
     v = values.astype(np.float64)
+    if len(v) > 1 and np.all(v.view(np.int64) == v[:1].view(np.int64)):  # one value (bit for bit): once
+        return pc.take(format_numbers(v[:1]), pa.array(np.zeros(len(v), np.int64)))
     text = pc.cast(pa.array(v), pa.string())  # the shortest digits, in pyarrow's notation
     # Where the notations differ, the values are picked out by magnitude (a double's decimal
     # exponent grows with it) and rewritten on their own, with plain string kernels.
@@ -116,14 +118,24 @@ def write_columns(path: Path, names: list[str], columns: list[np.ndarray], sep: 
 
 def append_columns(f: BinaryIO, columns: list[np.ndarray], sep: str = ",") -> None:
     """Rows of equal-length columns appended to a file opened in binary mode."""
-    n = len(columns[0]) if columns else 0
+    append_files([(f, columns, sep)])
+
+
+def append_files(targets: list[tuple[BinaryIO, list[np.ndarray], str]]) -> None:
+    """Rows appended to several files at once, each ``(file, columns, separator)``, all columns of
+    one length; a column that two files share (the same array object) is formatted once."""
+    n = len(targets[0][1][0])
     for lo in range(0, n, WRITE_CHUNK):
+        distinct = {id(c): c for _, columns, _ in targets for c in columns}
         # pyarrow's kernels release the GIL: the columns are formatted side by side.
-        cells = list(_pool().map(format_cells, [c[lo : lo + WRITE_CHUNK] for c in columns]))
-        lines = pc.binary_join_element_wise(pc.binary_join_element_wise(*cells, sep), "", "\n")
-        offsets, data = lines.buffers()[1], lines.buffers()[2]
-        bounds = np.frombuffer(offsets, dtype=np.int32)[lines.offset : lines.offset + len(lines) + 1]
-        f.write(data[int(bounds[0]) : int(bounds[-1])])
+        chunks = [c[lo : lo + WRITE_CHUNK] for c in distinct.values()]
+        text = dict(zip(distinct, _pool().map(format_cells, chunks), strict=True))
+        for f, columns, sep in targets:
+            cells = [text[id(c)] for c in columns]
+            lines = pc.binary_join_element_wise(pc.binary_join_element_wise(*cells, sep), "", "\n")
+            offsets, data = lines.buffers()[1], lines.buffers()[2]
+            bounds = np.frombuffer(offsets, dtype=np.int32)[lines.offset : lines.offset + len(lines) + 1]
+            f.write(data[int(bounds[0]) : int(bounds[-1])])
 
 
 @functools.cache

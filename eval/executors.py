@@ -17,14 +17,10 @@ EXECUTORS = ("local", "ray")
 
 
 def _init_worker() -> None:
-    # Each worker uses one core: parallelism comes from the pool, not from BLAS/torch threads.
+    # Each worker uses one core: parallelism comes from the pool, not from BLAS/torch threads. torch
+    # reads the variable when a unit first imports it; importing it here would cost every worker
+    # seconds of start-up, for units that mostly never score with a detector.
     os.environ["OMP_NUM_THREADS"] = "1"
-    try:
-        import torch
-
-        torch.set_num_threads(1)
-    except ImportError:  # pragma: no cover - torch is a dependency
-        pass
 
 
 def local(workers: int | None = None) -> Callable[[Callable, list], Iterator]:

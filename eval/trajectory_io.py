@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
-from data.csvio import append_columns, read_header, read_numbers
+from data.csvio import append_columns, append_files, read_header, read_numbers
 from data.errors import RecordingError
 from localization.ekf import DIAGNOSTIC_COLUMNS
 from localization.models import MotionModel
@@ -55,12 +55,12 @@ class RunWriter:
         else:  # no heading state (constant velocity: the heading is the velocity's direction)
             nan = np.full(len(P), np.nan)
             cov = [P[:, 0, 0], P[:, 0, 1], P[:, 1, 1], nan, nan, nan]
-        append_columns(self._files[0], [t, position[:, 0], position[:, 1], heading, *cov])
-        append_columns(self._files[1], [diagnostics[k] for k in DIAGNOSTIC_COLUMNS])
         half = heading / 2
         zero = np.zeros(len(t))
-        tum = [t, position[:, 0], position[:, 1], position[:, 2], zero, zero, np.sin(half), np.cos(half)]
-        append_columns(self._files[2], tum, sep=" ")
+        x, y = position[:, 0], position[:, 1]
+        tum = [t, x, y, position[:, 2], zero, zero, np.sin(half), np.cos(half)]
+        append_files([(self._files[0], [t, x, y, heading, *cov], ","), (self._files[2], tum, " ")])
+        append_columns(self._files[1], [diagnostics[k] for k in DIAGNOSTIC_COLUMNS])
 
     def close(self) -> None:
         for f in self._files:

@@ -72,6 +72,9 @@ def execute(
             rows[u.key()] = json.loads(f.read_text())
         else:
             todo.append(u)
+    # Longest first (a unit costs about as much as its recording has ranges and odometry), so that no
+    # worker is left with a long unit while the others have finished.
+    todo.sort(key=_cost, reverse=True)
     disable = None if progress else True
     bar = tqdm(total=len(units), initial=len(units) - len(todo), desc="ablation", unit="run", disable=disable)
     for row in map_unordered(run_unit, todo):
@@ -81,3 +84,8 @@ def execute(
         bar.update()
     bar.close()
     return [rows[u.key()] for u in units]
+
+
+def _cost(unit: Unit) -> int:
+    root = Path(unit.recording)
+    return sum((root / f).stat().st_size for f in ("ranges.csv", "odometry.csv") if (root / f).is_file())
