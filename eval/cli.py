@@ -87,7 +87,11 @@ def _info(args: argparse.Namespace) -> None:
 
 
 def _simulate_args(s: argparse.ArgumentParser) -> None:
-    s.add_argument("scenario", help="a built-in scenario (nominal, case-a, case-b, case-c) or a TOML file")
+    s.add_argument(
+        "scenario",
+        help="a built-in scenario (nominal, case-a, case-b, case-c), a TOML file, or a generated room: "
+        "generate:SEED (its nominal map), generate:SEED:K (its K-th change)",
+    )
     s.add_argument("--kind", choices=["campaign", "trajectory"], default="campaign")
     s.add_argument("--seed", type=SEED, default=0, help="picks the day's variation and all noise")
     s.add_argument("--out", type=Path, required=True, help="recording directory to write")
@@ -144,6 +148,39 @@ def _simulate_paper(args: argparse.Namespace) -> None:
         args.out, datasets=args.datasets, samples=args.samples, trajectories=args.trajectories, duration=args.duration
     )
     print(f"wrote {args.out}: {len(manifest['recordings'])} recordings (manifest.json)")
+
+
+def _seed_range(text: str) -> list[int]:
+    """'7' or '0-19' (inclusive)."""
+    lo, _, hi = text.partition("-")
+    first = SEED(lo)
+    last = SEED(hi) if hi else first
+    if last < first:
+        raise argparse.ArgumentTypeError(f"'{text}': the range ends before it starts")
+    return list(range(first, last + 1))
+
+
+def _rooms_args(s: argparse.ArgumentParser) -> None:
+    s.add_argument("seeds", type=_seed_range, help="a room's seed, or a range of them: 0-19")
+    s.add_argument("--out", type=Path, required=True, help="folder for the scenario files")
+    s.add_argument("--plot", action="store_true", help="also ROOM.png: the room, each change and the links it blocks")
+
+
+@command("rooms", "generate rooms and their changed maps as scenario files (data/sim/generate.py)", _rooms_args)
+def _rooms(args: argparse.Namespace) -> None:
+    from data.sim import load_scenario
+    from data.sim.generate import generate_room, write_room
+
+    for seed in args.seeds:
+        room = generate_room(seed)
+        paths = write_room(room, args.out)
+        kinds = ", ".join(kind for kind, _ in room.changes)
+        print(f"wrote {paths[0]} and {len(paths) - 1} changed maps ({kinds})")
+        if args.plot:
+            from eval.figures import room_figure, save
+
+            maps = [load_scenario(path) for path in paths]
+            print(f"wrote {save(room_figure(maps), args.out / f'{room.name()}.png')}")
 
 
 # -- localisation and evaluation ---------------------------------------------------------------------------
@@ -266,13 +303,16 @@ def _ablate_args(s: argparse.ArgumentParser) -> None:
 @command("ablate", "every scenario x policy x variant x seed: results.csv, summary, plots, .rrd", _ablate_args)
 def _ablate(args: argparse.Namespace) -> None:
     from eval.ablation import ablate, summarize
+    from eval.ablation.rooms import summarize_rooms
 
     mode, target = _rerun_mode(args)
     rows = ablate(
         args.config, args.out, args.executor, args.workers, args.address, rerun_mode=mode or "save", rerun_target=target
     )
-    print(summarize(rows))
-    print(f"wrote {args.out}: results.csv, summary.md, ate_boxplots.png" + (", ablation.rrd" if not mode else ""))
+    rooms = summarize_rooms(rows)  # generated rooms: the cross-room tables (every map's: summary.md)
+    print(rooms or summarize(rows))
+    made = ["results.csv", "summary.md", "ate_boxplots.png"] + ["rooms.png"] * bool(rooms)
+    print(f"wrote {args.out}: {', '.join(made)}" + (", ablation.rrd" if not mode else ""))
 
 
 def _demo_args(s: argparse.ArgumentParser) -> None:

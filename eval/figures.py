@@ -68,6 +68,23 @@ def draw_room(ax, scenario: Scenario, grid: bool = True, fill: bool = True) -> N
     ax.set_ylabel("y [m]")
 
 
+def room_figure(maps: list[Scenario]):
+    """A generated room: its nominal map, then each changed map with the lines of sight its
+    obstacles block (grid point to anchor, in red)."""
+    from data.sim.generate import blocked_links
+
+    fig, axes = plt.subplots(1, len(maps), figsize=(4.6 * len(maps), 4.2))
+    for ax, sc in zip(np.atleast_1d(axes), maps, strict=True):
+        draw_room(ax, sc)
+        blocked = blocked_links(sc)
+        pts = sc.grid.points()
+        for i, j in zip(*np.nonzero(blocked), strict=True):
+            ax.plot([pts[i, 0], sc.anchors[j, 0]], [pts[i, 1], sc.anchors[j, 1]], "-", color="red", lw=0.3, alpha=0.3)
+        share = f", {blocked.mean():.0%} of the links blocked" if sc.obstacles else ""
+        ax.set_title(f"{sc.name}{share}", fontsize=9)
+    return fig
+
+
 def grid_image(scenario: Scenario, values: np.ndarray) -> np.ndarray:
     """Per-point values (point_id order) as an (ny, nx) image."""
     nx, ny = scenario.grid.shape

@@ -177,7 +177,7 @@ def test_ablation_caches_and_is_reproducible(tmp_path: Path, capsys) -> None:
     assert rc == 0
     first = (tmp_path / "out" / "results.csv").read_text()
     lines = first.splitlines()
-    assert lines[0].startswith("scenario,policy,variant,seed,ate_rmse,ate_mean,ate_median,ate_p95")
+    assert lines[0].startswith("scenario,room,policy,variant,seed,ate_rmse,ate_mean,ate_median,ate_p95")
     assert len(lines) == 5 and (tmp_path / "out" / "ablation.rrd").is_file()
     cached = sorted((tmp_path / "out" / "cache").iterdir())
     assert len(cached) == 4
@@ -187,7 +187,7 @@ def test_ablation_caches_and_is_reproducible(tmp_path: Path, capsys) -> None:
     again = (tmp_path / "out" / "results.csv").read_text()
     strip = [line.rsplit(",", 1)[0] for line in again.splitlines()]  # runtime_s differs by nature
     assert strip == [line.rsplit(",", 1)[0] for line in first.splitlines()]
-    rows = {line.split(",")[1]: float(line.split(",")[4]) for line in lines[1:]}
+    rows = {line.split(",")[2]: float(line.split(",")[5]) for line in lines[1:]}
     assert rows["oracle"] <= rows["robust"] <= rows["fixed"]
 
 

@@ -9,6 +9,8 @@ See the README ("Scenario files") for every key.
 
 from __future__ import annotations
 
+import hashlib
+import json
 import tomllib
 from dataclasses import dataclass, field
 from importlib import resources
@@ -104,6 +106,7 @@ class Scenario:
     radio: Radio = field(default_factory=Radio)
     variation: Variation = field(default_factory=Variation)
     source: str = ""
+    digest: str = ""  # of the file it was read from, or of a generated room's document
 
     @property
     def boxes(self) -> tuple[Box, ...]:
@@ -226,10 +229,27 @@ def _dataclass_from(cls, reader: _Reader):
 
 
 def load_scenario(name_or_path: str | Path) -> Scenario:
-    """Load and validate a scenario; raise :class:`ScenarioError` naming the file and key."""
+    """Load and validate a scenario - built in, a file, or a generated room (``generate:SEED`` for
+    its nominal map, ``generate:SEED:K`` for its K-th changed map; ``data.sim.generate``); raise
+    :class:`ScenarioError` naming the file and key."""
+    if str(name_or_path).startswith(GENERATED):
+        from data.sim.generate import generated_document
+
+        name = str(name_or_path)
+        doc = generated_document(name)
+        digest = hashlib.sha256(json.dumps(doc, sort_keys=True).encode()).hexdigest()[:16]
+        return build_scenario(doc, name, name, digest=digest)
     path = resolve(name_or_path)
-    file = path.name
-    doc = _read(path)
+    digest = hashlib.sha256(path.read_bytes()).hexdigest()[:16]
+    return build_scenario(_read(path), path.name, str(path), path.stem, digest)
+
+
+GENERATED = "generate:"
+
+
+def build_scenario(doc: dict, file: str, source: str, default_name: str = "", digest: str = "") -> Scenario:
+    """A scenario from its TOML document (``extends`` already merged), checked as a file is;
+    ``file`` names it in errors."""
     top = _Reader(file, doc, "")
 
     materials = dict(MATERIALS)
@@ -305,7 +325,7 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
     variation = _dataclass_from(Variation, _Reader(file, top.get("variation", {}), "variation"))
 
     scenario = Scenario(
-        name=str(top.get("name", path.stem)),
+        name=str(top.get("name", default_name or file)),
         description=str(top.get("description", "")),
         size=size,
         surfaces=surfaces,
@@ -317,7 +337,8 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
         robot=robot,
         radio=radio,
         variation=variation,
-        source=str(path),
+        source=source,
+        digest=digest,
     )
     pts = scenario.tag_points()
     if np.any(pts <= lo) or np.any(pts >= hi):

@@ -7,10 +7,8 @@ that day's antenna-delay drift, noise level, whether a person stands in the room
 
 from __future__ import annotations
 
-import hashlib
 import zlib
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
 
@@ -155,12 +153,11 @@ class Simulator:
 
 
 def _scenario_meta(scenario: Scenario, seed: int, kind: str, **extra) -> dict:
-    digest = hashlib.sha256(Path(scenario.source).read_bytes()).hexdigest()[:16] if scenario.source else ""
     return {
         "source": "epsnode-simulator",
         "simulator_version": SIMULATOR_VERSION,
         "scenario": scenario.name,
-        "scenario_sha256": digest,
+        "scenario_sha256": scenario.digest,
         "seed": int(seed),
         "kind": kind,
         "frame": "room frame: origin at a floor corner, x/y along the walls, z up",

@@ -64,7 +64,7 @@ def ablate(
         cfg = load_config(config)
     out = Path(out)
     map_unordered = make(executor, workers, address)  # fails now if, say, Ray is missing
-    units, made = prepare(cfg, out, progress)
+    units, made = prepare(cfg, out, progress, map_unordered)
     rows = execute(units, out, map_unordered, progress)
     text = cfg.to_toml() if isinstance(config, AblationConfig) else Path(config).read_text()
     write_outputs(out, rows, text, made)

@@ -9,6 +9,11 @@
     [[scenarios]]                           # simulated: a built-in name or a scenario file
     name = "case-b"
 
+    rooms = "0-19"                          # generated rooms (or a list of seeds): each room's
+                                            # nominal map and its changed maps, its detector
+                                            # trained and its residual calibrated on its own
+                                            # nominal map (``data.sim.generate``)
+
     [[recordings]]                          # recordings on disk (real data)
     name = "labyrinth"
     path = "../shared/data/labyrinth"       # a recording directory, or a dataset folder with
@@ -19,6 +24,8 @@
     trajectories = 3                        # seeds 100.. , paths cycle lawnmower / loop / random
     duration = 120.0
     epochs = 100
+    seeds = [0, 1, 2]                       # detector training seeds (default: seed = 0); with
+                                            # more than one, each is a variant "rng/s1", ...
 
     [models]                                # or: pre-trained models, one per variant
     rng = "models/rng.pt"
@@ -54,6 +61,14 @@ class TrainingSpec:
     epochs: int = 100
     seed: int = 0
     corruption: float = DEFAULT_CORRUPTION
+    seeds: tuple[int, ...] = ()  # several training seeds (each a variant of its own); () = (seed,)
+
+    def training_seeds(self) -> tuple[int, ...]:
+        return tuple(self.seeds) or (self.seed,)
+
+    def label(self, variant: str, seed: int) -> str:
+        """The variant's name in the results: "rng", or "rng/s1" when several seeds train it."""
+        return variant if len(self.training_seeds()) == 1 else f"{variant}/s{seed}"
 
 
 @dataclass
@@ -62,6 +77,7 @@ class AblationConfig:
     policies: list[str] = field(default_factory=lambda: ["fixed"])
     variants: list[str] = field(default_factory=list)
     scenarios: list[str] = field(default_factory=list)
+    rooms: list[int] = field(default_factory=list)  # seeds of generated rooms
     recordings: list[RecordingSpec] = field(default_factory=list)
     duration: float = 120.0
     path: str = "lawnmower"
@@ -79,6 +95,19 @@ class AblationConfig:
         path = self.source / name
         return load_scenario(path if path.is_file() else name)
 
+    def maps(self) -> list[tuple[str, str]]:
+        """Every simulated map as (scenario, the nominal scenario its detector is trained on): the
+        listed scenarios with [training]'s, then each generated room's maps with its own."""
+        trained_on = (self.training or TrainingSpec()).scenario
+        out = [(name, trained_on) for name in self.scenarios]
+        if self.rooms:
+            from data.sim.generate import generate_room
+
+            for seed in self.rooms:
+                changes = len(generate_room(seed).changes)
+                out += [(f"generate:{seed}:{k}", f"generate:{seed}") for k in range(changes + 1)]
+        return out
+
     def to_toml(self) -> str:
         doc: dict = {
             "seeds": self.seeds,
@@ -88,19 +117,21 @@ class AblationConfig:
             "path": self.path,
             "scenarios": [{"name": s} for s in self.scenarios],
         }
+        if self.rooms:
+            doc["rooms"] = self.rooms
         if self.recordings:
             doc["recordings"] = [
                 {k: v for k, v in (("name", r.name), ("path", r.path), ("import", r.importer)) if v is not None}
                 for r in self.recordings
             ]
         if self.training is not None:
-            doc["training"] = vars(self.training)
+            doc["training"] = {k: list(v) if k == "seeds" else v for k, v in vars(self.training).items() if v != ()}
         if self.models:
             doc["models"] = self.models
         return tomli_w.dumps(doc)
 
 
-_KEYS = {"seeds", "policies", "variants", "scenarios", "recordings", "duration", "path", "training", "models"}
+_KEYS = {"seeds", "policies", "variants", "scenarios", "rooms", "recordings", "duration", "path", "training", "models"}
 
 
 def load_config(path: str | Path) -> AblationConfig:
@@ -133,9 +164,10 @@ def parse_config(doc: dict, file: str, source: Path) -> AblationConfig:
         for k in tr:
             if k not in known:
                 raise UserError(f"{file}: training: unknown key '{k}' (known: {', '.join(sorted(known))})")
-        training = TrainingSpec(**tr)
+        training = TrainingSpec(**{k: tuple(v) if k == "seeds" and isinstance(v, list) else v for k, v in tr.items()})
     return AblationConfig(
         seeds=list(doc.get("seeds", [0])),
+        rooms=_rooms(file, doc.get("rooms", [])),
         policies=[str(p) for p in doc.get("policies", ["fixed"])],
         variants=[str(v) for v in doc.get("variants", [])],
         scenarios=[s["name"] if isinstance(s, dict) else s for s in doc.get("scenarios", [])],
@@ -148,12 +180,23 @@ def parse_config(doc: dict, file: str, source: Path) -> AblationConfig:
     )
 
 
+def _rooms(file: str, value) -> list[int]:
+    """``rooms``: a list of seeds, or "A-B" (inclusive)."""
+    if isinstance(value, str):
+        lo, _, hi = value.partition("-")
+        if lo.isdigit() and hi.isdigit() and int(lo) <= int(hi):
+            return list(range(int(lo), int(hi) + 1))
+    elif isinstance(value, list) and all(isinstance(v, int) and not isinstance(v, bool) and v >= 0 for v in value):
+        return list(value)
+    raise UserError(f"{file}: 'rooms' must be a list of room seeds or a range \"A-B\", not {value!r}")
+
+
 def check(cfg: AblationConfig, file: str = "config") -> None:
     """Fail before any work: unknown policies, variants without a model, missing recordings, bad scenarios."""
     from eval.ablation.plan import method
 
-    if not cfg.scenarios and not cfg.recordings:
-        raise UserError(f"{file}: nothing to run: add [[scenarios]] or [[recordings]]")
+    if not cfg.scenarios and not cfg.rooms and not cfg.recordings:
+        raise UserError(f"{file}: nothing to run: add [[scenarios]], rooms or [[recordings]]")
     if not cfg.seeds or not all(isinstance(s, int) and not isinstance(s, bool) and s >= 0 for s in cfg.seeds):
         raise UserError(f"{file}: 'seeds' must be a non-empty list of integers >= 0")
     if not 0 < cfg.duration <= 86_400:
@@ -194,6 +237,11 @@ def _check_training(tr: TrainingSpec | None, file: str) -> None:
         raise UserError(f"{file}: training.epochs must be an integer >= 1, not {tr.epochs!r}")
     if not (isinstance(tr.seed, int) and tr.seed >= 0):
         raise UserError(f"{file}: training.seed must be an integer >= 0, not {tr.seed!r}")
+    seeds = tr.seeds
+    if not (isinstance(seeds, tuple) and all(isinstance(x, int) and not isinstance(x, bool) and x >= 0 for x in seeds)):
+        raise UserError(f"{file}: training.seeds must be a list of integers >= 0, not {seeds!r}")
+    if len(set(seeds)) != len(seeds):
+        raise UserError(f"{file}: training.seeds lists a seed twice")
     if not (isinstance(tr.duration, int | float) and 0 < tr.duration <= 86_400):
         raise UserError(f"{file}: training.duration must be in (0, 86400] s, not {tr.duration!r}")
     if not (isinstance(tr.corruption, int | float) and 0 <= tr.corruption <= 1):

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+from collections.abc import Callable, Iterator
 from dataclasses import asdict, astuple, dataclass
 from pathlib import Path
 
@@ -18,7 +19,7 @@ from eval.ablation.config import AblationConfig, TrainingSpec
 from eval.trajectory_io import Trajectory
 from localization.policies import make_policy
 
-CACHE_VERSION = 6
+CACHE_VERSION = 7
 TRAINING_PATHS = ("lawnmower", "loop", "random")
 
 
@@ -37,6 +38,7 @@ class Unit:
     residual_scale: ScoreScale | None  # the residual scorer's calibration; None when no policy reads it
     simulated: bool
     scenario_source: str = ""  # the scenario's built-in name or file, as the config gave it ('' if real)
+    room: str = ""  # the nominal map its detector and calibration come from ('' if real)
 
     def key(self) -> str:
         scale = None if self.residual_scale is None else [round(v, 9) for v in astuple(self.residual_scale)]
@@ -146,20 +148,21 @@ class Item:
     path: Path
     simulated: bool
     source: str = ""
+    trained_on: str = ""  # the nominal scenario of its detector and calibration ('' if real)
 
 
 def recordings(cfg: AblationConfig, out: Path) -> list[Item]:
-    """Simulate the scenarios' trajectories and import the real recordings (cached under ``out``)."""
+    """Simulate the maps' trajectories and import the real recordings (cached under ``out``)."""
     from data.importers import IMPORTERS
 
     items = []
-    for name in cfg.scenarios:
+    for name, trained_on in cfg.maps():
         scenario = cfg.scenario(name)
         for seed in cfg.seeds:
             d = out / "recordings" / f"{scenario.name}-{cfg.path}-{cfg.duration:g}s-seed{seed}"
             if not (d / "meta.json").is_file():
                 simulate_trajectory(scenario, seed, path=cfg.path, duration=cfg.duration).save(d)
-            items.append(Item(scenario.name, seed, d, True, name))
+            items.append(Item(scenario.name, seed, d, True, name, trained_on))
     for r in cfg.recordings:
         src = cfg.source / r.path
         name = r.name or src.name
@@ -172,10 +175,11 @@ def recordings(cfg: AblationConfig, out: Path) -> list[Item]:
     return items
 
 
-def training_recordings(cfg: AblationConfig, out: Path) -> list[Path]:
-    """The nominal trajectories of ``[training]``, and one more kept apart to calibrate ``residual``."""
+def training_recordings(cfg: AblationConfig, out: Path, nominal: str) -> list[Path]:
+    """The nominal trajectories of ``[training]`` in the scenario ``nominal``, and one more kept
+    apart to calibrate ``residual``."""
     tr = cfg.training or TrainingSpec()
-    scenario = cfg.scenario(tr.scenario)
+    scenario = cfg.scenario(nominal)
     paths = []
     for k in range(tr.trajectories + 1):
         seed = 100 + k
@@ -187,59 +191,128 @@ def training_recordings(cfg: AblationConfig, out: Path) -> list[Path]:
     return paths
 
 
-def train_detectors(cfg: AblationConfig, out: Path, progress: bool) -> dict[str, Path]:
+@dataclass(frozen=True)
+class Training:
+    """One detector to train: a unit of work like a run, so that any executor trains them side by side."""
+
+    variant: str
+    seed: int
+    epochs: int
+    corruption: float
+    recordings: tuple[str, ...]
+    model: str  # where it is saved
+
+
+def train(job: Training) -> str:
+    """Train and save one detector, on one thread whatever the executor (torch's sums then run in
+    the same order in this process, a pool's worker or Ray's: the same seed gives the same model)."""
+    import torch
+
     from novelty.detector import EPSNoDe
 
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        recs = [load_recording(p) for p in job.recordings]
+        EPSNoDe(job.variant, epochs=job.epochs, seed=job.seed, corruption=job.corruption).fit(recs).save(job.model)
+    finally:
+        torch.set_num_threads(threads)
+    return job.model
+
+
+def detectors(cfg: AblationConfig, out: Path, nominal: str) -> tuple[dict[str, Path], list[Training]]:
+    """The detector of every variant (by its label: ``TrainingSpec.label``) for the maps of the
+    scenario ``nominal`` - given, or trained on its nominal trajectories once per training seed -
+    and the trainings still to do (their models not cached under OUT/models yet)."""
     models: dict[str, Path] = {v: cfg.source / m for v, m in cfg.models.items()}
-    missing = [v for v in cfg.variants if v not in models]
-    if not missing:
-        return models
-    paths = training_recordings(cfg, out)[:-1]
-    recs = [load_recording(p) for p in paths]
     tr = cfg.training
-    key = [CACHE_VERSION, [_digest_dir(p) for p in paths], tr.epochs, tr.seed, tr.corruption]
-    digest = hashlib.sha256(json.dumps(key).encode()).hexdigest()[:12]
-    for v in tqdm(missing, desc="training detectors", unit="model", disable=None if progress else True):
+    todo = [(v, seed) for v in cfg.variants if v not in models for seed in tr.training_seeds()]
+    if not todo:
+        return models, []
+    paths = training_recordings(cfg, out, nominal)[:-1]
+    jobs = []
+    for v, seed in todo:
+        key = [CACHE_VERSION, [_digest_dir(p) for p in paths], tr.epochs, seed, tr.corruption]
+        digest = hashlib.sha256(json.dumps(key).encode()).hexdigest()[:12]
         f = out / "models" / f"{v}-{digest}.pt"
         if not f.is_file():
-            EPSNoDe(v, epochs=tr.epochs, seed=tr.seed, corruption=tr.corruption).fit(recs).save(f)
-        models[v] = f
-    return models
+            jobs.append(Training(v, seed, tr.epochs, tr.corruption, tuple(str(p) for p in paths), str(f)))
+        models[tr.label(v, seed)] = f
+    return models, jobs
 
 
-def prepare(cfg: AblationConfig, out: Path, progress: bool = True) -> tuple[list[Unit], dict]:
-    """Every unit of the ablation, with what it needs made; and what was made (for run.json)."""
+def _here(fn: Callable, items: list) -> Iterator:
+    return map(fn, items)
+
+
+def _labels(cfg: AblationConfig, variants: list[str]) -> list[str]:
+    """A policy's variants as the results name them: one per detector training seed for a
+    detector trained here (not one given in [models], not '-')."""
+    tr = cfg.training
+    out = []
+    for v in variants:
+        trained = tr is not None and v in cfg.variants and v not in cfg.models
+        out += [tr.label(v, seed) for seed in tr.training_seeds()] if trained else [v]
+    return out
+
+
+def prepare(
+    cfg: AblationConfig, out: Path, progress: bool = True, map_unordered: Callable | None = None
+) -> tuple[list[Unit], dict]:
+    """Every unit of the ablation, with what it needs made (detectors trained on ``map_unordered``,
+    an executor; default: here, one after the other); and what was made (for run.json)."""
     from localization.ranges import residual_calibration
 
     out.mkdir(parents=True, exist_ok=True)
     items = recordings(cfg, out)
     methods = {p: method(p) for p in cfg.policies}
-    models = train_detectors(cfg, out, progress) if cfg.needs_detector() else {}
-    residual = None
+    # One detector and one residual calibration per nominal map the simulated maps come from.
+    nominals = sorted({it.trained_on for it in items if it.simulated})
+    if not nominals and cfg.needs_detector():  # real recordings only: trained on [training]'s map
+        nominals = [(cfg.training or TrainingSpec()).scenario]
+    models, jobs = {}, []
+    if cfg.needs_detector():
+        for n in nominals:
+            models[n], more = detectors(cfg, out, n)
+            jobs += more
+    (out / "models").mkdir(parents=True, exist_ok=True)
+    trained = (map_unordered or _here)(train, jobs)
+    for _ in tqdm(trained, total=len(jobs), desc="training detectors", unit="model", disable=not progress or None):
+        pass
+    residual = {}
     if any(m.reads_residual for m in methods.values()):
-        residual = residual_calibration(load_recording(training_recordings(cfg, out)[-1]))
+        for n in nominals or [(cfg.training or TrainingSpec()).scenario]:
+            residual[n] = residual_calibration(load_recording(training_recordings(cfg, out, n)[-1]))
+    fallback = nominals[0] if nominals else (cfg.training or TrainingSpec()).scenario
     digests = {it.path: _digest_dir(it.path) for it in items}
-    model_digest = {v: hashlib.sha256(p.read_bytes()).hexdigest()[:16] for v, p in models.items()}
-    units = [
-        Unit(
-            it.scenario,
-            it.seed,
-            pol,
-            v,
-            str(it.path),
-            digests[it.path],
-            str(models[v]) if v in models else "",
-            model_digest.get(v, ""),
-            residual,
-            it.simulated,
-            it.source,
-        )  # fmt: skip
-        for it in items
-        for pol, m in methods.items()
-        for v in m.variants(cfg, it.simulated)
-    ]
+    model_digest = {
+        (n, v): hashlib.sha256(p.read_bytes()).hexdigest()[:16] for n, ms in models.items() for v, p in ms.items()
+    }
+    units = []
+    for it in items:
+        nominal = it.trained_on or fallback
+        room = cfg.scenario(nominal).name if it.simulated else ""
+        for pol, m in methods.items():
+            for v in _labels(cfg, m.variants(cfg, it.simulated)):
+                model = models.get(nominal, {}).get(v)
+                units.append(
+                    Unit(
+                        it.scenario,
+                        it.seed,
+                        pol,
+                        v,
+                        str(it.path),
+                        digests[it.path],
+                        str(model) if model else "",
+                        model_digest.get((nominal, v), ""),
+                        residual.get(nominal),
+                        it.simulated,
+                        it.source,
+                        room,
+                    )  # fmt: skip
+                )
     made = {
-        "models": {k: str(v) for k, v in models.items()},
-        "residual_calibration": None if residual is None else asdict(residual),
+        "models": {n: {v: str(p) for v, p in ms.items()} for n, ms in models.items()},
+        "residual_calibration": {n: asdict(r) for n, r in residual.items()},
     }
     return units, made

@@ -168,9 +168,14 @@ def write_outputs(out: Path, rows: list[dict], cfg_text: str, extra: dict) -> No
         f.write(",".join(RESULT_COLUMNS) + "\n")
         for r in rows:
             f.write(",".join(_fmt(r[c]) for c in RESULT_COLUMNS) + "\n")
+    from eval.ablation.rooms import room_figure, summarize_rooms
+
+    rooms = summarize_rooms(rows)  # generated rooms: the cross-room tables, and their figure
     with atomic_file(out / "summary.md") as f:
-        f.write("# Ablation\n\n" + summarize(rows) + "\n")
+        f.write("# Ablation\n\n" + (rooms + "\n\n## Every map\n\n" if rooms else "") + summarize(rows) + "\n")
     figures.save(figures.box_plots(rows, order=POLICY_ORDER), out / "ate_boxplots.png")
+    if rooms:
+        figures.save(room_figure(rows), out / "rooms.png")
     with atomic_file(out / "run.json") as f:
         json.dump({"config": cfg_text, **extra}, f, indent=2)
 

@@ -17,6 +17,7 @@ from eval.ablation.plan import Unit, method
 
 RESULT_COLUMNS = (
     "scenario",
+    "room",  # the nominal map the run's detector and calibration come from (generated rooms: its name)
     "policy",
     "variant",
     "seed",
@@ -45,6 +46,7 @@ def run_unit(unit: Unit) -> dict:
     ate, cons = m.get("ate", {}), m.get("consistency", {})
     return {
         "scenario": unit.scenario,
+        "room": unit.room,
         "policy": unit.policy,
         "variant": unit.variant,
         "seed": unit.seed,
