@@ -149,9 +149,10 @@ def _max(v: np.ndarray) -> float:
 
 
 def summarize_rooms(rows: list[dict]) -> str:
-    """Markdown: across rooms with the bars (met or not), then every room."""
+    """Markdown: across rooms with the bars (met or not), then every room ("" for fewer than two
+    rooms: one room's maps are read in the per-map tables)."""
     per_room = room_rows(rows)
-    if not per_room:
+    if len({r.room for r in per_room}) < 2:
         return ""
     lines = [
         "## Across rooms",
