@@ -102,9 +102,12 @@ def new_input() -> np.ndarray:
 
 
 @njit(cache=True)
-def apply_stages(stages, y, S0, R, bias):
+def apply_stages(stages, y, S0, R, bias, R_nominal):
     """Run the state-dependent policy stages on one range whose state-independent part gave
-    (R, bias); returns (R, use, gate_nis, gate_threshold)."""
+    (R, bias); returns (R, use, gate_nis, gate_threshold). The gate asks whether the range is
+    consistent with a nominal one, so it tests the innovation against S0 + ``R_nominal`` (sigma^2),
+    not against the R an error estimate inflated: that would widen the gate for the very ranges
+    the estimate suspects."""
     use = True
     gate_nis = np.nan
     gate_thr = np.nan
@@ -112,7 +115,7 @@ def apply_stages(stages, y, S0, R, bias):
         code = int(stages[k, 0])
         if code == STAGE_GATING:
             yb = y - bias
-            nis = yb * yb / (S0 + R)
+            nis = yb * yb / (S0 + R_nominal)
             if nis > stages[k, 1]:
                 use = False
                 gate_nis = nis
@@ -403,7 +406,7 @@ def run_chunk(
         S0 = innovation_variance(P, H)
         y0 = z - h
         bias = rng[k, R_BIAS]
-        R, use, gate_nis, gate_thr = apply_stages(stages, y0, S0, sigma2 + rng[k, R_EXTRA_VAR], bias)
+        R, use, gate_nis, gate_thr = apply_stages(stages, y0, S0, sigma2 + rng[k, R_EXTRA_VAR], bias, sigma2)
         y = y0 - bias
         S = S0 + R
         nis = y * y / S

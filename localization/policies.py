@@ -9,9 +9,14 @@ A policy has up to two parts, as Stone Soup splits measurement models from gater
   as a stage (:meth:`Policy.stage`, ``kernel.apply_stages``).
 
 A chain ``a+b+...`` sums its parts' columns (R = sigma^2 + added variances, the range corrected by
-the biases), then runs their stages in the order written, each seeing the R before it. So
-``novelty+gating`` gates with S = S0 + sigma^2 + err^2 (the inflated range passes the gate), and
-``gating+novelty`` means the same. Names (``POLICIES``):
+the biases), then runs their stages in the order written, each seeing the R before it - except the
+gate, which asks whether a range is consistent with a nominal one and so tests against
+S = S0 + sigma^2 whatever the chain added. ``novelty+gating`` (or ``gating+novelty``) rejects what a
+nominal range could not be, then weights the rest by sigma^2 + err^2. (Gating against the inflated
+R, as before, let the ranges the detector suspects through a gate widened for them: on the tuning
+rooms, ``eval/configs/rooms-tuning.toml``, the nominal gate is 0.999 x the best classical policy in
+the median room against 1.004 x for ``rng``, its worst room 1.03 x against 1.08 x for ``rng-fp``.)
+Names (``POLICIES``):
 
 ==============  =========================================================================================
 fixed           R = sigma^2
@@ -274,7 +279,8 @@ class Chain:
 
         inputs = PolicyInputs({s: np.array([ctx.score]) for s in self.reads}, np.array([ctx.true_bias]))
         extra, bias = self.columns(inputs)
-        R, use, gate_nis, gate_thr = apply_stages(self.stages, ctx.y, ctx.S0, ctx.sigma2 + extra[0], bias[0])
+        R0 = ctx.sigma2
+        R, use, gate_nis, gate_thr = apply_stages(self.stages, ctx.y, ctx.S0, R0 + extra[0], bias[0], R0)
         return Decision(R, bool(use), float(bias[0]), "" if use else gate_reason(gate_nis, gate_thr))
 
 

@@ -205,13 +205,18 @@ def test_policies_known_answers() -> None:
     assert make_policy("robust-gm").decide(outlier).R > robust.decide(outlier).R  # redescending: harder
     nov = make_policy("novelty+gating")  # the detector's score is its error estimate [m] already
     d = nov.decide(Context(5.0, 1.0, 0.01, 0.0025, score=1.0))
-    assert d.R == pytest.approx(0.0025 + 1.0) and d.use  # inflated first, so the gate lets it through
+    # The gate tests the range against a nominal one (S0 + sigma^2), not against the R the score
+    # inflated: a 1 m innovation is rejected however much the detector expected it ...
+    assert not d.use and d.gate == f"nis {1.0 / 0.0125:.1f} > {chi2.ppf(0.99, 1):.2f}"
+    # ... and one that passes is weighted by sigma^2 + err^2.
+    d = nov.decide(Context(5.0, 0.05, 0.01, 0.0025, score=0.3))
+    assert d.use and d.R == pytest.approx(0.0025 + 0.09)
     assert nov.decide(Context(5.0, 0.01, 0.01, 0.0025, score=0.0)).R == 0.0025  # nothing unexplained: as it is
     assert nov.decide(Context(5.0, 1.0, 0.01, 0.0025)).R == 0.0025  # no score: no information
     # The residual scorer maps its raw score to metres by its calibration: 2 x (0.6 - 0.1) = 1 m.
     scale = ResidualScorer(ScoreScale(alpha=2.0, offset=0.1)).scale
     res = make_policy("residual+gating")
-    d = res.decide(Context(5.0, 1.0, 0.01, 0.0025, score=float(scale.error(0.6))))
+    d = res.decide(Context(5.0, 0.05, 0.01, 0.0025, score=float(scale.error(0.6))))
     assert d.R == pytest.approx(0.0025 + 1.0) and d.use
     assert res.decide(Context(5.0, 0.01, 0.01, 0.0025, score=float(scale.error(0.09)))).R == 0.0025  # nominal
     corrected = make_policy("novelty+bias").decide(Context(5.0, 1.0, 0.01, 0.0025, score=0.4))
