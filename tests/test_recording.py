@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -120,6 +121,11 @@ def test_save_replaces_atomically_and_failed_save_leaves_nothing(tmp_path: Path)
         rec.save(tmp_path / "r2")
     assert sorted(p.name for p in tmp_path.iterdir()) == ["r"]
     assert load_recording(tmp_path / "r").ranges.range[0] == 2.5
+    # Written as a plain mkdir and open would have (the umask's modes), not tempfile's 0700 / 0600.
+    mask = os.umask(0)
+    os.umask(mask)
+    assert (tmp_path / "r").stat().st_mode & 0o777 == 0o777 & ~mask
+    assert (tmp_path / "r" / "ranges.csv").stat().st_mode & 0o777 == 0o666 & ~mask
 
 
 # -- malformed inputs -----------------------------------------------------------------------------

@@ -96,17 +96,18 @@ def test_room_report_pairs_by_map_and_seed_against_the_rooms_best_classical_poli
 def test_ablate_runs_generated_rooms_with_a_detector_per_room(tmp_path: Path, capsys) -> None:
     cfg = tmp_path / "rooms.toml"
     cfg.write_text(
-        'rooms = [3]\nseeds = [0]\npolicies = ["fixed", "gating", "novelty"]\nvariants = ["rng"]\nduration = 20.0\n'
+        'rooms = [3, 4]\nseeds = [0]\npolicies = ["fixed", "gating", "novelty"]\nvariants = ["rng"]\nduration = 20.0\n'
         "[training]\ntrajectories = 1\nduration = 20.0\nepochs = 2\nseeds = [0, 1]\n"
     )
     rc, _, err = run_cli(capsys, "ablate", cfg, "--out", tmp_path / "out", "--workers", "1")
     assert rc == 0, err
     lines = (tmp_path / "out" / "results.csv").read_text().splitlines()
     rows = [dict(zip(lines[0].split(","), line.split(","), strict=True)) for line in lines[1:]]
-    assert {r["room"] for r in rows} == {"room-003"}
-    assert {r["scenario"] for r in rows} == {"room-003", *(generate_room(3).name(k) for k in (1, 2))}
+    assert {r["room"] for r in rows} == {"room-003", "room-004"}
+    maps = {r["scenario"] for r in rows if r["room"] == "room-003"}
+    assert maps == {"room-003", *(generate_room(3).name(k) for k in (1, 2))}
     assert {r["variant"] for r in rows if r["policy"] == "novelty"} == {"rng/s0", "rng/s1"}
-    assert len(list((tmp_path / "out" / "models").glob("rng-*.pt"))) == 2  # one per training seed, this room's
+    assert len(list((tmp_path / "out" / "models").glob("rng-*.pt"))) == 4  # per room, per training seed
     summary = (tmp_path / "out" / "summary.md").read_text()
     assert "## Across rooms" in summary and "| room-003 | novelty | rng/s1 | gating |" in summary
     assert (tmp_path / "out" / "rooms.png").is_file() and (tmp_path / "out" / "ablation.rrd").is_file()
