@@ -110,7 +110,11 @@ def test_ablate_runs_generated_rooms_with_a_detector_per_room(tmp_path: Path, ca
     assert len(list((tmp_path / "out" / "models").glob("rng-*.pt"))) == 4  # per room, per training seed
     summary = (tmp_path / "out" / "summary.md").read_text()
     assert "## Across rooms" in summary and "| room-003 | novelty | rng/s1 | gating |" in summary
-    assert (tmp_path / "out" / "rooms.png").is_file() and (tmp_path / "out" / "ablation.rrd").is_file()
+    assert (tmp_path / "out" / "rooms.png").is_file()
+    from eval.rerun_log import entity_counts
+
+    logged = " ".join(entity_counts(tmp_path / "out" / "ablation.rrd"))
+    assert "room-003" in logged and "room-004" not in logged  # one room in the scene, not two drawn over each other
 
 
 def test_a_detector_trained_in_a_worker_is_the_one_trained_here(tmp_path: Path) -> None:

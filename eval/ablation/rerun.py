@@ -11,7 +11,8 @@ from eval.ablation.plan import Unit, method
 
 def log_runs(stream, cfg: AblationConfig, units: list[Unit]) -> list[str]:
     """Log the scene and, for each scenario's first seed, every filter policy's run; returns the
-    runs' entity names. Scenarios are read as the config gave them (a built-in name or a file)."""
+    runs' entity names. Scenarios are read as the config gave them (a built-in name, a file or a
+    generated room); of generated rooms, the first room's maps only."""
     from eval.pipeline import run
     from eval.rerun_log import entity, log_recording, log_run, log_scene
     from localization.baselines import dead_reckoning
@@ -21,6 +22,11 @@ def log_runs(stream, cfg: AblationConfig, units: list[Unit]) -> list[str]:
     logged_scene = False
     seen: dict[str, object] = {}
     first_seed: dict[str, int] = {}
+    # One room in the scene: generated rooms each have their own walls and anchors, which drawn
+    # together hide each other (and twenty rooms' runs make a recording of half a gigabyte). The
+    # first room's maps are logged, and the real recordings (no room).
+    rooms = [u.room for u in units if u.room]
+    units = [u for u in units if not u.room or u.room == rooms[0]]
     for u in units:
         first_seed.setdefault(u.scenario, u.seed)
     for u in units:
