@@ -36,7 +36,7 @@ from data.errors import RecordingError
 pa.set_memory_pool(pa.system_memory_pool())
 
 WRITE_CHUNK = 1 << 13  # rows formatted at a time: memory stays small whatever the length of the log
-READ_BLOCK = 1 << 20  # bytes pyarrow parses at a time
+READ_BLOCK = 1 << 16  # bytes pyarrow parses at a time; it reads ~32 blocks ahead, so this bounds its memory
 
 
 # -- writing -------------------------------------------------------------------------------------------
