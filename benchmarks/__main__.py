@@ -321,14 +321,16 @@ def bench_ablation(quick: bool) -> dict:
     local workers, and on a local Ray when Ray is installed; results.csv rows compared.
 
     A worker starts in about 2 s here (imports, compiled code loaded): the sweep is sized like a
-    real one, tens of seconds of units, so that the figure is the sweep's and not the start-up's.
+    real one - every policy on each recording, half a minute of runs on one worker - so that the
+    figure is the sweep's and not the start-up's.
     """
     from eval.ablation import AblationConfig, execute, prepare
     from eval.executors import local
 
+    policies = ["fixed", "gating", "robust", "robust-gm", "residual", "residual+gating", "gating+robust", "oracle"]
     cfg = AblationConfig(
         seeds=list(range(4 if quick else 10)),
-        policies=["fixed", "gating", "robust", "residual"],
+        policies=policies[:4] if quick else policies,
         scenarios=["case-b", "case-c"],
         duration=120.0 if quick else 600.0,
     )
