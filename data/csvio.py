@@ -109,10 +109,15 @@ def format_cells(values: np.ndarray) -> pa.Array:
     return format_text(values) if values.dtype.kind in "US" else format_numbers(values)
 
 
+def write_header(f: BinaryIO, names: list[str] | tuple[str, ...], sep: str = ",") -> None:
+    """A header line, into a file opened in binary mode."""
+    f.write((sep.join(names) + "\n").encode())
+
+
 def write_columns(path: Path, names: list[str], columns: list[np.ndarray], sep: str = ",") -> None:
     """A CSV file with a header line from equal-length columns (see :func:`append_columns`)."""
     with open(path, "wb") as f:
-        f.write((sep.join(names) + "\n").encode())
+        write_header(f, names, sep)
         append_columns(f, columns, sep)
 
 
@@ -124,9 +129,9 @@ def append_columns(f: BinaryIO, columns: list[np.ndarray], sep: str = ",") -> No
 def append_files(targets: list[tuple[BinaryIO, list[np.ndarray], str]]) -> None:
     """Rows appended to several files at once, each ``(file, columns, separator)``, all columns of
     one length; a column that two files share (the same array object) is formatted once."""
-    n = len(targets[0][1][0])
+    distinct = {id(c): c for _, columns, _ in targets for c in columns}
+    n = len(next(iter(distinct.values()))) if distinct else 0
     for lo in range(0, n, WRITE_CHUNK):
-        distinct = {id(c): c for _, columns, _ in targets for c in columns}
         # pyarrow's kernels release the GIL: the columns are formatted side by side.
         chunks = [c[lo : lo + WRITE_CHUNK] for c in distinct.values()]
         text = dict(zip(distinct, _pool().map(format_cells, chunks), strict=True))

@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
-from data.csvio import append_columns, append_files, read_header, read_numbers
+from data.csvio import append_columns, append_files, read_header, read_numbers, write_header
 from data.errors import RecordingError
 from localization.ekf import DIAGNOSTIC_COLUMNS
 from localization.models import MotionModel
@@ -44,8 +44,8 @@ class RunWriter:
     def __init__(self, out: Path, motion: MotionModel):
         self.heading = motion.index.heading
         self._files = [open(out / name, "wb") for name in ("trajectory.csv", "diagnostics.csv", "trajectory.tum")]
-        self._files[0].write((",".join(TRAJECTORY_COLUMNS) + "\n").encode())
-        self._files[1].write((",".join(DIAGNOSTIC_COLUMNS) + "\n").encode())
+        write_header(self._files[0], TRAJECTORY_COLUMNS)
+        write_header(self._files[1], DIAGNOSTIC_COLUMNS)
 
     def write(self, t: np.ndarray, position: np.ndarray, heading: np.ndarray, P: np.ndarray, diagnostics: dict) -> None:
         """States (t, position (n, 3), heading, P (n, dim, dim)) and the diagnostics of their updates."""

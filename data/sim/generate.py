@@ -25,6 +25,8 @@ import tomli_w
 
 from data.atomic import atomic_file
 from data.errors import ScenarioError
+from data.sim.geometry import segment_box_lengths
+from data.sim.scenario import Grid, Scenario
 
 # A change is large (metal, people, concrete: metres of bias, links lost) or moderate (centimetres to
 # decimetres through drywall, glass, wood). Every room gets changes of both.
@@ -83,11 +85,10 @@ def generate_room(seed: int, spec: RoomSpec | None = None) -> Room:
     free_hi = np.array([w - margin, d - margin]) - rng.uniform(0, 0.1, 2) * [w, d]
     shape = np.maximum(np.floor((free_hi - free_lo) / GRID_SPACING).astype(int) + 1, 3)
     origin = np.round(free_lo, 2)
-    grid_hi = origin + GRID_SPACING * (shape - 1)
     grid = {"origin": origin.tolist(), "shape": shape.tolist(), "spacing": GRID_SPACING}
-    points = _grid_points(origin, shape)
+    points = Grid(tuple(origin), tuple(shape), GRID_SPACING).points()
 
-    anchors = _anchors(rng, spec, size, origin, grid_hi)
+    anchors = _anchors(rng, spec, size)
     furniture: list[dict] = []
     for k in range(int(rng.integers(spec.furniture[0], spec.furniture[1] + 1))):
         item = _furniture(rng, k, size, points, anchors)
@@ -112,7 +113,7 @@ def generate_room(seed: int, spec: RoomSpec | None = None) -> Room:
         rng.choice(MODERATE, max(1, spec.changes - n_large), replace=False)
     )
     changes = []
-    for kind in kinds[: max(spec.changes, 2)]:
+    for kind in kinds:
         # A kind that finds no place in this room (a crate shadows nothing in a tall one) gives way
         # to another of its class, so that every changed map has changed.
         family = LARGE if kind in LARGE else MODERATE
@@ -168,14 +169,7 @@ def write_room(room: Room, folder: str | Path) -> list[Path]:
 # -- drawing -------------------------------------------------------------------------------------------
 
 
-def _grid_points(origin: np.ndarray, shape: np.ndarray) -> np.ndarray:
-    xs = origin[0] + GRID_SPACING * np.arange(shape[0])
-    ys = origin[1] + GRID_SPACING * np.arange(shape[1])
-    gx, gy = np.meshgrid(xs, ys)
-    return np.column_stack([gx.ravel(), gy.ravel()])
-
-
-def _anchors(rng, spec: RoomSpec, size: np.ndarray, grid_lo: np.ndarray, grid_hi: np.ndarray) -> np.ndarray:
+def _anchors(rng, spec: RoomSpec, size: np.ndarray) -> np.ndarray:
     """Anchors on the walls (0.1-0.4 m off them), spread around the room or, in poor geometry,
     along one wall or two adjacent ones."""
     n = int(rng.integers(spec.anchors[0], spec.anchors[1] + 1))
@@ -272,19 +266,10 @@ def _change(rng, kind: str, size: np.ndarray, points: np.ndarray, anchors: np.nd
             # Long side across the link (axis-aligned: across the link's larger component).
             across = 1 if abs(link[0]) >= abs(link[1]) else 0
             lo, hi = _shape(rng, kind, c, across, h)
-            if _fits(lo, hi, size, points, anchors) and _shadows(lo, hi, tag, anchors):
+            if _fits(lo, hi, size, points, anchors) and _crossed(tag, anchors, lo[None], hi[None]).any():
                 out.append(_box(f"{kind}-{n + 1}", _material(kind), lo, hi))
                 break
     return out
-
-
-def _shadows(lo: np.ndarray, hi: np.ndarray, tag: np.ndarray, anchors: np.ndarray) -> bool:
-    """Whether the box stands between some grid point (at tag height) and some anchor."""
-    from data.sim.geometry import segment_box_lengths
-
-    a = np.repeat(tag, len(anchors), axis=0)
-    b = np.tile(anchors, (len(tag), 1))
-    return bool(np.any(segment_box_lengths(a, b, lo[None], hi[None]) > 0))
 
 
 def _material(kind: str) -> str:
@@ -329,15 +314,18 @@ def _shape(rng, kind: str, c: np.ndarray, across: int, room_height: float) -> tu
     return np.r_[c - half, z0], np.r_[c + half, min(z1, room_height - 0.02)]
 
 
-def blocked_links(scenario, points: np.ndarray | None = None) -> np.ndarray:
+def blocked_links(scenario: Scenario) -> np.ndarray:
     """(grid points, anchors) True where the line of sight crosses one of the scenario's obstacles."""
-    from data.sim.geometry import segment_box_lengths
-
-    p = scenario.tag_points() if points is None else points
+    p = scenario.tag_points()
     if not scenario.obstacles:
         return np.zeros((len(p), len(scenario.anchors)), bool)
     lo = np.array([b.lo for b in scenario.obstacles])
     hi = np.array([b.hi for b in scenario.obstacles])
-    a = np.repeat(p, len(scenario.anchors), axis=0)
-    b = np.tile(scenario.anchors, (len(p), 1))
-    return (segment_box_lengths(a, b, lo, hi).max(axis=1) > 0).reshape(len(p), len(scenario.anchors))
+    return _crossed(p, scenario.anchors, lo, hi)
+
+
+def _crossed(points: np.ndarray, anchors: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    """(points, anchors) True where the segment point -> anchor crosses one of the boxes [lo, hi]."""
+    a = np.repeat(points, len(anchors), axis=0)
+    b = np.tile(anchors, (len(points), 1))
+    return (segment_box_lengths(a, b, lo, hi).max(axis=1) > 0).reshape(len(points), len(anchors))

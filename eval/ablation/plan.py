@@ -266,10 +266,9 @@ def prepare(
     out.mkdir(parents=True, exist_ok=True)
     items = recordings(cfg, out)
     methods = {p: method(p) for p in cfg.policies}
-    # One detector and one residual calibration per nominal map the simulated maps come from.
-    nominals = sorted({it.trained_on for it in items if it.simulated})
-    if not nominals and cfg.needs_detector():  # real recordings only: trained on [training]'s map
-        nominals = [(cfg.training or TrainingSpec()).scenario]
+    # One detector and one residual calibration per nominal map the simulated maps come from
+    # (real recordings only: [training]'s map).
+    nominals = sorted({it.trained_on for it in items if it.simulated}) or [(cfg.training or TrainingSpec()).scenario]
     models, jobs = {}, []
     if cfg.needs_detector():
         for n in nominals:
@@ -281,17 +280,16 @@ def prepare(
         pass
     residual = {}
     if any(m.reads_residual for m in methods.values()):
-        for n in nominals or [(cfg.training or TrainingSpec()).scenario]:
+        for n in nominals:
             residual[n] = residual_calibration(load_recording(training_recordings(cfg, out, n)[-1]))
-    fallback = nominals[0] if nominals else (cfg.training or TrainingSpec()).scenario
+    room = {n: cfg.scenario(n).name for n in {it.trained_on for it in items if it.simulated}}
     digests = {it.path: _digest_dir(it.path) for it in items}
     model_digest = {
         (n, v): hashlib.sha256(p.read_bytes()).hexdigest()[:16] for n, ms in models.items() for v, p in ms.items()
     }
     units = []
     for it in items:
-        nominal = it.trained_on or fallback
-        room = cfg.scenario(nominal).name if it.simulated else ""
+        nominal = it.trained_on or nominals[0]
         for pol, m in methods.items():
             for v in _labels(cfg, m.variants(cfg, it.simulated)):
                 model = models.get(nominal, {}).get(v)
@@ -308,7 +306,7 @@ def prepare(
                         residual.get(nominal),
                         it.simulated,
                         it.source,
-                        room,
+                        room[nominal] if it.simulated else "",
                     )  # fmt: skip
                 )
     made = {
