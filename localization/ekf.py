@@ -28,7 +28,7 @@ import numpy as np
 from data.errors import UserError
 from data.recording import Recording, Table
 from localization import kernel as compiled
-from localization.models import MOTIONS, MotionModel
+from localization.models import MOTIONS, RANGE_OFFSET, MotionModel
 from localization.policies import Chain, gate_reason, make_policy
 from localization.ranges import RangeContext, Scorer, odometry_buffer
 
@@ -66,6 +66,13 @@ class Config:
     # is impossible (ranges only ever come out long): not used, counted.
     short_sigmas: float = 5.0
     short_floor: float = 2.0
+    # The +offset models' range offset opens as a state once offset_ranges inlying ranges of the
+    # settled filter (position variance below offset_settled [m^2]) show a mean innovation beyond
+    # offset_open sigma and 3 standard errors; a range with NIS above offset_outlier never moves it.
+    offset_open: float = 0.5
+    offset_ranges: int = 30
+    offset_settled: float = 0.01
+    offset_outlier: float = 9.0
 
 
 @dataclass
@@ -104,12 +111,13 @@ def range_sigma(meta: dict, config: Config | None = None) -> float:
 
 def choose_motion(name: str = "auto", has_odometry: bool = True, q_cv: float = 0.5) -> MotionModel:
     """The motion model by name (``MOTIONS``); ``auto`` takes odometry when the recording has it,
-    else a constant velocity. The ``+offset`` models add the range offset every anchor shares (an
-    uncalibrated antenna delay) as a state: on Labyrinth it halves the error (0.16 -> 0.08 m, the
-    offset found is 0.10 m), but a burst of NLoS ranges on some anchors leaks into it and outlives
-    the burst, and with one range a second it is hardly observable, so it is not the default."""
+    else a constant velocity, each with the range offset every anchor shares (an uncalibrated
+    antenna delay) as a state. That state stays closed - the filter runs exactly as without it -
+    until the settled filter's inlying innovations show an offset (``Config.offset_*``,
+    ``kernel._offset_range``): the simulator's ranges never open it; Labyrinth's 10 cm open it
+    within 5 s and halve the error (0.16 -> 0.09 m)."""
     if name == "auto":
-        name = "odometry" if has_odometry else "cv2d"
+        name = "odometry+offset" if has_odometry else "cv2d+offset"
     if name not in MOTIONS:
         raise UserError(f"unknown motion model '{name}' (known: auto, {', '.join(MOTIONS)})")
     motion = MOTIONS[name](q_cv)
@@ -155,6 +163,11 @@ class Localizer:
                 cfg.short_sigmas,
                 cfg.short_floor,
                 cfg.init_window_rms,
+                cfg.offset_open,
+                cfg.offset_ranges,
+                cfg.offset_settled,
+                cfg.offset_outlier,
+                RANGE_OFFSET.prior_sd**2,
             ]
         )
         self._fixbuf = np.zeros((max(int(cfg.init_fixes), 1), 3))

@@ -52,9 +52,15 @@ DIAG_DTYPE = np.dtype(
             "bias_correction",
             "gate_nis",
             "gate_threshold",
+            "offset",
         )
     ]
 )
+
+# What a range did with the model's range offset (diagnostics ``offset``): the model has none; the
+# offset is closed (held at 0, out of the filter); it opened at this range; it is open and the range
+# moved it; it is open and the range, an outlier, did not.
+OFFSET_NONE, OFFSET_CLOSED, OFFSET_OPENED, OFFSET_MOVED, OFFSET_HELD = -1.0, 0.0, 1.0, 2.0, 3.0
 
 # -- carried state -----------------------------------------------------------------------------------
 (
@@ -73,8 +79,12 @@ DIAG_DTYPE = np.dtype(
     S_START_RMS,
     S_START_LOOSE,
     S_NIS_ABOVE,
-) = range(15)
-N_STATE = 15
+    S_OFFSET_OPEN,
+    S_OFFSET_N,
+    S_OFFSET_SUM,
+    S_OFFSET_SUMSQ,
+) = range(19)
+N_STATE = 19
 # Event counters.
 E_UNKNOWN, E_NONFINITE_RANGE, E_BACKWARDS, E_NONFINITE_ODO, E_SHORT = range(5)
 N_EVENTS = 5
@@ -83,10 +93,11 @@ I_X, I_Y, I_Z, I_HEADING, I_OFFSET = range(5)
 
 
 # config: init_distance, init_timeout, divergence_window, divergence_fraction, nis_bound, sigma,
-# init_spread (how far the start's fixes may lie from their median), short_sigmas and short_floor
-# (see run_chunk)
+# init_spread (how far the start's fixes may lie from their median), short_sigmas and short_floor,
+# the init window's RMS bound (see run_chunk), and the range offset's opening rule (see _offset_range)
 (C_INIT_DISTANCE, C_INIT_TIMEOUT, C_DIV_WINDOW, C_DIV_FRACTION, C_NIS_BOUND, C_SIGMA) = range(6)
 C_INIT_SPREAD, C_SHORT, C_SHORT_M, C_WIN_RMS = range(6, 10)
+C_OFFSET_OPEN, C_OFFSET_RANGES, C_OFFSET_SETTLED, C_OFFSET_OUTLIER, C_OFFSET_PRIOR = range(10, 15)
 
 
 def new_state() -> np.ndarray:
@@ -173,9 +184,13 @@ def new_work(dim):
 
 
 @njit(cache=True)
-def update(x, P, y, H, R, work):
+def update(x, P, y, H, R, work, frozen):
     """Scalar Joseph-form update (filterpy's ``ExtendedKalmanFilter.update``, dim_z = 1):
     P = (I - K H) P (I - K H)^T + K R K^T, symmetrised.
+
+    ``frozen`` (a state index, or -1) gets no gain: the range moves every other state and the
+    frozen one's covariance still counts in S (it is a "consider" state for this range). The Joseph
+    form holds for any gain, so P stays the covariance of the estimate that results.
 
     Written out over ``work`` (:func:`new_work`) so that a range allocates nothing, and with
     I - K H applied as the rank-one change it is: T = P - K (P H^T)^T, then T - (T H^T) K^T, which
@@ -193,6 +208,9 @@ def update(x, P, y, H, R, work):
         S += H[i] * acc
     for i in range(n):
         K[i] = PHt[i] / S
+    if frozen >= 0:
+        K[frozen] = 0.0
+    for i in range(n):
         x[i] += K[i] * y
     for i in range(n):
         acc = 0.0
@@ -241,6 +259,7 @@ def _emit(out, n_out, t, kind, x, P):
 def _started(st, t, reinit, n_reinit):
     """Mark the filter started at ``t``; a start after the first is a re-initialisation, recorded."""
     st[S_INITIALISED] = 1.0
+    st[S_OFFSET_OPEN], st[S_OFFSET_N], st[S_OFFSET_SUM], st[S_OFFSET_SUMSQ] = 0.0, 0.0, 0.0, 0.0
     if np.isnan(st[S_INITIALISED_AT]):
         st[S_INITIALISED_AT] = t
     else:
@@ -273,6 +292,59 @@ def _agreed_start(fixbuf, st, fx, fy, rms, spread):
             return False
     st[S_START_X], st[S_START_Y], st[S_START_RMS] = mx, my, np.max(fixbuf[:, 2])
     return True
+
+
+@njit(cache=True)
+def _close(P, o):
+    """Hold state ``o`` out of the filter: no variance, no covariance (what its random walk added
+    since the last range is dropped), so that every other state moves as in a model without it."""
+    for i in range(P.shape[0]):
+        P[o, i] = 0.0
+        P[i, o] = 0.0
+
+
+@njit(cache=True)
+def _offset_range(P, index, st, cfg, y, S0, sigma2):
+    """The range offset's part in one range's update: returns its ``OFFSET_*`` code; the update
+    gives the offset no gain unless the code is ``OFFSET_MOVED``.
+
+    A model's offset state (an antenna delay every range shares) starts closed: held at 0 with no
+    variance, so that where ranges carry no offset the filter runs exactly as the model without it
+    (estimating a state that is not there costs accuracy: 2 % on the simulator's nominal runs).
+    While closed, the innovations of ranges that the settled filter (position variance below
+    C_OFFSET_SETTLED) finds inlying are summed; once C_OFFSET_RANGES of them have a mean beyond
+    C_OFFSET_OPEN sigma and 3 standard errors, the state opens at that mean with the prior's
+    variance (after this range's update: :func:`_open_offset`). Open, an outlying range (NIS
+    against the nominal R above C_OFFSET_OUTLIER) does not move it: a burst of NLoS ranges on some
+    anchors is not a delay of all of them, and would outlive the burst in a state that barely walks.
+    """
+    o = index[I_OFFSET]
+    if o < 0:
+        return OFFSET_NONE
+    outlier = y * y / (S0 + sigma2) > cfg[C_OFFSET_OUTLIER]
+    if st[S_OFFSET_OPEN] > 0:
+        return OFFSET_HELD if outlier else OFFSET_MOVED
+    if outlier or P[index[I_X], index[I_X]] + P[index[I_Y], index[I_Y]] >= cfg[C_OFFSET_SETTLED]:
+        return OFFSET_CLOSED
+    st[S_OFFSET_N] += 1.0
+    st[S_OFFSET_SUM] += y
+    st[S_OFFSET_SUMSQ] += y * y
+    n = st[S_OFFSET_N]
+    if n < cfg[C_OFFSET_RANGES]:
+        return OFFSET_CLOSED
+    mean = st[S_OFFSET_SUM] / n
+    se = np.sqrt(max(st[S_OFFSET_SUMSQ] / n - mean * mean, 0.0) / n)
+    if abs(mean) <= max(cfg[C_OFFSET_OPEN] * np.sqrt(sigma2), 3.0 * se):
+        return OFFSET_CLOSED
+    st[S_OFFSET_OPEN] = 1.0
+    return OFFSET_OPENED
+
+
+@njit(cache=True)
+def _open_offset(x, P, o, st, prior):
+    """Open the offset state, after the range that showed it updated the filter as closed."""
+    x[o] = st[S_OFFSET_SUM] / st[S_OFFSET_N]
+    P[o, o] = prior
 
 
 @njit(cache=True)
@@ -402,6 +474,8 @@ def run_chunk(
         if dt > 0:
             predict(x, P, u, dt, mp)
         st[S_T_NOW] = t
+        if index[I_OFFSET] >= 0 and st[S_OFFSET_OPEN] == 0:
+            _close(P, index[I_OFFSET])
         h = range_model(x, anchors[slot], index, tag_h, H)
         S0 = innovation_variance(P, H)
         y0 = z - h
@@ -420,8 +494,12 @@ def run_chunk(
             use = False
             gate_nis, gate_thr = nis, -cfg[C_SHORT]
             ev[E_SHORT] += 1
+        offset = OFFSET_NONE if index[I_OFFSET] < 0 else (OFFSET_HELD if st[S_OFFSET_OPEN] > 0 else OFFSET_CLOSED)
         if use:
-            update(x, P, y, H, R, work)
+            offset = _offset_range(P, index, st, cfg, y, S0, sigma2)
+            update(x, P, y, H, R, work, index[I_OFFSET] if offset != OFFSET_MOVED else -1)
+            if offset == OFFSET_OPENED:
+                _open_offset(x, P, index[I_OFFSET], st, cfg[C_OFFSET_PRIOR])
         # Divergence is judged on every range, used or gated (a lost filter gates everything
         # away), with the R the policy chose; the filter restarts only from a self-consistent fix.
         # The last ``window`` NIS in a ring, with a running count of those above the bound.
@@ -446,6 +524,7 @@ def run_chunk(
         dg.t, dg.slot, dg.range, dg.predicted, dg.innovation = t, slot, z, h, y
         dg.S, dg.nis, dg.R, dg.score = S, nis, R, rng[k, R_SCORE]
         dg.used, dg.bias_correction, dg.gate_nis, dg.gate_threshold = 1.0 if use else 0.0, bias, gate_nis, gate_thr
+        dg.offset = offset
         n_diag += 1
         _emit(out, n_out, t, 1.0, x, P)
         n_out += 1

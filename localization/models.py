@@ -187,7 +187,7 @@ class DiffDrive(MotionModel):
         return np.array([self.k_d, self.k_turn, self.k_drift, self.q_position, self.q_heading, RANGE_OFFSET.q])
 
     def initial_variances(self) -> np.ndarray:
-        return np.r_[np.zeros(3), [RANGE_OFFSET.prior_sd**2] * self.offset]
+        return np.r_[np.zeros(3), [0.0] * self.offset]  # the offset closed (kernel._offset_range)
 
     def predict(self, x: np.ndarray, u: OdometryInput, dt: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         th = x[2] + 0.5 * u.omega * dt
@@ -249,8 +249,8 @@ class ConstantVelocity(MotionModel):
         return np.array([self.q, self.dims, RANGE_OFFSET.q])
 
     def initial_variances(self) -> np.ndarray:
-        # Speeds within ~1 m/s of rest; the offset as its prior says.
-        return np.r_[np.zeros(self.dims), np.ones(self.dims), [RANGE_OFFSET.prior_sd**2] * self.offset]
+        # Speeds within ~1 m/s of rest; the offset closed until the ranges show one (kernel._offset_range).
+        return np.r_[np.zeros(self.dims), np.ones(self.dims), [0.0] * self.offset]
 
     def predict(self, x: np.ndarray, u: None, dt: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         n = self.dims
@@ -273,7 +273,7 @@ class ConstantVelocity(MotionModel):
 
 @dataclass(frozen=True)
 class RangeOffsetPrior:
-    """The range offset state of the ``+offset`` models: a prior of 0 +- ``prior_sd`` [m] (DW1000
+    """The range offset state of the ``+offset`` models: once opened, a prior of ``prior_sd`` [m] (DW1000
     antenna delays left uncalibrated come out 0.1-0.3 m), a slow random walk ``q`` [m^2/s]."""
 
     prior_sd: float = 0.3

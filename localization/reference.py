@@ -2,7 +2,8 @@
 
 It replays a finished run - the same recording, the same events in the same order, the run's own
 motion model in numpy (``MotionModel.predict``) and ``models.range_model``, and the decisions the
-policy took (R, used, bias from the diagnostics) - starting from the run's first state. The
+policy took (R, used, bias from the diagnostics) and what each range did with the model's range
+offset (closed, opened, moved or held: ``kernel.OFFSET_*``) - starting from the run's first state. The
 compiled filter must agree with it to 1e-9 (``tests/test_ekf.py``), and ``benchmarks`` times the two
 against each other.
 """
@@ -12,8 +13,9 @@ from __future__ import annotations
 import numpy as np
 
 from data.recording import Recording
+from localization import kernel
 from localization.ekf import Result
-from localization.models import range_model
+from localization.models import RANGE_OFFSET, range_model
 from localization.smoother import held_inputs
 
 
@@ -45,6 +47,16 @@ class FilterpyEKF:
         self.kf.F = F
         self.kf.Q = Q
         self.kf.predict()
+
+    def update_holding(self, y: float, H: np.ndarray, R: float, held: int) -> None:
+        """The update with state ``held`` given no gain (a consider update). filterpy has none: the
+        Joseph form with that gain's entry zeroed, in numpy."""
+        P = self.kf.P
+        K = P @ H.T / (H @ P @ H.T + R).item()
+        K[held] = 0.0
+        A = np.eye(len(K)) - K @ H
+        self.kf.x = self.kf.x + K * y
+        self.kf.P = A @ P @ A.T + K @ K.T * R
 
     def update(self, y: float, H: np.ndarray, R: float) -> tuple[float, np.ndarray]:
         # filterpy forms y = z - Hx(x): hand it z = y + h with Hx returning h, i.e. z = y and Hx = 0.
@@ -81,9 +93,17 @@ def filterpy_replay(rec: Recording, run: Result) -> tuple[np.ndarray, np.ndarray
         if run.kind[k] == 1:
             i = n_range
             n_range += 1
+            o, offset = motion.index.offset, d["offset"][i]
+            if offset in (kernel.OFFSET_CLOSED, kernel.OFFSET_OPENED):  # held out: no (co)variance
+                kf.P[o, :] = kf.P[:, o] = 0.0
             h, H = range_model(kf.x, anchors[int(d["anchor_id"][i])], motion, rec.tag_height)
-            if d["used"][i]:
-                kf.update(d["range"][i] - h - d["bias_correction"][i], H, d["R"][i])
+            y = d["range"][i] - h - d["bias_correction"][i]
+            if d["used"][i] and offset == kernel.OFFSET_HELD:
+                kf.update_holding(y, H, d["R"][i], o)
+            elif d["used"][i]:  # closed, its gain is 0 as it is
+                kf.update(y, H, d["R"][i])
+            if offset == kernel.OFFSET_OPENED:  # after the update, at the mean the run found
+                kf.x[o], kf.P[o, o] = run.x[k, o], RANGE_OFFSET.prior_sd**2
         xs.append(kf.x.copy())
         Ps.append(np.array(kf.P))
     return np.array(xs), np.array(Ps)

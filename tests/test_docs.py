@@ -44,4 +44,4 @@ def test_the_readme_python_example_runs(tmp_path: Path, monkeypatch) -> None:
     code = code.replace("epochs=100", "epochs=5")  # the example's detector, trained briefly
     namespace: dict = {}
     exec(compile(code, "README.md", "exec"), namespace)  # noqa: S102 - our own documentation
-    assert namespace["novel"].x.shape[1] == 3 and len(namespace["best"].t) == len(namespace["res"].t)
+    assert namespace["novel"].motion.name == "odometry+offset" and len(namespace["best"].t) == len(namespace["res"].t)

@@ -65,22 +65,38 @@ def test_compiled_steps_match_the_numpy_models_and_filterpy(seed: int, steps: in
         h_c = kernel.range_model(x, anchor, motion.index.array(), 0.3, H_c)
         assert h_c == pytest.approx(h, abs=1e-9) and np.allclose(H_c, H[0], rtol=0, atol=1e-9)
         y, R = rng.normal(0, 0.3), rng.uniform(1e-4, 1.0)
-        kernel.update(x, P, y, H[0], R, kernel.new_work(dim))
-        ref.update(y, H, R)
+        held = motion.index.offset if rng.uniform() < 0.3 else -1  # the offset given no gain
+        before = x.copy()
+        kernel.update(x, P, y, H[0], R, kernel.new_work(dim), held)
+        if held >= 0:
+            ref.update_holding(y, H, R, held)
+            assert x[held] == before[held]  # not moved
+        else:
+            ref.update(y, H, R)
         np.testing.assert_allclose(x, ref.x, rtol=0, atol=1e-9)
         np.testing.assert_allclose(P, ref.P, rtol=0, atol=1e-9)
         assert np.allclose(P, P.T, atol=1e-12)
         assert np.all(np.linalg.eigvalsh(P) > 0)
 
 
+@pytest.mark.parametrize("offset", [0.0, 0.15])
 @pytest.mark.parametrize("policy", ["fixed", "gating", "robust", "novelty+bias"])
-def test_localize_matches_a_plain_filterpy_loop_on_a_recording(policy: str) -> None:
+def test_localize_matches_a_plain_filterpy_loop_on_a_recording(policy: str, offset: float) -> None:
+    """The default model carries the range offset: closed (held out) on the simulator's ranges, and
+    opened, moved and held on ranges that run ``offset`` long."""
     rec = simulate_trajectory("case-b", 7, duration=40.0)
+    rec = replace(rec, ranges=rec.ranges.with_columns(range=rec.ranges.range + offset))
     noise = np.random.default_rng(7).normal(0, 0.05, len(rec.ranges))
     errors = 3.0 * np.abs(noise)  # any error estimates: the replay takes the decisions as they were
     a = localize(rec, policy, {"novelty": lambda rows: errors})
     x, P = filterpy_replay(rec, a)
     assert len(a.t) > 1000 and np.sum(a.diagnostics["used"]) > 500
+    codes = set(np.unique(a.diagnostics["offset"][a.diagnostics["used"] == 1]))
+    if policy != "novelty+bias":  # (whose made-up bias corrections move the ranges' mean)
+        # Held: an outlier used (the gate rejects those first).
+        held = {kernel.OFFSET_HELD} if policy in ("fixed", "robust") else set()
+        opened = {kernel.OFFSET_CLOSED, kernel.OFFSET_OPENED, kernel.OFFSET_MOVED} | held
+        assert codes == (opened if offset else {kernel.OFFSET_CLOSED}), codes
     if policy == "gating":
         assert np.sum(a.diagnostics["used"] == 0) > 10  # decisions that matter are replayed too
     np.testing.assert_allclose(a.x, x, rtol=0, atol=1e-9)
@@ -179,7 +195,7 @@ def test_constant_velocity_model_without_odometry(nominal_runs) -> None:
     rec = nominal_runs[0]
     no_odo = Recording(rec.anchors, rec.ranges, None, rec.ground_truth, None, rec.cir, dict(rec.meta))
     res = localize(no_odo, "fixed")
-    assert res.motion.name == "cv2d" and res.x.shape[1] == 4
+    assert res.motion.name == "cv2d+offset" and res.x.shape[1] == 5
     assert np.sqrt(np.mean(np.sum(position_errors(no_odo, res) ** 2, axis=1))) < 0.1
     res3 = localize(no_odo, "fixed", config=Config(motion="cv3d"))
     assert res3.motion.name == "cv3d" and res3.x.shape[1] == 6

@@ -10,6 +10,7 @@ import pytest
 
 from data import ODOMETRY, RANGES, make_table
 from data.sim import simulate_trajectory
+from localization import kernel
 from localization.ekf import localize
 
 POLICIES = ["fixed", "gating", "robust", "residual"]
@@ -163,16 +164,43 @@ def test_hanyang_outdoor_runs_without_an_imu(hanyang_dir, tmp_path, capsys) -> N
         assert all(a <= 2 * ate[None] for a in ate.values()), (run, ate)
 
 
-def test_labyrinth_with_its_range_offset_as_a_state(labyrinth_dir) -> None:
-    """Labyrinth's ranges all run about 10 cm long (median residual 7-15 cm per anchor): with that
-    offset as a filter state the default policy's ATE halves, below libRSF's best online 0.119 m."""
+def test_labyrinth_default_finds_its_range_offset(labyrinth_dir) -> None:
+    """Labyrinth's ranges all run about 10 cm long (median residual 7-15 cm per anchor): the default
+    model opens its offset state once the settled filter's innovations show it, and the default
+    policy's ATE falls below libRSF's best online 0.119 m; without the offset it is 0.16 m."""
     from data.importers import import_labyrinth
     from localization.ekf import Config
 
     rec = import_labyrinth(labyrinth_dir)
-    plain = localize(rec, "gating")
-    res = localize(rec, "gating", config=Config(motion="odometry+offset"))
+    res = localize(rec, "gating")
+    plain = localize(rec, "gating", config=Config(motion="odometry"))
     _, err = mahalanobis(rec, res)
     _, err_plain = mahalanobis(rec, plain)
     assert np.sqrt(np.mean(err**2)) <= 0.12 < np.sqrt(np.mean(err_plain**2))
-    assert 0.05 < res.x[-1, res.motion.index.offset] < 0.15  # found, not given
+    assert res.motion.name == "odometry+offset" and 0.05 < res.x[-1, res.motion.index.offset] < 0.15  # found
+    opened = res.diagnostics["t"][res.diagnostics["offset"] == kernel.OFFSET_OPENED]
+    assert len(opened) == 1 and opened[0] - res.t[0] < 10.0
+
+
+@pytest.mark.parametrize("offset", [0.0, 0.15])
+def test_the_offset_state_opens_only_for_an_offset(run, offset: float) -> None:
+    """Ranges without an offset: the default model runs bit for bit as the one without the state.
+    Ranges 15 cm long (an uncalibrated DW1000 antenna delay): it opens, finds it, and the error is
+    as small as on the clean ranges. (From about 0.2 m the start's fixes, which fit no offset, are
+    no longer self-consistent and the filter does not start.)"""
+    from localization.ekf import Config
+
+    rec = _with(run, run.ranges.with_columns(range=run.ranges.range + offset))
+    res = localize(rec, "gating")
+    plain = localize(rec, "gating", config=Config(motion="odometry"))
+    if not offset:
+        np.testing.assert_array_equal(res.x[:, :3], plain.x[:, :3])
+        np.testing.assert_array_equal(res.P[:, :3, :3], plain.P[:, :3, :3])
+        assert np.all(res.diagnostics["offset"] == kernel.OFFSET_CLOSED)
+        return
+    assert res.x[-1, res.motion.index.offset] == pytest.approx(offset, abs=0.02)
+    _, err = mahalanobis(rec, res)
+    clean = localize(run, "gating")
+    _, err_clean = mahalanobis(run, clean)
+    late = np.sqrt(np.mean(err[res.t > 20.0] ** 2))
+    assert late < 1.5 * np.sqrt(np.mean(err_clean[clean.t > 20.0] ** 2)) + 0.005, late

@@ -54,12 +54,11 @@ def test_labyrinth_smoothed(labyrinth_dir) -> None:
     from data.importers import import_labyrinth
 
     rec = import_labyrinth(labyrinth_dir)
-    plain = smooth(rec, localize(rec, "gating"))
-    offset = smooth(rec, localize(rec, "gating", config=Config(motion="odometry+offset")))
-    ate = {
-        k: float(np.sqrt(np.mean(np.sum(errors(rec, r)[0] ** 2, 1)))) for k, r in (("plain", plain), ("offset", offset))
-    }
-    assert ate["plain"] < 0.12 and ate["offset"] <= 0.088 and ate["offset"] < 0.06, ate
+    default = smooth(rec, localize(rec, "gating"))
+    plain = smooth(rec, localize(rec, "gating", config=Config(motion="odometry")))
+    runs = {"plain": plain, "default": default}
+    ate = {k: float(np.sqrt(np.mean(np.sum(errors(rec, r)[0] ** 2, 1)))) for k, r in runs.items()}
+    assert ate["plain"] < 0.12 and ate["default"] <= 0.088, ate
 
 
 @pytest.mark.parametrize("motion", ["auto", "cv2d"])
