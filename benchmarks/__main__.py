@@ -211,9 +211,9 @@ def bench_kernel(quick: bool) -> dict:
         diag, reinit = np.empty(len(rng), K.DIAG_DTYPE), np.empty(len(rng))
         t0 = time.perf_counter()
         n = K.run_chunk(
-            odo, True, rng, True, L.anchors, L.tag_height, run.motion.compiled, L._params, L._index,
+            odo, True, rng, True, L.anchors, L.tags, run.motion.compiled, L._params, L._index,
             L._init_var, L._stages, L._cfg, x, P, u, st, np.zeros_like(L._ring), np.zeros(K.N_EVENTS, np.int64),
-            out, diag, reinit, np.zeros_like(L._fixbuf),
+            out, diag, reinit, np.zeros_like(L._fixbuf), np.zeros_like(L._offset_sums),
         )  # fmt: skip
         elapsed = time.perf_counter() - t0
         used.append(int(diag["used"][: n[3]].sum()))
@@ -222,7 +222,7 @@ def bench_kernel(quick: bool) -> dict:
     def limit():
         x, P, out = np.array([2.0, 1.5, 0.0]), np.eye(3) * 0.1, np.empty((n_events, 13))
         t0 = time.perf_counter()
-        minimal_loop(odo, rng, L.anchors, L.tag_height, x, P, 0.05**2, 1e-4, out)
+        minimal_loop(odo, rng, L.anchors, L.tags[0, 2], x, P, 0.05**2, 1e-4, out)
         return time.perf_counter() - t0
 
     ours(), limit()  # compile / load the caches

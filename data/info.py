@@ -32,6 +32,11 @@ def summarize(rec: Recording, name: str = "") -> str:
         lines.append(f"  cir           {rec.cir.shape[0]:>7} rows of {rec.cir.shape[1]} samples")
     if rec.grid is not None:
         lines.append(f"  grid          {len(rec.grid):>7} points")
+    if rec.tags is not None:
+        tg = rec.tags
+        rows = zip(tg.tag_id, tg.x, tg.y, tg.z, strict=True)
+        arms = ", ".join(f"{t} ({x:.3f}, {y:.3f}, {z:.2f})" for t, x, y, z in rows)
+        lines.append(f"  tags          {len(rec.tags):>7}: {arms}")
     for table in (rec.anchors, rec.ranges, rec.odometry, rec.ground_truth, rec.grid):
         if table is not None and table.extra:
             lines.append(f"  extra columns {table.schema.file}: {', '.join(table.extra)} (kept, not read)")

@@ -11,6 +11,7 @@ On disk a recording is a directory (the format is documented in the README)::
     ranges.csv         t,anchor_id,range[,rx_power,fp_power,cir_row,fp_index,true_range,bias,los,...]
     cir.npy            float32 CIR magnitudes, shape (n, L)       (optional)
     grid.csv           point_id,x,y                               (optional, fingerprint campaigns)
+    tags.csv           tag_id,x,y,z  (body frame; z its height)   (optional, several tags; ranges name theirs)
     odometry.csv       t,v_right,v_left,wheel_base  or  t,v,omega (optional)
     ground_truth.csv   t,x,y[,z,yaw]                              (optional, motion capture)
 
@@ -38,7 +39,7 @@ FORMAT_VERSION = 1
 @dataclass(frozen=True)
 class Column:
     name: str
-    dtype: type = float  # float or int
+    dtype: type = float  # float, int, or str (a label, kept as its text)
     required: bool = True
 
 
@@ -77,6 +78,7 @@ RANGES = Schema(
         Column("channel", int, required=False),  # label: 0 LOS, 1 NLOS (attenuated), 2 NDP (no direct path)
         Column("point_id", int, required=False),  # fingerprint campaign: grid point the robot stood at
         Column("link_id", int, required=False),  # static links: which recorded link (log file) a row is from
+        Column("tag_id", str, required=False),  # which of the robot's tags (tags.csv) ranged; a label
     ),
 )
 ODOMETRY = Schema(
@@ -100,6 +102,9 @@ GROUND_TRUTH = Schema(
     (Column("t"), Column("x"), Column("y"), Column("z", required=False), Column("yaw", required=False)),
 )
 GRID = Schema("grid.csv", (Column("point_id", int), Column("x"), Column("y")), time_column=None)
+# The robot's tags in its body frame (x forward, y left, from the point the state and the ground
+# truth follow) and each one's height above the floor; without it, one tag at that point.
+TAGS = Schema("tags.csv", (Column("tag_id", str), Column("x"), Column("y"), Column("z")), time_column=None)
 
 CHANNEL_NAMES = {0: "LOS", 1: "NLOS", 2: "NDP NLOS"}
 
@@ -121,10 +126,9 @@ class Table:
                 f"{schema.file}: '{sorted(set(extra) & known)[0]}' is a known column, not an extra one"
             )
         self.schema = schema
+        dtypes = {int: np.int64, float: np.float64, str: str}
         self.columns = {
-            c.name: np.asarray(columns[c.name], dtype=np.int64 if c.dtype is int else np.float64)
-            for c in schema.columns
-            if c.name in columns
+            c.name: np.asarray(columns[c.name], dtype=dtypes[c.dtype]) for c in schema.columns if c.name in columns
         }
         # Columns the format does not know (a user's tag id, a vendor's quality flag): kept as the
         # text they were, written back on save, read by nothing in epsnode.
@@ -189,6 +193,7 @@ class Recording:
     grid: Table | None = None
     cir: np.ndarray | None = None
     meta: dict = field(default_factory=dict)
+    tags: Table | None = None  # several tags on the robot (tags.csv); None: one, at the body's point
 
     # Construction does not validate, so code (and fault-injection tests) can build any recording;
     # ``save`` and ``load_recording`` always do, and ``validate(rec)`` is public.
@@ -229,7 +234,13 @@ class Recording:
             self.grid,
             self.cir,
             dict(self.meta),
+            self.tags,
         )
+
+    def tag_arms(self) -> tuple[np.ndarray, np.ndarray]:
+        """Each tag's (x, y, z) in the body frame (z: its height), and each range's row in them:
+        one tag at the body's point and tag height when the recording names none."""
+        return tag_arms(self.tags, self.ranges, self.tag_height)
 
     def save(self, path: str | os.PathLike) -> Path:
         """Write the recording atomically: into a temporary sibling directory, then renamed."""
@@ -237,12 +248,23 @@ class Recording:
         with atomic_dir(path) as tmp:
             meta = {"format_version": FORMAT_VERSION, **self.meta}
             (tmp / "meta.json").write_text(json.dumps(meta, indent=2, sort_keys=True) + "\n")
-            for table in (self.anchors, self.ranges, self.odometry, self.ground_truth, self.grid):
+            for table in (self.anchors, self.ranges, self.odometry, self.ground_truth, self.grid, self.tags):
                 if table is not None:
                     write_table(tmp / table.schema.file, table)
             if self.cir is not None:
                 np.save(tmp / "cir.npy", np.ascontiguousarray(self.cir, dtype=np.float32))
         return Path(path)
+
+
+def tag_arms(tags: Table | None, ranges: Table, tag_height: float) -> tuple[np.ndarray, np.ndarray]:
+    """:meth:`Recording.tag_arms` for a tags table and (a chunk of) ranges."""
+    if tags is None:
+        return np.array([[0.0, 0.0, tag_height]]), np.zeros(len(ranges), np.int64)
+    arms = np.column_stack([tags.x, tags.y, tags.z])
+    if "tag_id" not in ranges:  # every range from the one tag the file lists (validated)
+        return arms, np.zeros(len(ranges), np.int64)
+    index = {t: k for k, t in enumerate(tags.tag_id.tolist())}
+    return arms, np.array([index.get(t, -1) for t in ranges.tag_id.tolist()], np.int64)
 
 
 def anchor_slots(anchor_ids: np.ndarray, ids: np.ndarray) -> np.ndarray:
@@ -272,6 +294,16 @@ def read_anchors(path: Path) -> Table:
     return anchors
 
 
+def read_tags(path: Path) -> Table:
+    """A tags file (``tag_id,x,y,z``, body frame) read and checked as a recording's tags.csv is."""
+    if not path.is_file():
+        raise RecordingError(f"{path}: no such tags file")
+    tags = read_table(path, TAGS)
+    check_rows(tags)
+    check_tags(tags)
+    return tags
+
+
 def read_table(path: Path, schema: Schema) -> Table:
     """Parse a CSV with a header, check columns and numbers, name the line and column of any error."""
     chunks = list(iter_table(path, schema))
@@ -285,14 +317,15 @@ def iter_table(path: Path, schema: Schema, chunk_rows: int = 1 << 62) -> Iterato
     long log streams; errors name the line and column as for the whole file."""
     header = read_header(path)
     _check_header(path.name, schema, header)
-    text = {h for h in header if schema.column(h) is None}  # columns the format does not know: kept as text
-    for columns, first_line in iter_columns(path, header, text, chunk_rows):
+    unknown = {h for h in header if schema.column(h) is None}  # columns the format does not know: kept as text
+    labels = {h for h in header if schema.column(h) is not None and schema.column(h).dtype is str}
+    for columns, first_line in iter_columns(path, header, unknown | labels, chunk_rows):
         for h, values in columns.items():
             col = schema.column(h)
             if col is not None and col.dtype is int:
                 columns[h] = _integers(path.name, h, values, first_line)
-        known = {h: v for h, v in columns.items() if h not in text}
-        yield Table(schema, known, {h: columns[h] for h in header if h in text})
+        known = {h: v for h, v in columns.items() if h not in unknown}
+        yield Table(schema, known, {h: columns[h] for h in header if h in unknown})
 
 
 def _integers(name: str, column: str, values: np.ndarray, first_line: int) -> np.ndarray:
@@ -330,14 +363,18 @@ def _fail_at(file: str, column: str, index: int, what: str) -> RecordingError:
 
 def validate(rec: Recording) -> None:
     """Check a recording as a whole; raise :class:`RecordingError` at the first violation."""
-    for table in (rec.anchors, rec.ranges, rec.odometry, rec.ground_truth, rec.grid):
+    for table in (rec.anchors, rec.ranges, rec.odometry, rec.ground_truth, rec.grid, rec.tags):
         if table is not None:
             check_rows(table)
     check_anchors(rec.anchors)
     if rec.cir is not None:
         check_cir_array(rec.cir, rec.meta)
     grid_ids = rec.grid.point_id if rec.grid is not None else None
-    check_ranges(rec.ranges, rec.anchors.anchor_id, rec.cir.shape if rec.cir is not None else None, grid_ids)
+    if rec.tags is not None:
+        check_tags(rec.tags)
+    check_ranges(
+        rec.ranges, rec.anchors.anchor_id, rec.cir.shape if rec.cir is not None else None, grid_ids, tags=rec.tags
+    )
 
 
 def check_rows(table: Table, first_row: int = 0, previous_t: float | None = None) -> None:
@@ -368,14 +405,25 @@ def check_anchors(anchors: Table) -> None:
         raise RecordingError(f"anchors.csv, column 'anchor_id': anchor {dup} appears twice")
 
 
+def check_tags(tags: Table) -> None:
+    if len(tags) == 0:
+        raise RecordingError("tags.csv: no tags")
+    ids = tags.tag_id.tolist()
+    if len(set(ids)) != len(ids):
+        dup = next(t for t in ids if ids.count(t) > 1)
+        raise RecordingError(f"tags.csv, column 'tag_id': tag '{dup}' appears twice")
+
+
 def check_ranges(
     r: Table,
     anchor_ids: np.ndarray,
     cir_shape: tuple[int, int] | None = None,
     grid_ids: np.ndarray | None = None,
     first_row: int = 0,
+    tags: Table | None = None,
 ) -> None:
-    """What ranges.csv must satisfy given the anchors, the CIR array's shape and the grid."""
+    """What ranges.csv must satisfy given the anchors, the CIR array's shape, the grid and the tags
+    (without tags.csv, a ``tag_id`` column is only a label)."""
 
     def fail(column: str, i: int, what: str) -> RecordingError:
         return _fail_at("ranges.csv", column, first_row + i, what)
@@ -411,6 +459,13 @@ def check_ranges(
             if len(bad):
                 i = bad[0]
                 raise fail("fp_index", i, f"{r.fp_index[i]} is outside the CIR length {cir_shape[1]}")
+    if tags is not None:
+        if "tag_id" in r:
+            bad = np.flatnonzero(~np.isin(r.tag_id, tags.tag_id))
+            if len(bad):
+                raise fail("tag_id", bad[0], f"unknown tag '{r.tag_id[bad[0]]}' (not in tags.csv)")
+        elif len(tags) > 1:
+            raise RecordingError(f"tags.csv lists {len(tags)} tags but ranges.csv has no 'tag_id' column")
     if "point_id" in r:
         if grid_ids is None:
             raise RecordingError("ranges.csv has a 'point_id' column but grid.csv is missing")
@@ -447,6 +502,7 @@ def load_recording(path: str | os.PathLike) -> Recording:
         grid=files.grid,
         cir=files.cir(),
         meta=files.meta,
+        tags=files.tags,
     )
     validate(rec)
     return rec
@@ -481,11 +537,15 @@ class RecordingFiles:
         self.grid = self._read(GRID)
         if self.grid is not None:
             check_rows(self.grid)
+        self.tags = self._read(TAGS)
+        if self.tags is not None:
+            check_rows(self.tags)
+            check_tags(self.tags)
 
     def head(self) -> Recording:
         """The small part as a recording without ranges: anchors, grid and meta."""
         empty = Table(RANGES, {"t": np.zeros(0), "anchor_id": np.zeros(0, np.int64), "range": np.zeros(0)})
-        return Recording(self.anchors, empty, grid=self.grid, meta=self.meta)
+        return Recording(self.anchors, empty, grid=self.grid, meta=self.meta, tags=self.tags)
 
     def has(self, schema: Schema) -> bool:
         return (self.root / schema.file).is_file()
@@ -521,7 +581,7 @@ class RecordingFiles:
         for table in iter_table(self.root / schema.file, schema, chunk_rows):
             check_rows(table, first, previous_t)
             if schema is RANGES:
-                check_ranges(table, self.anchors.anchor_id, cir_shape, grid_ids, first)
+                check_ranges(table, self.anchors.anchor_id, cir_shape, grid_ids, first, self.tags)
             if len(table):
                 first += len(table)
                 previous_t = float(table.t[-1])

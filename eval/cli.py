@@ -104,6 +104,9 @@ def _simulate_args(s: argparse.ArgumentParser) -> None:
         "--rate", type=real(0.0, 10_000.0, open_lo=True), default=40.0, help="trajectory: total TWR rate [Hz]"
     )
     s.add_argument("--full-cir", action="store_true", help="store the full 1016-sample accumulator")
+    s.add_argument(
+        "--tags", type=Path, metavar="TAGS.csv", help="trajectory: several tags on the robot (tag_id,x,y,z, body frame)"
+    )
     s.add_argument("--plot", action="store_true", help="also write OUT.png: room, anchors, bias maps")
 
 
@@ -115,8 +118,17 @@ def _simulate(args: argparse.Namespace) -> None:
     if args.kind == "campaign":
         rec = simulate_campaign(scenario, args.seed, samples=args.samples, full_cir=args.full_cir)
     else:
+        from data.recording import read_tags
+
+        tags = read_tags(args.tags) if args.tags else None
         rec = simulate_trajectory(
-            scenario, args.seed, path=args.path, duration=args.duration, twr_rate_hz=args.rate, full_cir=args.full_cir
+            scenario,
+            args.seed,
+            path=args.path,
+            duration=args.duration,
+            twr_rate_hz=args.rate,
+            full_cir=args.full_cir,
+            tags=tags,
         )
     rec.save(args.out)
     print(

@@ -66,11 +66,12 @@ class Config:
     # is impossible (ranges only ever come out long): not used, counted.
     short_sigmas: float = 5.0
     short_floor: float = 2.0
-    # The +offset models' range offset opens as a state once offset_ranges inlying ranges of the
-    # settled filter (position variance below offset_settled [m^2]) show a mean innovation beyond
-    # offset_open sigma and 3 standard errors; a range with NIS above offset_outlier never moves it.
+    # The +offset models' range offset opens as a state once the inlying ranges of the settled
+    # filter (position variance below offset_settled [m^2]) over offset_span [s] show the middle
+    # anchor's mean innovation beyond offset_open sigma and 3 standard errors (kernel._offset_range);
+    # a range with NIS above offset_outlier never moves it.
     offset_open: float = 0.5
-    offset_ranges: int = 30
+    offset_span: float = 3.0
     offset_settled: float = 0.01
     offset_outlier: float = 9.0
 
@@ -97,6 +98,7 @@ class Result:
     diagnostics: dict[str, np.ndarray]
     events: dict = field(default_factory=dict)
     kind: np.ndarray | None = None  # per state: 0 after an odometry prediction, 1 after a range update
+    sigma: float = float("nan")  # the range std the filter assumed [m] (the nominal R is its square)
 
     @property
     def position_cov(self) -> np.ndarray:
@@ -136,7 +138,7 @@ class Localizer:
         self,
         anchors: np.ndarray,
         anchor_ids: np.ndarray,
-        tag_height: float,
+        tags: np.ndarray,
         motion: MotionModel,
         chain: Chain,
         sigma: float,
@@ -145,7 +147,8 @@ class Localizer:
         cfg = config or Config()
         self.anchors = np.ascontiguousarray(anchors, float)
         self.anchor_ids = np.asarray(anchor_ids)
-        self.tag_height = float(tag_height)
+        # (n_tags, 3): each tag's lever arm in the body frame and its height (``Recording.tag_arms``).
+        self.tags = np.ascontiguousarray(np.atleast_2d(tags), float)
         self.motion = motion
         self._params = np.ascontiguousarray(motion.params(), float)
         self._index = motion.index.array()
@@ -164,13 +167,14 @@ class Localizer:
                 cfg.short_floor,
                 cfg.init_window_rms,
                 cfg.offset_open,
-                cfg.offset_ranges,
+                cfg.offset_span,
                 cfg.offset_settled,
                 cfg.offset_outlier,
                 RANGE_OFFSET.prior_sd**2,
             ]
         )
         self._fixbuf = np.zeros((max(int(cfg.init_fixes), 1), 3))
+        self._offset_sums = np.zeros((len(self.anchors), 3))  # the closed offset's evidence, per anchor
         self.x = np.zeros(motion.dim)
         self.P = np.zeros((motion.dim, motion.dim))
         self._u = compiled.new_input()
@@ -223,9 +227,9 @@ class Localizer:
             diag = np.empty(len(rng), compiled.DIAG_DTYPE)
             reinit = np.empty(len(rng))
             i, j, n_out, n_diag, n_reinit = compiled.run_chunk(
-                odo, odo_done, rng, rng_done, self.anchors, self.tag_height, self.motion.compiled, self._params,
+                odo, odo_done, rng, rng_done, self.anchors, self.tags, self.motion.compiled, self._params,
                 self._index, self._init_var, self._stages, self._cfg, self.x, self.P, self._u, self._state,
-                self._ring, self._ev, out, diag, reinit, self._fixbuf,
+                self._ring, self._ev, out, diag, reinit, self._fixbuf, self._offset_sums,
             )  # fmt: skip
             self.reinitialisations += reinit[:n_reinit].tolist()
             odo, rng = odo[i:], rng[j:]
@@ -242,6 +246,7 @@ class Localizer:
         named = {
             "anchor_id": self.anchor_ids[diag["slot"].astype(np.int64)],
             "used": diag["used"].astype(np.int64),
+            "tag": diag["tag"].astype(np.int64),
             "gate": gate.astype(str),
         }
         d = {c: named[c] if c in named else np.ascontiguousarray(diag[c]) for c in DIAGNOSTIC_COLUMNS}
@@ -276,11 +281,20 @@ class Run:
         cfg = config or Config()
         self.chain = policy if isinstance(policy, Chain) else make_policy(policy)
         self.motion = choose_motion(cfg.motion, has_odometry, cfg.q_cv)
-        self.tag_height = head.tag_height
+        tags, _ = head.tag_arms()
+        if self.motion.index.heading < 0 and np.any(tags[:, :2] != 0):
+            raise UserError(
+                f"tags.csv puts tags off the body's point: --motion {self.motion.name} has no heading to turn "
+                "their lever arms with (use a model with one: odometry, odometry+offset)"
+            )
+        # Where the state has no z: the tags' mean height (multilateration fixes mix the tags' ranges).
+        self.tag_height = float(np.mean(tags[:, 2]))
         anchors, ids = head.anchor_positions, head.anchor_ids
-        self.context = RangeContext(anchors, ids, head.tag_height, cfg.window, self.chain, scorers, cfg.init_window)
-        sigma = range_sigma(head.meta, cfg)
-        self.localizer = Localizer(anchors, ids, head.tag_height, self.motion, self.chain, sigma, cfg)
+        self.context = RangeContext(
+            anchors, ids, self.tag_height, cfg.window, self.chain, scorers, cfg.init_window, head.tags
+        )
+        self.sigma = sigma = range_sigma(head.meta, cfg)
+        self.localizer = Localizer(anchors, ids, tags, self.motion, self.chain, sigma, cfg)
 
     def chunks(self, odometry: Iterable[Table], ranges: Iterable[Table]) -> Iterator[Chunk]:
         odo = (odometry_buffer(c) for c in odometry) if self.motion.uses_odometry else iter(())
@@ -300,7 +314,7 @@ class Run:
         kind = np.concatenate([c.kind for c in chunks])
         diagnostics = {k: np.concatenate([c.diagnostics[k] for c in chunks]) for k in DIAGNOSTIC_COLUMNS}
         position, heading = self.motion.position(x, self.tag_height), self.motion.heading(x)
-        return Result(t, x, P, position, heading, self.motion, diagnostics, self.events, kind)
+        return Result(t, x, P, position, heading, self.motion, diagnostics, self.events, kind, self.sigma)
 
 
 def localize(

@@ -10,10 +10,11 @@ numpy models to 1e-9 and the whole run to filterpy's EKF to 1e-9.
 Layouts (column indices are the constants below):
 
 - odometry buffer ``odo`` (n, 7): t, v, omega, var_v, var_omega, cov_v_omega, ok (1 = finite row);
-- range buffer ``rng`` (n, 14): t, slot (-1 = unknown anchor), range, score (what the policy read,
+- range buffer ``rng`` (n, 15): t, slot (-1 = unknown anchor), range, score (what the policy read,
   for the diagnostics), added variance and bias (the policy's state-independent part), fix x,
-  fix y, fix RMS, enough (1 = a multilateration fix from three or more anchors), and the same
-  fix over the longer init window (for starting where ranges are too sparse for the first);
+  fix y, fix RMS, enough (1 = a multilateration fix from three or more anchors), the same
+  fix over the longer init window (for starting where ranges are too sparse for the first), and
+  the tag's row in ``tags`` (n_tags, 3): each tag's lever arm in the body frame and its height;
 - ``u`` (5,): the odometry input held since the last valid row (v, omega and their (co)variances);
 - ``state`` (N_STATE,): the scalars that carry over from one chunk to the next;
 - output rows ``out``: t, event kind (0 odometry, 1 range), x (dim), P (dim * dim, row-major);
@@ -33,7 +34,8 @@ O_T, O_V, O_W, O_VAR_V, O_VAR_W, O_COV, O_OK = range(7)
 N_ODO = 7
 R_T, R_SLOT, R_RANGE, R_SCORE, R_EXTRA_VAR, R_BIAS, R_FIX_X, R_FIX_Y, R_FIX_RMS, R_ENOUGH = range(10)
 R_WIN_X, R_WIN_Y, R_WIN_RMS, R_WIN_ENOUGH = range(10, 14)  # the same over the longer init window
-N_RNG = 14
+R_TAG = 14  # the ranging tag's row in ``tags`` (-1: unknown)
+N_RNG = 15
 # What the loop records for every range update (``ekf.DIAGNOSTIC_COLUMNS`` is read off it).
 DIAG_DTYPE = np.dtype(
     [
@@ -53,6 +55,7 @@ DIAG_DTYPE = np.dtype(
             "gate_nis",
             "gate_threshold",
             "offset",
+            "tag",
         )
     ]
 )
@@ -81,8 +84,8 @@ OFFSET_NONE, OFFSET_CLOSED, OFFSET_OPENED, OFFSET_MOVED, OFFSET_HELD = -1.0, 0.0
     S_NIS_ABOVE,
     S_OFFSET_OPEN,
     S_OFFSET_N,
-    S_OFFSET_SUM,
-    S_OFFSET_SUMSQ,
+    S_OFFSET_VALUE,
+    S_OFFSET_T0,
 ) = range(19)
 N_STATE = 19
 # Event counters.
@@ -97,7 +100,7 @@ I_X, I_Y, I_Z, I_HEADING, I_OFFSET = range(5)
 # the init window's RMS bound (see run_chunk), and the range offset's opening rule (see _offset_range)
 (C_INIT_DISTANCE, C_INIT_TIMEOUT, C_DIV_WINDOW, C_DIV_FRACTION, C_NIS_BOUND, C_SIGMA) = range(6)
 C_INIT_SPREAD, C_SHORT, C_SHORT_M, C_WIN_RMS = range(6, 10)
-C_OFFSET_OPEN, C_OFFSET_RANGES, C_OFFSET_SETTLED, C_OFFSET_OUTLIER, C_OFFSET_PRIOR = range(10, 15)
+C_OFFSET_OPEN, C_OFFSET_SPAN, C_OFFSET_SETTLED, C_OFFSET_OUTLIER, C_OFFSET_PRIOR = range(10, 15)
 
 
 def new_state() -> np.ndarray:
@@ -146,16 +149,25 @@ def apply_stages(stages, y, S0, R, bias, R_nominal):
 
 
 @njit(cache=True)
-def range_model(x, anchor, index, tag_h, H):
-    """h(x), with its Jacobian row written into ``H`` (dim,), for the position at ``index``
-    (``models.range_model``)."""
-    z = x[index[I_Z]] if index[I_Z] >= 0 else tag_h
-    dx, dy, dz = x[index[I_X]] - anchor[0], x[index[I_Y]] - anchor[1], z - anchor[2]
+def range_model(x, anchor, index, tag, H):
+    """h(x), with its Jacobian row written into ``H`` (dim,), for the position at ``index`` and a
+    tag at ``tag`` = (x, y, z): its lever arm in the body frame and its height (``models.range_model``).
+    The lever arm turns with the heading, which makes the heading observable from ranges alone."""
+    z = x[index[I_Z]] if index[I_Z] >= 0 else tag[2]
+    px, py = x[index[I_X]], x[index[I_Y]]
+    h = index[I_HEADING]
+    if h >= 0:
+        c, s = np.cos(x[h]), np.sin(x[h])
+        px += c * tag[0] - s * tag[1]
+        py += s * tag[0] + c * tag[1]
+    dx, dy, dz = px - anchor[0], py - anchor[1], z - anchor[2]
     r = np.sqrt(dx * dx + dy * dy + dz * dz)
     rs = max(r, 1e-6)
     H[:] = 0.0
     H[index[I_X]] = dx / rs
     H[index[I_Y]] = dy / rs
+    if h >= 0:
+        H[h] = (dx * (-s * tag[0] - c * tag[1]) + dy * (c * tag[0] - s * tag[1])) / rs
     if index[I_Z] >= 0:
         H[index[I_Z]] = dz / rs
     if index[I_OFFSET] >= 0:  # a range offset every anchor's range shares (antenna delay)
@@ -259,7 +271,7 @@ def _emit(out, n_out, t, kind, x, P):
 def _started(st, t, reinit, n_reinit):
     """Mark the filter started at ``t``; a start after the first is a re-initialisation, recorded."""
     st[S_INITIALISED] = 1.0
-    st[S_OFFSET_OPEN], st[S_OFFSET_N], st[S_OFFSET_SUM], st[S_OFFSET_SUMSQ] = 0.0, 0.0, 0.0, 0.0
+    st[S_OFFSET_OPEN], st[S_OFFSET_N] = 0.0, 0.0  # (and _offset_range clears its sums)
     if np.isnan(st[S_INITIALISED_AT]):
         st[S_INITIALISED_AT] = t
     else:
@@ -303,8 +315,12 @@ def _close(P, o):
         P[i, o] = 0.0
 
 
+# Anchors whose innovations must be in before the offset can open, and ranges each of them needs.
+OFFSET_MIN_ANCHORS, OFFSET_MIN_RANGES = 3, 10
+
+
 @njit(cache=True)
-def _offset_range(P, index, st, cfg, y, S0, sigma2):
+def _offset_range(P, index, st, sums, slot, cfg, t, y, S0, sigma2):
     """The range offset's part in one range's update: returns its ``OFFSET_*`` code; the update
     gives the offset no gain unless the code is ``OFFSET_MOVED``.
 
@@ -312,11 +328,16 @@ def _offset_range(P, index, st, cfg, y, S0, sigma2):
     variance, so that where ranges carry no offset the filter runs exactly as the model without it
     (estimating a state that is not there costs accuracy: 2 % on the simulator's nominal runs).
     While closed, the innovations of ranges that the settled filter (position variance below
-    C_OFFSET_SETTLED) finds inlying are summed; once C_OFFSET_RANGES of them have a mean beyond
-    C_OFFSET_OPEN sigma and 3 standard errors, the state opens at that mean with the prior's
-    variance (after this range's update: :func:`_open_offset`). Open, an outlying range (NIS
-    against the nominal R above C_OFFSET_OUTLIER) does not move it: a burst of NLoS ranges on some
-    anchors is not a delay of all of them, and would outlive the burst in a state that barely walks.
+    C_OFFSET_SETTLED) finds inlying are summed per anchor (``sums`` (n_anchors, 3): count, sum,
+    sum of squares). Once they span C_OFFSET_SPAN seconds (a start's first seconds are not yet
+    settled, whatever P says), and OFFSET_MIN_ANCHORS anchors have OFFSET_MIN_RANGES each, the
+    middle of those anchors' mean innovations is the offset's evidence: a delay lengthens every
+    anchor's ranges, where NLoS and multipath lengthen some anchors' (the middle anchor, the one
+    nearer zero of two, moves only when more than half do). Beyond C_OFFSET_OPEN sigma and 3
+    standard errors (the anchors' median), the state opens at that median with the prior's variance,
+    after this range's update (:func:`_open_offset`). Open, an outlying range (NIS against the
+    nominal R above C_OFFSET_OUTLIER) does not move it: a burst of NLoS ranges on some anchors is not
+    a delay of all of them, and would outlive the burst in a state that barely walks.
     """
     o = index[I_OFFSET]
     if o < 0:
@@ -326,24 +347,39 @@ def _offset_range(P, index, st, cfg, y, S0, sigma2):
         return OFFSET_HELD if outlier else OFFSET_MOVED
     if outlier or P[index[I_X], index[I_X]] + P[index[I_Y], index[I_Y]] >= cfg[C_OFFSET_SETTLED]:
         return OFFSET_CLOSED
+    if st[S_OFFSET_N] == 0:  # a fresh start
+        sums[:, :] = 0.0
+        st[S_OFFSET_T0] = t
     st[S_OFFSET_N] += 1.0
-    st[S_OFFSET_SUM] += y
-    st[S_OFFSET_SUMSQ] += y * y
-    n = st[S_OFFSET_N]
-    if n < cfg[C_OFFSET_RANGES]:
+    sums[slot, 0] += 1.0
+    sums[slot, 1] += y
+    sums[slot, 2] += y * y
+    if t - st[S_OFFSET_T0] < cfg[C_OFFSET_SPAN]:
         return OFFSET_CLOSED
-    mean = st[S_OFFSET_SUM] / n
-    se = np.sqrt(max(st[S_OFFSET_SUMSQ] / n - mean * mean, 0.0) / n)
-    if abs(mean) <= max(cfg[C_OFFSET_OPEN] * np.sqrt(sigma2), 3.0 * se):
+    means, ses = np.empty(sums.shape[0]), np.empty(sums.shape[0])
+    k = 0
+    for a in range(sums.shape[0]):
+        n = sums[a, 0]
+        if n >= OFFSET_MIN_RANGES:
+            means[k] = sums[a, 1] / n
+            ses[k] = np.sqrt(max(sums[a, 2] / n - means[k] ** 2, 0.0) / n)
+            k += 1
+    if k < OFFSET_MIN_ANCHORS:
         return OFFSET_CLOSED
-    st[S_OFFSET_OPEN] = 1.0
+    # The middle anchor, the one nearer zero where k is even: half the anchors long is not enough.
+    ordered = np.sort(means[:k])
+    lower, upper = ordered[(k - 1) // 2], ordered[k // 2]
+    value = lower if lower > 0 else (upper if upper < 0 else 0.0)
+    if abs(value) <= max(cfg[C_OFFSET_OPEN] * np.sqrt(sigma2), 3.0 * np.median(ses[:k])):
+        return OFFSET_CLOSED
+    st[S_OFFSET_OPEN], st[S_OFFSET_VALUE] = 1.0, value
     return OFFSET_OPENED
 
 
 @njit(cache=True)
 def _open_offset(x, P, o, st, prior):
     """Open the offset state, after the range that showed it updated the filter as closed."""
-    x[o] = st[S_OFFSET_SUM] / st[S_OFFSET_N]
+    x[o] = st[S_OFFSET_VALUE]
     P[o, o] = prior
 
 
@@ -362,16 +398,16 @@ _F8_1D = types.float64[::1]
 _F8_2D = types.float64[:, ::1]
 _DIAG = types.Array(from_dtype(DIAG_DTYPE), 1, "C")
 _RUN_CHUNK_SIGNATURE = types.UniTuple(types.int64, 5)(
-    _F8_2D, types.boolean, _F8_2D, types.boolean, _F8_2D, types.float64,
+    _F8_2D, types.boolean, _F8_2D, types.boolean, _F8_2D, _F8_2D,
     types.FunctionType(PREDICT_SIGNATURE), _F8_1D, types.int64[::1], _F8_1D, _F8_2D, _F8_1D,
-    _F8_1D, _F8_2D, _F8_1D, _F8_1D, _F8_1D, types.int64[::1], _F8_2D, _DIAG, _F8_1D, _F8_2D,
+    _F8_1D, _F8_2D, _F8_1D, _F8_1D, _F8_1D, types.int64[::1], _F8_2D, _DIAG, _F8_1D, _F8_2D, _F8_2D,
 )  # fmt: skip
 
 
 @njit(_RUN_CHUNK_SIGNATURE, cache=True)
 def run_chunk(
-    odo, odo_done, rng, rng_done, anchors, tag_h, predict, mp, index, init_var, stages, cfg,
-    x, P, u, st, ring, ev, out, diag, reinit, fixbuf,
+    odo, odo_done, rng, rng_done, anchors, tags, predict, mp, index, init_var, stages, cfg,
+    x, P, u, st, ring, ev, out, diag, reinit, fixbuf, offset_sums,
 ):  # fmt: skip
     """Process the events of the two buffers in time order until one runs dry (and is not done).
 
@@ -427,7 +463,8 @@ def run_chunk(
                 n_out += 1
             continue
         slot = int(rng[k, R_SLOT])
-        if slot < 0:
+        tag = int(rng[k, R_TAG])
+        if slot < 0 or tag < 0:
             ev[E_UNKNOWN] += 1
             continue
         z = rng[k, R_RANGE]
@@ -455,7 +492,7 @@ def run_chunk(
                 continue
             if not needs_heading:
                 if _agreed_start(fixbuf, st, fx, fy, rms, cfg[C_INIT_SPREAD]):
-                    _start(x, P, index, init_var, st[S_START_X], st[S_START_Y], tag_h, 0.0, 0.0, st[S_START_RMS])
+                    _start(x, P, index, init_var, st[S_START_X], st[S_START_Y], tags[0, 2], 0.0, 0.0, st[S_START_RMS])
                     n_reinit = _started(st, t, reinit, n_reinit)
                 continue
             if st[S_HAVE_START] == 0:
@@ -468,7 +505,7 @@ def run_chunk(
                 heading = np.arctan2(fy - st[S_START_Y], fx - st[S_START_X]) + 0.5 * st[S_TURNED] if moved else 0.0
                 # A chord between fixes from stale ranges says little of the heading: leave it open.
                 known = moved and not loose and st[S_START_LOOSE] == 0
-                _start(x, P, index, init_var, fx, fy, tag_h, heading, 0.3**2 if known else np.pi**2, rms)
+                _start(x, P, index, init_var, fx, fy, tags[0, 2], heading, 0.3**2 if known else np.pi**2, rms)
                 n_reinit = _started(st, t, reinit, n_reinit)
             continue
         if dt > 0:
@@ -476,7 +513,7 @@ def run_chunk(
         st[S_T_NOW] = t
         if index[I_OFFSET] >= 0 and st[S_OFFSET_OPEN] == 0:
             _close(P, index[I_OFFSET])
-        h = range_model(x, anchors[slot], index, tag_h, H)
+        h = range_model(x, anchors[slot], index, tags[tag], H)
         S0 = innovation_variance(P, H)
         y0 = z - h
         bias = rng[k, R_BIAS]
@@ -496,7 +533,7 @@ def run_chunk(
             ev[E_SHORT] += 1
         offset = OFFSET_NONE if index[I_OFFSET] < 0 else (OFFSET_HELD if st[S_OFFSET_OPEN] > 0 else OFFSET_CLOSED)
         if use:
-            offset = _offset_range(P, index, st, cfg, y, S0, sigma2)
+            offset = _offset_range(P, index, st, offset_sums, slot, cfg, t, y, S0, sigma2)
             update(x, P, y, H, R, work, index[I_OFFSET] if offset != OFFSET_MOVED else -1)
             if offset == OFFSET_OPENED:
                 _open_offset(x, P, index[I_OFFSET], st, cfg[C_OFFSET_PRIOR])
@@ -524,7 +561,7 @@ def run_chunk(
         dg.t, dg.slot, dg.range, dg.predicted, dg.innovation = t, slot, z, h, y
         dg.S, dg.nis, dg.R, dg.score = S, nis, R, rng[k, R_SCORE]
         dg.used, dg.bias_correction, dg.gate_nis, dg.gate_threshold = 1.0 if use else 0.0, bias, gate_nis, gate_thr
-        dg.offset = offset
+        dg.offset, dg.tag = offset, tag
         n_diag += 1
         _emit(out, n_out, t, 1.0, x, P)
         n_out += 1

@@ -292,17 +292,26 @@ MOTIONS: dict[str, Callable[[float], MotionModel]] = {
 }
 
 
-def range_model(x: np.ndarray, anchor: np.ndarray, motion: MotionModel, tag_height: float) -> tuple[float, np.ndarray]:
-    """h(x) = ||p(x) - a|| in 3-D (tag height from the state or fixed) and its Jacobian H (1, dim)."""
+def range_model(
+    x: np.ndarray, anchor: np.ndarray, motion: MotionModel, tag_height: float, arm: tuple[float, float] = (0.0, 0.0)
+) -> tuple[float, np.ndarray]:
+    """h(x) = ||p(x) + R(theta) arm - a|| in 3-D (tag height from the state or fixed; ``arm`` the
+    tag's lever arm in the body frame, turned by the heading) and its Jacobian H (1, dim)."""
     p = motion.position(x, tag_height)
+    i = motion.index
+    H = np.zeros((1, motion.dim))
+    if i.heading >= 0:
+        th = float(np.asarray(x)[i.heading])
+        c, s = np.cos(th), np.sin(th)
+        p = p + np.array([c * arm[0] - s * arm[1], s * arm[0] + c * arm[1], 0.0])
     diff = p - anchor
     r = float(np.sqrt(diff @ diff))
-    H = np.zeros((1, motion.dim))
     r_safe = max(r, 1e-6)
-    i = motion.index
     for k, col in enumerate((i.x, i.y, i.z)):
         if col >= 0:
             H[0, col] = diff[k] / r_safe
+    if i.heading >= 0:
+        H[0, i.heading] = (diff[0] * (-s * arm[0] - c * arm[1]) + diff[1] * (c * arm[0] - s * arm[1])) / r_safe
     if i.offset >= 0:
         r += float(np.asarray(x)[i.offset])
         H[0, i.offset] = 1.0

@@ -9,7 +9,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from data.calibration import ScoreScale, calibrate, synthetic_biases
-from data.recording import Recording, Table, anchor_slots
+from data.recording import Recording, Table, anchor_slots, tag_arms
 from localization import kernel
 from localization.multilateration import epoch_matrix, gauss_newton, leave_one_out_residuals
 from localization.policies import Chain, PolicyInputs, oracle_truth, require_scores
@@ -102,7 +102,9 @@ class RangeContext:
         chain: Chain,
         scorers: Mapping[str, Scorer] | None = None,
         init_window: float | None = None,
+        tags: Table | None = None,
     ):
+        self.tags = tags  # the recording's tags.csv (None: one tag)
         self.scorers = {"residual": ResidualScorer(), **(scorers or {})}
         require_scores(chain, self.scorers)
         self.anchors = anchors
@@ -169,6 +171,7 @@ class RangeContext:
         buf[:, kernel.R_WIN_X : kernel.R_WIN_Y + 1] = rows.window_fixes
         buf[:, kernel.R_WIN_RMS] = rows.window_rms
         buf[:, kernel.R_WIN_ENOUGH] = rows.window_enough
+        buf[:, kernel.R_TAG] = tag_arms(self.tags, rows.table, self.tag_height)[1]
         # The next chunk's context: the last finite row of every anchor.
         last = [np.flatnonzero(finite & (rows.slot == s)) for s in range(len(self.anchors))]
         keep = np.array(sorted(int(ix[-1]) for ix in last if len(ix)), np.int64)

@@ -74,6 +74,7 @@ def filterpy_replay(rec: Recording, run: Result) -> tuple[np.ndarray, np.ndarray
     motion = run.motion
     inputs = held_inputs(rec, run)
     anchors = dict(zip(rec.anchor_ids.tolist(), rec.anchor_positions, strict=True))
+    tags, _ = rec.tag_arms()
     d = run.diagnostics
     restarts = np.sort(run.events.get("reinitialisations", []))
     kf = FilterpyEKF(run.x[0], run.P[0])
@@ -96,7 +97,8 @@ def filterpy_replay(rec: Recording, run: Result) -> tuple[np.ndarray, np.ndarray
             o, offset = motion.index.offset, d["offset"][i]
             if offset in (kernel.OFFSET_CLOSED, kernel.OFFSET_OPENED):  # held out: no (co)variance
                 kf.P[o, :] = kf.P[:, o] = 0.0
-            h, H = range_model(kf.x, anchors[int(d["anchor_id"][i])], motion, rec.tag_height)
+            tag = tags[int(d["tag"][i])]
+            h, H = range_model(kf.x, anchors[int(d["anchor_id"][i])], motion, tag[2], tag[:2])
             y = d["range"][i] - h - d["bias_correction"][i]
             if d["used"][i] and offset == kernel.OFFSET_HELD:
                 kf.update_holding(y, H, d["R"][i], o)

@@ -60,9 +60,11 @@ def test_compiled_steps_match_the_numpy_models_and_filterpy(seed: int, steps: in
         ref.predict(*motion.predict(ref.x, u if motion.uses_odometry else None, dt))
         np.testing.assert_allclose(x, ref.x, rtol=0, atol=1e-9)
         np.testing.assert_allclose(P, ref.P, rtol=0, atol=1e-9)
-        h, H = range_model(x, anchor, motion, 0.3)
+        arm = rng.uniform(-0.5, 0.5, 2)  # the tag's lever arm (turned by a heading state, if any)
+        arm = arm if motion.index.heading >= 0 else np.zeros(2)
+        h, H = range_model(x, anchor, motion, 0.3, arm)
         H_c = np.full(dim, np.nan)
-        h_c = kernel.range_model(x, anchor, motion.index.array(), 0.3, H_c)
+        h_c = kernel.range_model(x, anchor, motion.index.array(), np.r_[arm, 0.3], H_c)
         assert h_c == pytest.approx(h, abs=1e-9) and np.allclose(H_c, H[0], rtol=0, atol=1e-9)
         y, R = rng.normal(0, 0.3), rng.uniform(1e-4, 1.0)
         held = motion.index.offset if rng.uniform() < 0.3 else -1  # the offset given no gain
@@ -101,6 +103,32 @@ def test_localize_matches_a_plain_filterpy_loop_on_a_recording(policy: str, offs
         assert np.sum(a.diagnostics["used"] == 0) > 10  # decisions that matter are replayed too
     np.testing.assert_allclose(a.x, x, rtol=0, atol=1e-9)
     np.testing.assert_allclose(a.P, P, rtol=0, atol=1e-9)
+
+
+@pytest.mark.parametrize("policy", ["fixed", "gating"])
+def test_two_tags_match_filterpy_and_make_the_heading_observable_at_a_standstill(policy: str) -> None:
+    """Two tags 0.3 m apart on a robot that only turns to face its first waypoint and stands: the
+    filter (lever arms in its range model) equals the filterpy replay; with one tag the heading is
+    unobservable (its sd stays near 180 deg), with two it is found from the ranges alone."""
+    from data.sim import load_scenario
+
+    sc = load_scenario("nominal")
+    sc = replace(sc, robot=replace(sc.robot, speed=0.0))
+    two = np.array([[0.0, 0.15, 0.35], [0.0, -0.15, 0.35]])
+    res, err = {}, {}
+    for name, tags in (("one", None), ("two", two)):
+        rec = simulate_trajectory(sc, 5, duration=30.0, tags=tags)
+        res[name] = localize(rec, policy)
+        yaw = np.interp(res[name].t, rec.ground_truth.t, np.unwrap(rec.ground_truth.yaw))
+        err[name] = np.degrees(np.abs(np.angle(np.exp(1j * (res[name].heading - yaw)))))
+        if name == "two":
+            x, P = filterpy_replay(rec, res[name])
+            np.testing.assert_allclose(res[name].x, x, rtol=0, atol=1e-9)
+            np.testing.assert_allclose(res[name].P, P, rtol=0, atol=1e-9)
+    late = {k: r.t > 15.0 for k, r in res.items()}
+    sd = {k: np.degrees(np.sqrt(r.P[late[k], 2, 2])) for k, r in res.items()}
+    assert sd["one"].min() > 90.0  # nothing tells the heading of a standing robot with one tag
+    assert sd["two"].max() < 5.0 and err["two"][late["two"]].max() < 15.0  # (the room's multipath: ~8 deg)
 
 
 def test_nominal_consistency(nominal_runs) -> None:

@@ -73,8 +73,8 @@ def test_a_csv_log_in_mm_with_ns_stamps_and_extra_columns(tmp_path: Path, capsys
     np.testing.assert_allclose(got.ground_truth.x, gt.x, rtol=1e-12, atol=1e-15)
     expected = np.array([(int(m) * 10**6 - T0_NS) / 1e9 for m in ms])  # ms stamps on the ranges' ns clock
     np.testing.assert_allclose(got.ground_truth.t - shift, expected, rtol=0, atol=1e-9)
-    assert list(got.ranges.extra) == ["tag_id", "note"]
-    assert got.ranges.extra["tag_id"][1] == "tag-1" and got.ranges.extra["note"][5] == "ok, twice"
+    assert list(got.ranges.extra) == ["note"]  # and tag_id is the format's own (a label without tags.csv)
+    assert got.ranges.tag_id[1] == "tag-1" and got.ranges.extra["note"][5] == "ok, twice"
     rc, out, _ = run_cli(capsys, "localize", tmp_path / "rec", "--out", tmp_path / "run")
     assert rc == 0 and float(out.split("ATE RMSE ")[1].split()[0]) < 0.05  # the log localises as the original
 

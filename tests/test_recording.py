@@ -13,7 +13,18 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 
-from data import ANCHORS, GRID, GROUND_TRUTH, ODOMETRY, RANGES, Recording, RecordingError, load_recording, make_table
+from data import (
+    ANCHORS,
+    GRID,
+    GROUND_TRUTH,
+    ODOMETRY,
+    RANGES,
+    TAGS,
+    Recording,
+    RecordingError,
+    load_recording,
+    make_table,
+)
 from tests.helpers import run_cli, tiny_recording
 
 finite = st.floats(-1e6, 1e6, allow_nan=False, allow_infinity=False, width=64)
@@ -75,6 +86,13 @@ def recordings(draw) -> Recording:
             t=draw(sorted_times(k)),
             **{c: draw(hnp.arrays(np.float64, k, elements=finite)) for c in ("x", "y", *extra)},
         )
+    tags = None
+    if draw(st.booleans()):
+        label = st.text(st.characters(codec="utf-8", exclude_categories=("Cs", "Cc")), min_size=1, max_size=8)
+        names = draw(st.lists(label.filter(lambda t: t.strip() == t), min_size=1, max_size=3, unique=True))
+        arms = {c: draw(hnp.arrays(np.float64, len(names), elements=finite)) for c in "xyz"}
+        tags = make_table(TAGS, tag_id=np.array(names), **arms)
+        cols["tag_id"] = np.array(draw(st.lists(st.sampled_from(names), min_size=n, max_size=n)), dtype=str)
     meta = {"source": draw(st.text(max_size=20)), "seed": draw(st.integers(0, 2**31))}
     return Recording(
         anchors=anchors,
@@ -84,6 +102,7 @@ def recordings(draw) -> Recording:
         grid=grid,
         cir=cir,
         meta=meta,
+        tags=tags,
     )
 
 
@@ -93,6 +112,7 @@ def assert_same(a: Recording, b: Recording) -> None:
     assert a.odometry == b.odometry
     assert a.ground_truth == b.ground_truth
     assert a.grid == b.grid
+    assert a.tags == b.tags
     assert a.meta == b.meta
     if a.cir is None:
         assert b.cir is None
@@ -240,8 +260,9 @@ def test_info_reports_range_errors_from_truth(tmp_path: Path, capsys) -> None:
 
 
 def test_extra_columns_are_kept_listed_and_ignored(tmp_path, capsys) -> None:
-    """A user's own columns (a tag id, a note with a comma) survive load and save, `epsnode info`
-    lists them, the filter reads none of them; a malformed known column is still an error."""
+    """A user's own columns (a note with a comma) and a tag id without tags.csv survive load and
+    save, `epsnode info` lists them, the filter reads none of them; a malformed known column is
+    still an error."""
     import csv
 
     from data.sim import simulate_trajectory
@@ -258,12 +279,12 @@ def test_extra_columns_are_kept_listed_and_ignored(tmp_path, capsys) -> None:
     with path.open("w", newline="") as f:
         csv.writer(f).writerows(rows)
     loaded = load_recording(tmp_path / "rec")
-    assert list(loaded.ranges.extra) == ["tag_id", "note"]
-    assert loaded.ranges.extra["tag_id"][1] == "tag-1" and loaded.ranges.extra["note"][3] == 'said "hi", twice'
+    assert list(loaded.ranges.extra) == ["note"]  # tag_id is the format's: a label, without tags.csv
+    assert loaded.ranges.tag_id[1] == "tag-1" and loaded.ranges.extra["note"][3] == 'said "hi", twice'
     loaded.save(tmp_path / "again")
     assert load_recording(tmp_path / "again").ranges == loaded.ranges  # kept through save, quoting included
     rc, out, _ = run_cli(capsys, "info", tmp_path / "rec")
-    assert rc == 0 and "extra columns ranges.csv: tag_id, note" in out
+    assert rc == 0 and "extra columns ranges.csv: note" in out
     for name in ("plain", "rec"):
         assert (
             run_cli(capsys, "localize", tmp_path / name, "--policy", "gating", "--out", tmp_path / f"run-{name}")[0]
@@ -276,3 +297,53 @@ def test_extra_columns_are_kept_listed_and_ignored(tmp_path, capsys) -> None:
         csv.writer(f).writerows(rows)
     with pytest.raises(RecordingError, match="ranges.csv line 6, column 'range': 'far' is not a number"):
         load_recording(tmp_path / "rec")
+
+
+def test_several_tags_round_trip_and_their_errors(tmp_path: Path, capsys) -> None:
+    """tags.csv and the ranges' tag_id: saved and loaded, listed by `epsnode info`; a range naming a
+    tag tags.csv does not list, a tag listed twice, and several tags with no tag_id column are errors."""
+    from data.sim import simulate_trajectory
+    from tests.helpers import run_cli
+
+    tags = np.array([[0.1, 0.15, 0.35], [0.1, -0.15, 0.40]])
+    rec = simulate_trajectory("nominal", 3, duration=5.0, tags=tags)
+    rec.save(tmp_path / "rec")
+    back = load_recording(tmp_path / "rec")
+    assert back.tags == rec.tags and list(back.tags.tag_id) == ["1", "2"]
+    assert set(back.ranges.tag_id) == {"1", "2"}
+    arms, slot = back.tag_arms()
+    np.testing.assert_array_equal(arms, tags)
+    assert np.array_equal(slot, (back.ranges.tag_id == "2").astype(int))
+    rc, out, _ = run_cli(capsys, "info", tmp_path / "rec")
+    assert rc == 0 and "tags                2: 1 (0.100, 0.150, 0.35), 2 (0.100, -0.150, 0.40)" in out
+    unknown = (lambda p: _edit(p, "ranges.csv", lambda s: s.replace(",1\n", ",7\n", 1)), r"unknown tag '7'")
+    twice = (lambda p: _edit(p, "tags.csv", lambda s: s.replace("\n2,", "\n1,")), r"tag '1' appears twice")
+    cases = {"unknown": unknown, "twice": twice}
+    for name, (damage, message) in cases.items():
+        rec.save(tmp_path / name)
+        damage(tmp_path / name)
+        with pytest.raises(RecordingError, match=message):
+            load_recording(tmp_path / name)
+    two = rec.ranges.columns.copy()
+    del two["tag_id"]
+    with pytest.raises(RecordingError, match="tags.csv lists 2 tags but ranges.csv has no 'tag_id' column"):
+        Recording(rec.anchors, make_table(RANGES, **two), cir=rec.cir, tags=rec.tags).save(tmp_path / "no-ids")
+    assert not (tmp_path / "no-ids").exists()
+
+
+def test_simulate_with_a_tags_file_and_localize_it(tmp_path: Path, capsys) -> None:
+    """`epsnode simulate --tags` puts the file's tags on the robot; `localize` turns their lever arms
+    with the heading, and a model without one says so in one line (exit 2)."""
+    from tests.helpers import run_cli
+
+    (tmp_path / "tags.csv").write_text("tag_id,x,y,z\nleft,0.0,0.15,0.35\nright,0.0,-0.15,0.35\n")
+    args = ["simulate", "nominal", "--kind", "trajectory", "--duration", "20", "--seed", "4"]
+    rc, _, err = run_cli(capsys, *args, "--tags", tmp_path / "tags.csv", "--out", tmp_path / "rec")
+    assert rc == 0, err
+    rec = load_recording(tmp_path / "rec")
+    assert list(rec.tags.tag_id) == ["left", "right"] and set(rec.ranges.tag_id) == {"left", "right"}
+    rc, out, err = run_cli(capsys, "localize", tmp_path / "rec", "--out", tmp_path / "run")
+    assert rc == 0 and float(out.split("ATE RMSE ")[1].split()[0]) < 0.05, err
+    rc, _, err = run_cli(capsys, "localize", tmp_path / "rec", "--motion", "cv2d", "--out", tmp_path / "cv")
+    assert rc == 2 and "no heading to turn their lever arms with" in err and "Traceback" not in err
+    assert not (tmp_path / "cv").exists()

@@ -17,7 +17,8 @@ and the anchors' file are relative to SRC, the folder that holds them::
     [odometry]                         # optional: t and v, omega (or v_right, v_left, wheel_base)
     [ground_truth]                     # optional: t, x, y and optionally z, yaw
 
-Every other column of the ranges file is kept, as text, in ranges.csv (a tag id, a quality flag).
+Every other column of the ranges file is kept, as text, in ranges.csv (a quality flag; a ``tag_id``
+column is the format's own, which names the tag in tags.csv where the robot carries several).
 A cell that is not a number names its file, line and column.
 """
 
@@ -111,4 +112,6 @@ def _table(kind: str, spec: dict, where: str, text: CsvText, stamps: np.ndarray,
             raise RecordingError(f"{where}: missing key '{name}' (the column that holds it)")
     used = {spec[k] for k in spec if k not in OPTIONS - {"t"}} | {spec["t"]}
     extra = {h: text.text(h) for h in text.head if h not in used} if kind == "ranges" else {}
-    return Table(schema, make_table(schema, t=t, **cols).columns, extra)
+    # A column under a name the format knows as a label (tag_id) is that column, not an extra one.
+    labels = {h: extra.pop(h) for h in list(extra) if (c := schema.column(h)) is not None and c.dtype is str}
+    return Table(schema, make_table(schema, t=t, **cols, **labels).columns, extra)

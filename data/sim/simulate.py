@@ -12,7 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from data.recording import ANCHORS, GRID, GROUND_TRUTH, ODOMETRY, RANGES, Recording, make_table
+from data.recording import ANCHORS, GRID, GROUND_TRUTH, ODOMETRY, RANGES, TAGS, Recording, Table, make_table
 from data.sim.channel import WAVELENGTH, BoxSet, diffuse_taps, specular_paths
 from data.sim.geometry import Box, segment_box_lengths
 from data.sim.materials import MATERIALS
@@ -281,8 +281,14 @@ def simulate_trajectory(
     odom_hz: float = 50.0,
     mocap_hz: float = 100.0,
     full_cir: bool = False,
+    tags: Table | np.ndarray | None = None,
 ) -> Recording:
-    """A robot drives ``path``; ranges round-robin at ``twr_rate_hz``, odometry, motion capture."""
+    """A robot drives ``path``; ranges round-robin at ``twr_rate_hz``, odometry, motion capture.
+
+    ``tags``: several tags on the robot (a ``tags.csv`` table, or an (n, 3) array of body-frame
+    x forward, y left and height z, named "1" ... "n"); the round robin then runs over every anchor
+    of the first tag, then of the second, ... and the recording names them (``tags.csv``, a ranges
+    column ``tag_id``). None: one tag at the robot's centre, at the scenario's tag height."""
     sc = load_scenario(scenario) if isinstance(scenario, str) else scenario
     if path not in PATHS:
         raise ValueError(f"unknown path {path!r} (known: {', '.join(PATHS)})")
@@ -316,20 +322,29 @@ def simulate_trajectory(
         var_left=np.full(len(idx), noise**2),
     )
 
-    # Ranges, round robin over the anchors.
+    # Ranges, round robin over the anchors (and the tags).
     n_a = len(sc.anchors)
     t_twr = np.arange(0.05, duration, 1.0 / twr_rate_hz)
-    aidx = np.arange(len(t_twr)) % n_a
-    tags = np.column_stack(
+    slot = np.arange(len(t_twr))
+    aidx = slot % n_a
+    if tags is not None and not isinstance(tags, Table):
+        arms = np.atleast_2d(np.asarray(tags, float))
+        tags = make_table(TAGS, tag_id=[str(k + 1) for k in range(len(arms))], x=arms[:, 0], y=arms[:, 1], z=arms[:, 2])
+    arms = np.array([[0.0, 0.0, sc.robot.tag_height]]) if tags is None else np.column_stack([tags.x, tags.y, tags.z])
+    tidx = (slot // n_a) % len(arms)
+    th = np.interp(t_twr, truth["t"], truth["theta"])
+    c, s = np.cos(th), np.sin(th)
+    lx, ly = arms[tidx, 0], arms[tidx, 1]
+    positions = np.column_stack(
         [
-            np.interp(t_twr, truth["t"], truth["x"]),
-            np.interp(t_twr, truth["t"], truth["y"]),
-            np.full(len(t_twr), sc.robot.tag_height),
+            np.interp(t_twr, truth["t"], truth["x"]) + c * lx - s * ly,
+            np.interp(t_twr, truth["t"], truth["y"]) + s * lx + c * ly,
+            arms[tidx, 2],
         ]
     )
     sim = Simulator(sc, make_day(sc, int(np.random.default_rng(s_day).integers(2**31))))
-    m = sim.measure(aidx, tags, np.random.default_rng(s_meas), full_cir)
-    ranges, cir, lost = _range_table(t_twr, aidx, sc, m)
+    m = sim.measure(aidx, positions, np.random.default_rng(s_meas), full_cir)
+    ranges, cir, lost = _range_table(t_twr, aidx, sc, m, None if tags is None else {"tag_id": tags.tag_id[tidx]})
 
     # Motion capture: millimetre position noise, a fraction of a degree in yaw.
     mc_rng = np.random.default_rng(s_mocap)
@@ -360,4 +375,5 @@ def simulate_trajectory(
             cir_length=int(cir.shape[1]),
             odometry_truth={"wheel_base": b_true, "scale_right": scale_r, "scale_left": scale_l},
         ),
+        tags=tags,
     )
