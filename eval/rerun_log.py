@@ -1,17 +1,21 @@
-"""Rerun logging (rerun-sdk 0.41): the room, a run on a time line, grid heat maps, and a blueprint.
+"""Rerun logging (rerun-sdk 0.41): each recording's scene, its runs on a time line, grid heat maps,
+and a blueprint that shows one recording and one run at a time.
 
 Entity layout (``REC`` names a recording, e.g. ``case-b``; ``POLICY`` a run on it, e.g. ``novelty-rng``)::
 
-    world/room, world/furniture, world/anchors, world/grid               static scene (shared)
+    REC/scene/{room,furniture,anchors,grid}                              the recording's room (static)
     REC/obstacles                                                        the scenario's novelties (boxes)
     REC/ground_truth, REC/odometry_only                                  paths (static line strips)
     REC/cir/anchor_ID                                                    the current CIR of each anchor
     REC/POLICY/estimate, REC/POLICY/estimate/covariance                  on the "time" line
     REC/POLICY/ranges                                                    tag -> anchor lines, coloured by score
     REC/POLICY/series/{residual,nis,R,score}/anchor_ID                   per-anchor time series
+    REC/POLICY/series/R/sigma2, REC/POLICY/series/residual/gated         nominal R; ranges the policy dropped
     maps/e_total/VARIANT, maps/e_i/VARIANT/anchor_ID, maps/truth         grid heat maps (images)
 
-Everything time-varying is sent with ``send_columns``: one call per entity, not one per sample.
+Each anchor has one colour everywhere (its point in the scene, its line in every panel), so the
+panels need no legend over their data. Everything time-varying is sent with ``send_columns``: one
+call per entity, not one per sample.
 """
 
 from __future__ import annotations
@@ -148,12 +152,17 @@ def entity(name: str) -> str:
     return name.replace("+", "_")
 
 
-def log_scene(stream: rr.RecordingStream, scenario: Scenario | None, rec: Recording) -> None:
-    """Room, furniture and obstacles as boxes, anchors as points (static)."""
+def anchor_colours(n: int) -> np.ndarray:
+    """One colour per anchor slot (uint8 RGB), the same in the scene and in every panel."""
+    return (colormaps["tab10"](np.arange(n) % 10)[:, :3] * 255).astype(np.uint8)
+
+
+def log_scene(stream: rr.RecordingStream, name: str, scenario: Scenario | None, rec: Recording) -> None:
+    """The recording's room, furniture and grid (if simulated) and its anchors, under ``name/scene`` (static)."""
     if scenario is not None:
         size = np.array(scenario.size)
         stream.log(
-            "world/room",
+            f"{name}/scene/room",
             rr.Boxes3D(
                 centers=[size / 2],
                 half_sizes=[size / 2],
@@ -162,12 +171,17 @@ def log_scene(stream: rr.RecordingStream, scenario: Scenario | None, rec: Record
             ),
             static=True,
         )
-        log_boxes(stream, "world/furniture", scenario.furniture, [150, 110, 70])
+        log_boxes(stream, f"{name}/scene/furniture", scenario.furniture, [150, 110, 70])
         g = scenario.tag_points()
-        stream.log("world/grid", rr.Points3D(g, radii=0.015, colors=[[90, 90, 90]]), static=True)
+        stream.log(f"{name}/scene/grid", rr.Points3D(g, radii=0.015, colors=[[90, 90, 90]]), static=True)
     stream.log(
-        "world/anchors",
-        rr.Points3D(rec.anchor_positions, radii=0.06, colors=[[40, 110, 230]], labels=[str(a) for a in rec.anchor_ids]),
+        f"{name}/scene/anchors",
+        rr.Points3D(
+            rec.anchor_positions,
+            radii=0.08,
+            colors=anchor_colours(len(rec.anchor_ids)),
+            labels=[f"anchor {a}" for a in rec.anchor_ids],
+        ),
         static=True,
     )
 
@@ -233,25 +247,49 @@ def log_run(stream: rr.RecordingStream, name: str, rec: Recording, res: Result) 
         indexes=[rr.TimeColumn(TIMELINE, duration=d["t"])],
         columns=rr.LineStrips3D.columns(strips=strips, colors=colours),
     )
-    for aid in rec.anchor_ids:
+    colours = anchor_colours(len(rec.anchor_ids))
+    for k, aid in enumerate(rec.anchor_ids):
         m = d["anchor_id"] == aid
         if not m.any():
             continue
         idx = [rr.TimeColumn(TIMELINE, duration=d["t"][m])]
         for series, values in (("residual", d["innovation"]), ("nis", d["nis"]), ("R", d["R"]), ("score", score)):
-            stream.send_columns(
-                f"{name}/series/{series}/anchor_{aid}",
-                indexes=idx,
-                columns=rr.Scalars.columns(scalars=np.nan_to_num(values[m], nan=0.0)),
-            )
+            path = f"{name}/series/{series}/anchor_{aid}"
+            stream.log(path, rr.SeriesLines(colors=[colours[k]], names=[f"anchor {aid}"]), static=True)
+            scalars = rr.Scalars.columns(scalars=np.nan_to_num(values[m], nan=0.0))
+            stream.send_columns(path, indexes=idx, columns=scalars)
+    # R against the nominal sigma^2 it was inflated from, and the ranges the policy dropped (gate,
+    # impossible) as red crosses on the residuals.
+    if np.isfinite(res.sigma):
+        ends = d["t"][[0, -1]]
+        path = f"{name}/series/R/sigma2"
+        stream.log(path, rr.SeriesLines(colors=[[40, 40, 40]], names=["sigma^2"], widths=[2.0]), static=True)
+        scalars = rr.Scalars.columns(scalars=[res.sigma**2] * 2)
+        stream.send_columns(path, indexes=[rr.TimeColumn(TIMELINE, duration=ends)], columns=scalars)
+    gated = d["used"] == 0
+    if gated.any():
+        path = f"{name}/series/residual/gated"
+        marks = rr.SeriesPoints(colors=[[220, 30, 30]], names=["dropped"], markers=["cross"], marker_sizes=[3.0])
+        stream.log(path, marks, static=True)
+        stream.send_columns(
+            path,
+            indexes=[rr.TimeColumn(TIMELINE, duration=d["t"][gated])],
+            columns=rr.Scalars.columns(scalars=np.nan_to_num(d["innovation"][gated], nan=0.0)),
+        )
+
+
+def has_cir(rec: Recording) -> bool:
+    """Whether the recording holds CIRs for its ranges (and so gets CIR panels)."""
+    return rec.cir is not None and "cir_row" in rec.ranges
 
 
 def log_cirs(stream: rr.RecordingStream, name: str, rec: Recording, rate_hz: float) -> None:
     """The latest CIR of each anchor, a few times a second, as a 2-D line (sample index, magnitude)."""
     r = rec.ranges
-    if rec.cir is None or "cir_row" not in r:
+    if not has_cir(rec):
         return
-    for aid in rec.anchor_ids:
+    colours = anchor_colours(len(rec.anchor_ids))
+    for k, aid in enumerate(rec.anchor_ids):
         rows = np.flatnonzero((r.anchor_id == aid) & (r.cir_row >= 0))
         if len(rows) == 0:
             continue
@@ -262,7 +300,7 @@ def log_cirs(stream: rr.RecordingStream, name: str, rec: Recording, rate_hz: flo
         stream.send_columns(
             f"{name}/cir/anchor_{aid}",
             indexes=[rr.TimeColumn(TIMELINE, duration=r.t[keep])],
-            columns=rr.LineStrips2D.columns(strips=strips),
+            columns=rr.LineStrips2D.columns(strips=strips, colors=np.repeat(colours[k : k + 1], len(keep), axis=0)),
         )
 
 
@@ -275,22 +313,64 @@ def log_map(stream: rr.RecordingStream, path: str, scenario: Scenario, values: n
     stream.log(path, rr.Image(rgb), static=True)
 
 
-def blueprint(runs: list[str], anchor_ids: list[int], has_maps: bool) -> rrb.Blueprint:
-    """3-D scene beside per-anchor time series, CIRs and maps (of the first run)."""
-    first = runs[0] if runs else "run/run"
-    rec_name = first.split("/")[0]
-    series = [rrb.TimeSeriesView(origin=f"{first}/series/{s}", name=s) for s in ("score", "residual", "nis", "R")]
-    cirs = [rrb.Spatial2DView(origin=f"{rec_name}/cir/anchor_{a}", name=f"CIR {a}") for a in anchor_ids]
-    right = [rrb.Vertical(*series), rrb.Horizontal(*cirs)] if cirs else [rrb.Vertical(*series)]
-    views = [rrb.Spatial3DView(origin="/", name="scene"), rrb.Vertical(*right)]
+SERIES = ("score", "R", "residual", "nis")
+
+
+def _run_view(run: str, rec_name: str, anchor_ids: list[int], with_cir: bool) -> rrb.Container:
+    """One run: the scene with its recording's room, obstacles and paths and this run's estimate and
+    ranges (nothing of another recording or run), beside the run's panels and the CIRs."""
+    scene = rrb.Spatial3DView(
+        origin="/",
+        contents=[
+            f"+ /{rec_name}/scene/**",
+            f"+ /{rec_name}/obstacles/**",
+            f"+ /{rec_name}/ground_truth",
+            f"+ /{rec_name}/odometry_only",
+            f"+ /{run}/estimate/**",
+            f"+ /{run}/ranges",
+        ],
+        name="scene",
+    )
+    no_legend = rrb.PlotLegend(visible=False)  # anchors are told apart by colour, as in the scene
+    panels = [rrb.TimeSeriesView(origin=f"{run}/series/{s}", name=s, plot_legend=no_legend) for s in SERIES]
+    right: list = [rrb.Vertical(*panels)]
+    if with_cir:
+        cirs = [rrb.Spatial2DView(origin=f"{rec_name}/cir/anchor_{a}", name=f"CIR {a}") for a in anchor_ids]
+        right.append(rrb.Horizontal(*cirs))
+    side = rrb.Vertical(*right, row_shares=[3, 1][: len(right)])
+    return rrb.Horizontal(scene, side, column_shares=[1, 1], name=run.split("/", 1)[1])
+
+
+def blueprint(
+    runs: list[str], anchor_ids: dict[str, list[int]], has_maps: bool, with_cir: frozenset[str] = frozenset()
+) -> rrb.Blueprint:
+    """A tab per recording, and in it a tab per run (``REC/POLICY``): one scenario and one run on
+    screen at a time. It opens on the first novelty run of the first recording with a changed map
+    (a recording other than ``nominal`` that has one), else on the first run; the maps get a tab."""
+    by_rec: dict[str, list[str]] = {}
+    for run in runs:
+        by_rec.setdefault(run.split("/")[0], []).append(run)
+
+    def novelty(run: str) -> bool:
+        return run.split("/", 1)[1].startswith("novelty")
+
+    tabs = []
+    for rec_name, rec_runs in by_rec.items():
+        views = [_run_view(r, rec_name, anchor_ids.get(rec_name, []), rec_name in with_cir) for r in rec_runs]
+        focus = next((k for k, r in enumerate(rec_runs) if novelty(r)), 0)
+        tabs.append(rrb.Tabs(*views, active_tab=focus, name=rec_name))
+    first = next((k for k, (n, rs) in enumerate(by_rec.items()) if n != "nominal" and any(map(novelty, rs))), 0)
     if has_maps:
-        views.append(
-            rrb.Vertical(
+        tabs.append(
+            rrb.Horizontal(
                 rrb.Spatial2DView(origin="maps/e_total", name="e_total maps"),
                 rrb.Spatial2DView(origin="maps/truth", name="true error"),
+                name="maps",
             )
         )
-    return rrb.Blueprint(rrb.Horizontal(*views), collapse_panels=True)
+    # The run's own time line, not the logging clock's (which holds only the static scene).
+    time_panel = rrb.TimePanel(timeline=TIMELINE, state="collapsed")
+    return rrb.Blueprint(rrb.Tabs(*tabs, active_tab=first), time_panel, collapse_panels=True)
 
 
 def entity_counts(path: str | Path) -> dict[str, int]:
@@ -309,7 +389,8 @@ def log_single_run(mode: str, target: str | None, rec: Recording, name: str, pol
 
     scenario = load_scenario(rec.meta["scenario"]) if rec.meta.get("scenario") else None
     with recording(mode, target) as stream:
-        log_scene(stream, scenario, rec)
+        log_scene(stream, name, scenario, rec)
         log_recording(stream, name, rec)
         log_run(stream, f"{name}/{policy}", rec, res)
-        stream.send_blueprint(blueprint([f"{name}/{policy}"], rec.anchor_ids.tolist(), False))
+        cir = frozenset([name] if has_cir(rec) else [])
+        stream.send_blueprint(blueprint([f"{name}/{policy}"], {name: rec.anchor_ids.tolist()}, False, cir))

@@ -41,3 +41,13 @@ def kolakowski_recording(kolakowski_dir):
 @pytest.fixture(scope="session")
 def hanyang_dir() -> Path:
     return require(HANYANG)
+
+
+@pytest.fixture(scope="session")
+def small_demo(tmp_path_factory) -> Path:
+    """``epsnode demo`` with one seed of 30 s (its outputs, its .rrd), made once for the tests that read it."""
+    from eval.demo import run_demo
+
+    out = tmp_path_factory.mktemp("demo") / "demo"
+    run_demo(out, seeds=1, duration=30.0, workers=2, progress=False)
+    return out

@@ -191,19 +191,18 @@ def test_ablation_caches_and_is_reproducible(tmp_path: Path, capsys) -> None:
     assert rows["oracle"] <= rows["robust"] <= rows["fixed"]
 
 
-def test_demo_writes_report_figures_and_a_complete_rrd(tmp_path: Path) -> None:
-    from eval.demo import run_demo
-
-    table = run_demo(tmp_path / "demo", seeds=1, duration=30.0, workers=2, progress=False)
+def test_demo_writes_report_figures_and_a_complete_rrd(small_demo: Path) -> None:
+    out = small_demo
+    table = (out / "summary.md").read_text()
     assert "| case-b | novelty | rng |" in table and "| case-b | novelty | rng-fp |" in table
-    out = tmp_path / "demo"
     for name in ("report.md", "ate_boxplots.png", "results.csv", "summary.md", "demo.rrd"):
         assert (out / name).is_file(), name
     counts = entity_counts(out / "demo.rrd")
     need = [
-        "/world/room",
-        "/world/furniture",
-        "/world/anchors",
+        "/case-b/scene/room",
+        "/case-b/scene/furniture",
+        "/case-b/scene/anchors",
+        "/nominal/scene/room",
         "/case-b/obstacles",
         "/case-b/ground_truth",
         "/case-b/odometry_only",
@@ -218,6 +217,7 @@ def test_demo_writes_report_figures_and_a_complete_rrd(tmp_path: Path) -> None:
     need += [
         f"/case-b/novelty-rng/series/{s}/anchor_{a}" for s in ("residual", "nis", "R", "score") for a in range(1, 5)
     ]
+    need += ["/case-b/novelty-rng/series/R/sigma2", "/case-c/gating/series/residual/gated"]  # sigma^2; gated ranges
     need += [f"/case-b/cir/anchor_{a}" for a in range(1, 5)]
     missing = [n for n in need if n not in counts]
     assert not missing, missing
@@ -334,7 +334,7 @@ def test_ablation_of_a_scenario_file_writes_its_rrd_and_a_failure_leaves_nothing
     rc, _, err = run_cli(capsys, "ablate", cfg, "--out", tmp_path / "out", "--workers", "1")
     assert rc == 0, err
     assert (tmp_path / "out" / "ablation.rrd").is_file() and not (tmp_path / "out" / "ablation.rrd.tmp").exists()
-    assert "/world/room" in entity_counts(tmp_path / "out" / "ablation.rrd")
+    assert "/my-room/scene/room" in entity_counts(tmp_path / "out" / "ablation.rrd")
 
     def broken(*args, **kwargs):
         raise UserError("the view broke")

@@ -11,7 +11,6 @@ from __future__ import annotations
 from collections.abc import Callable
 from pathlib import Path
 
-from data.recording import load_recording
 from eval.ablation.config import AblationConfig, RecordingSpec, TrainingSpec, check, load_config
 from eval.ablation.plan import BASELINES, Unit, prepare
 from eval.ablation.report import CLASSICAL, POLICY_ORDER, paired_rows, summarize, summary_rows, write_outputs
@@ -74,8 +73,7 @@ def ablate(
 
         target = rerun_target or (str(out / "ablation.rrd") if rerun_mode == "save" else None)
         with recording(rerun_mode, target) as stream:
-            names = log_runs(stream, cfg, units)
+            logged = log_runs(stream, cfg, units)
             has_maps = bool(extra_logging(stream, units)) if extra_logging else False
-            anchor_ids = load_recording(units[0].recording).anchor_ids.tolist()
-            stream.send_blueprint(blueprint(names, anchor_ids, has_maps))
+            stream.send_blueprint(blueprint(logged.runs, logged.anchor_ids, has_maps, frozenset(logged.with_cir)))
     return rows

@@ -1,6 +1,8 @@
-"""The ablation in Rerun: the scene, and each scenario's first seed run by every filter policy."""
+"""The ablation in Rerun: each scenario's first seed, its scene and its run by every filter policy."""
 
 from __future__ import annotations
+
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -9,22 +11,30 @@ from eval.ablation.config import AblationConfig
 from eval.ablation.plan import Unit, method
 
 
-def log_runs(stream, cfg: AblationConfig, units: list[Unit]) -> list[str]:
-    """Log the scene and, for each scenario's first seed, every filter policy's run; returns the
-    runs' entity names. Scenarios are read as the config gave them (a built-in name, a file or a
-    generated room); of generated rooms, the first room's maps only."""
+@dataclass
+class Logged:
+    """What :func:`log_runs` logged, for the blueprint: the runs' entity names, each recording's
+    anchor ids, and the recordings with CIRs."""
+
+    runs: list[str] = field(default_factory=list)
+    anchor_ids: dict[str, list[int]] = field(default_factory=dict)
+    with_cir: set[str] = field(default_factory=set)
+
+
+def log_runs(stream, cfg: AblationConfig, units: list[Unit]) -> Logged:
+    """Log, for each scenario's first seed, its scene and every filter policy's run. Scenarios are
+    read as the config gave them (a built-in name, a file or a generated room); of generated rooms,
+    the first room's maps only."""
     from eval.pipeline import run
-    from eval.rerun_log import entity, log_recording, log_run, log_scene
+    from eval.rerun_log import entity, has_cir, log_recording, log_run, log_scene
     from localization.baselines import dead_reckoning
     from novelty.detector import EPSNoDe
 
-    names = []
-    logged_scene = False
+    logged = Logged()
     seen: dict[str, object] = {}
     first_seed: dict[str, int] = {}
-    # One room in the scene: generated rooms each have their own walls and anchors, which drawn
-    # together hide each other (and twenty rooms' runs make a recording of half a gigabyte). The
-    # first room's maps are logged, and the real recordings (no room).
+    # One room: generated rooms each have their own walls and anchors, and twenty rooms' runs make
+    # a recording of half a gigabyte. The first room's maps are logged, and the real recordings.
     rooms = [u.room for u in units if u.room]
     units = [u for u in units if not u.room or u.room == rooms[0]]
     for u in units:
@@ -37,16 +47,18 @@ def log_runs(stream, cfg: AblationConfig, units: list[Unit]) -> list[str]:
             seen[u.recording] = load_recording(u.recording)
         rec = seen[u.recording]
         res = run(rec, u.policy, EPSNoDe.load(u.model) if u.model else None, residual=u.residual_scale)
+        rec_name = entity(u.scenario)
         if first:
             scenario = cfg.scenario(u.scenario_source) if u.scenario_source else None
-            if not logged_scene and scenario is not None:
-                log_scene(stream, scenario, rec)
-                logged_scene = True
+            log_scene(stream, rec_name, scenario, rec)
             odo = None
             if rec.odometry is not None:
                 _, odo = dead_reckoning(rec, np.array([res.x[0, 0], res.x[0, 1], res.heading[0]]), res.t[0])
-            log_recording(stream, entity(u.scenario), rec, odo, scenario)
+            log_recording(stream, rec_name, rec, odo, scenario)
+            logged.anchor_ids[rec_name] = rec.anchor_ids.tolist()
+            if has_cir(rec):
+                logged.with_cir.add(rec_name)
         name = entity(f"{u.scenario}/{u.policy}" + (f"-{u.variant}" if u.variant != "-" else ""))
         log_run(stream, name, rec, res)
-        names.append(name)
-    return names
+        logged.runs.append(name)
+    return logged
