@@ -116,8 +116,8 @@ def choose_motion(name: str = "auto", has_odometry: bool = True, q_cv: float = 0
     else a constant velocity, each with the range offset every anchor shares (an uncalibrated
     antenna delay) as a state. That state stays closed - the filter runs exactly as without it -
     until the settled filter's inlying innovations show an offset (``Config.offset_*``,
-    ``kernel._offset_range``): the simulator's ranges never open it; Labyrinth's 10 cm open it
-    within 5 s and halve the error (0.16 -> 0.09 m)."""
+    ``kernel._offset_range``): the built-in scenarios' ranges never open it; Labyrinth's 10 cm open it
+    after 6 s and nearly halve the error (0.16 -> 0.09 m)."""
     if name == "auto":
         name = "odometry+offset" if has_odometry else "cv2d+offset"
     if name not in MOTIONS:
@@ -174,7 +174,7 @@ class Localizer:
             ]
         )
         self._fixbuf = np.zeros((max(int(cfg.init_fixes), 1), 3))
-        self._offset_sums = np.zeros((len(self.anchors), 3))  # the closed offset's evidence, per anchor
+        self._offset_sums = np.zeros((len(self.anchors), 5))  # the closed offset's evidence, per anchor
         self.x = np.zeros(motion.dim)
         self.P = np.zeros((motion.dim, motion.dim))
         self._u = compiled.new_input()

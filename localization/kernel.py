@@ -156,7 +156,8 @@ def range_model(x, anchor, index, tag, H):
     z = x[index[I_Z]] if index[I_Z] >= 0 else tag[2]
     px, py = x[index[I_X]], x[index[I_Y]]
     h = index[I_HEADING]
-    if h >= 0:
+    arm = h >= 0 and (tag[0] != 0.0 or tag[1] != 0.0)  # (a tag at the body's point needs no turning)
+    if arm:
         c, s = np.cos(x[h]), np.sin(x[h])
         px += c * tag[0] - s * tag[1]
         py += s * tag[0] + c * tag[1]
@@ -166,7 +167,7 @@ def range_model(x, anchor, index, tag, H):
     H[:] = 0.0
     H[index[I_X]] = dx / rs
     H[index[I_Y]] = dy / rs
-    if h >= 0:
+    if arm:
         H[h] = (dx * (-s * tag[0] - c * tag[1]) + dy * (c * tag[0] - s * tag[1])) / rs
     if index[I_Z] >= 0:
         H[index[I_Z]] = dz / rs
@@ -328,8 +329,8 @@ def _offset_range(P, index, st, sums, slot, cfg, t, y, S0, sigma2):
     variance, so that where ranges carry no offset the filter runs exactly as the model without it
     (estimating a state that is not there costs accuracy: 2 % on the simulator's nominal runs).
     While closed, the innovations of ranges that the settled filter (position variance below
-    C_OFFSET_SETTLED) finds inlying are summed per anchor (``sums`` (n_anchors, 3): count, sum,
-    sum of squares). Once they span C_OFFSET_SPAN seconds (a start's first seconds are not yet
+    C_OFFSET_SETTLED) finds inlying are summed per anchor (``sums`` (n_anchors, 5): count, sum,
+    sum of squares, and two scratch columns). Once they span C_OFFSET_SPAN seconds (a start's first seconds are not yet
     settled, whatever P says), and OFFSET_MIN_ANCHORS anchors have OFFSET_MIN_RANGES each, the
     middle of those anchors' mean innovations is the offset's evidence: a delay lengthens every
     anchor's ranges, where NLoS and multipath lengthen some anchors' (the middle anchor, the one
@@ -356,24 +357,39 @@ def _offset_range(P, index, st, sums, slot, cfg, t, y, S0, sigma2):
     sums[slot, 2] += y * y
     if t - st[S_OFFSET_T0] < cfg[C_OFFSET_SPAN]:
         return OFFSET_CLOSED
-    means, ses = np.empty(sums.shape[0]), np.empty(sums.shape[0])
+    # Each anchor's mean and standard error into the scratch columns 3 and 4, sorted in place (a
+    # handful of anchors; nothing is allocated per range).
     k = 0
     for a in range(sums.shape[0]):
         n = sums[a, 0]
         if n >= OFFSET_MIN_RANGES:
-            means[k] = sums[a, 1] / n
-            ses[k] = np.sqrt(max(sums[a, 2] / n - means[k] ** 2, 0.0) / n)
+            mean = sums[a, 1] / n
+            sums[k, 3], sums[k, 4] = mean, np.sqrt(max(sums[a, 2] / n - mean * mean, 0.0) / n)
             k += 1
     if k < OFFSET_MIN_ANCHORS:
         return OFFSET_CLOSED
+    _sort_column(sums, 3, k)
+    _sort_column(sums, 4, k)
     # The middle anchor, the one nearer zero where k is even: half the anchors long is not enough.
-    ordered = np.sort(means[:k])
-    lower, upper = ordered[(k - 1) // 2], ordered[k // 2]
+    lower, upper = sums[(k - 1) // 2, 3], sums[k // 2, 3]
     value = lower if lower > 0 else (upper if upper < 0 else 0.0)
-    if abs(value) <= max(cfg[C_OFFSET_OPEN] * np.sqrt(sigma2), 3.0 * np.median(ses[:k])):
+    se = 0.5 * (sums[(k - 1) // 2, 4] + sums[k // 2, 4])  # the anchors' median standard error
+    if abs(value) <= max(cfg[C_OFFSET_OPEN] * np.sqrt(sigma2), 3.0 * se):
         return OFFSET_CLOSED
     st[S_OFFSET_OPEN], st[S_OFFSET_VALUE] = 1.0, value
     return OFFSET_OPENED
+
+
+@njit(cache=True)
+def _sort_column(a, col, k):
+    """Insertion sort of ``a[:k, col]`` in place."""
+    for i in range(1, k):
+        v = a[i, col]
+        j = i - 1
+        while j >= 0 and a[j, col] > v:
+            a[j + 1, col] = a[j, col]
+            j -= 1
+        a[j + 1, col] = v
 
 
 @njit(cache=True)
