@@ -286,22 +286,21 @@ def write_table(path: Path, table: Table) -> None:
 def read_anchors(path: Path) -> Table:
     """An anchors file (``anchor_id,x,y,z``) read and checked as a recording's anchors.csv is;
     importers read their users' anchor files with it."""
-    if not path.is_file():
-        raise RecordingError(f"{path}: no such anchors file")
-    anchors = read_table(path, ANCHORS)
-    check_rows(anchors)
-    check_anchors(anchors)
-    return anchors
+    return _read_checked(path, ANCHORS, check_anchors, "anchors")
 
 
 def read_tags(path: Path) -> Table:
     """A tags file (``tag_id,x,y,z``, body frame) read and checked as a recording's tags.csv is."""
+    return _read_checked(path, TAGS, check_tags, "tags")
+
+
+def _read_checked(path: Path, schema: Schema, check, what: str) -> Table:
     if not path.is_file():
-        raise RecordingError(f"{path}: no such tags file")
-    tags = read_table(path, TAGS)
-    check_rows(tags)
-    check_tags(tags)
-    return tags
+        raise RecordingError(f"{path}: no such {what} file")
+    table = read_table(path, schema)
+    check_rows(table)
+    check(table)
+    return table
 
 
 def read_table(path: Path, schema: Schema) -> Table:
@@ -537,10 +536,7 @@ class RecordingFiles:
         self.grid = self._read(GRID)
         if self.grid is not None:
             check_rows(self.grid)
-        self.tags = self._read(TAGS)
-        if self.tags is not None:
-            check_rows(self.tags)
-            check_tags(self.tags)
+        self.tags = read_tags(root / TAGS.file) if self.has(TAGS) else None
 
     def head(self) -> Recording:
         """The small part as a recording without ranges: anchors, grid and meta."""
