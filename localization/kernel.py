@@ -60,6 +60,10 @@ DIAG_DTYPE = np.dtype(
     ]
 )
 
+# A self-consistent fix this far from the state (Mahalanobis^2 under P plus the fix's spread:
+# chi^2(2)'s 0.999 quantile) disagrees with it.
+FIX_FAR_D2 = 13.815510557964274
+
 # What a range did with the model's range offset (diagnostics ``offset``): the model has none; the
 # offset is closed (held at 0, out of the filter); it opened at this range; it is open and the range
 # moved it; it is open and the range, an outlier, did not.
@@ -86,8 +90,9 @@ OFFSET_NONE, OFFSET_CLOSED, OFFSET_OPENED, OFFSET_MOVED, OFFSET_HELD = -1.0, 0.0
     S_OFFSET_N,
     S_OFFSET_VALUE,
     S_OFFSET_T0,
-) = range(19)
-N_STATE = 19
+    S_FIX_FAR,
+) = range(20)
+N_STATE = 20
 # Event counters.
 E_UNKNOWN, E_NONFINITE_RANGE, E_BACKWARDS, E_NONFINITE_ODO, E_SHORT = range(5)
 N_EVENTS = 5
@@ -305,6 +310,17 @@ def _agreed_start(fixbuf, st, fx, fy, rms, spread):
             return False
     st[S_START_X], st[S_START_Y], st[S_START_RMS] = mx, my, np.max(fixbuf[:, 2])
     return True
+
+
+@njit(cache=True)
+def _fix_distance2(x, P, index, fx, fy, rms):
+    """The squared Mahalanobis distance of a fix from the state's position, under the position's
+    covariance plus the fix's own spread (its RMS, at least 0.1 m, as a start takes it)."""
+    ex, ey = fx - x[index[I_X]], fy - x[index[I_Y]]
+    f2 = max(rms, 0.1) ** 2
+    a11, a22 = P[index[I_X], index[I_X]] + f2, P[index[I_Y], index[I_Y]] + f2
+    a12 = P[index[I_X], index[I_Y]]
+    return (a22 * ex * ex - 2.0 * a12 * ex * ey + a11 * ey * ey) / (a11 * a22 - a12 * a12)
 
 
 @njit(cache=True)
@@ -564,9 +580,16 @@ def run_chunk(
             st[S_NIS_ABOVE] += 1
         st[S_NIS_HEAD] = (head + 1) % window
         st[S_NIS_COUNT] = min(st[S_NIS_COUNT] + 1, window)
-        if st[S_NIS_COUNT] == window and consistent:
-            above = st[S_NIS_ABOVE]
-            if above / window >= cfg[C_DIV_FRACTION]:
+        # The second sign of a lost filter: self-consistent fixes that keep disagreeing with it. A
+        # policy that down-weights (robust) keeps its NIS small however far off it is, and after a
+        # burst of long ranges the ranges that would pull it back look impossibly short.
+        if consistent:
+            far = _fix_distance2(x, P, index, fx, fy, rms) > FIX_FAR_D2
+            st[S_FIX_FAR] = st[S_FIX_FAR] + 1.0 if far else 0.0
+        fixes_disagree = st[S_FIX_FAR] >= window
+        if (st[S_NIS_COUNT] == window and consistent) or fixes_disagree:
+            if fixes_disagree or st[S_NIS_ABOVE] / window >= cfg[C_DIV_FRACTION]:
+                st[S_FIX_FAR] = 0.0
                 # Lost: start again from scratch, as at the beginning - a fix, and a heading from
                 # the next metres of motion. Resetting only the position keeps a heading that may be
                 # half a turn off (a robot carried and turned), and a covariance that believes it.

@@ -89,6 +89,24 @@ def test_one_range_in_20_a_gross_outlier(run, policy: str) -> None:
 
 
 @pytest.mark.parametrize("policy", POLICIES)
+def test_after_any_burst_every_policy_is_back_within_5_s(run, policy: str) -> None:
+    """The burst below, drawn six ways: whatever the draw, back inside the 2-sigma ellipse within
+    5 s. (A down-weighting policy dragged metres off kept a small NIS, and the ranges that would
+    pull it back then looked impossibly short; self-consistent fixes that keep disagreeing with the
+    filter now restart it too.)"""
+    for draw in range(6):
+        rng = np.random.default_rng(draw)
+        cols = {k: v.copy() for k, v in run.ranges.columns.items()}
+        burst = (cols["t"] > 30.0) & (cols["t"] < 50.0) & np.isin(cols["anchor_id"], run.anchor_ids[:2])
+        cols["range"][burst] += rng.uniform(1.0, 3.0, burst.sum())
+        rec = _with(run, make_table(RANGES, **cols))
+        res = localize(rec, policy)
+        d, _ = mahalanobis(rec, res)
+        first = (res.t >= 50.0) & (res.t <= 55.0)
+        assert np.any(d[first] <= 2.0), (draw, float(d[first].min()))
+
+
+@pytest.mark.parametrize("policy", POLICIES)
 def test_a_20_s_burst_of_biased_ranges(run, policy: str) -> None:
     """For 20 s every range of two anchors comes 1-3 m long (a person leaning on them, a shelf moved)."""
     rng = np.random.default_rng(6)
