@@ -210,7 +210,7 @@ class Recording:
 
     def anchor_index(self, anchor_id: np.ndarray) -> np.ndarray:
         """Position of each id in ``anchor_ids`` (ids are validated to be known)."""
-        return anchor_slots(self.anchor_ids, anchor_id)
+        return id_slots(self.anchor_ids, anchor_id)
 
     @property
     def tag_height(self) -> float:
@@ -237,10 +237,10 @@ class Recording:
             self.tags,
         )
 
-    def tag_arms(self) -> tuple[np.ndarray, np.ndarray]:
-        """Each tag's (x, y, z) in the body frame (z: its height), and each range's row in them:
-        one tag at the body's point and tag height when the recording names none."""
-        return tag_arms(self.tags, self.ranges, self.tag_height)
+    def tag_arms(self) -> np.ndarray:
+        """Each tag's (x, y, z) in the body frame (z: its height): one tag at the body's point and
+        tag height when the recording names none."""
+        return tag_arms(self.tags, self.tag_height)
 
     def save(self, path: str | os.PathLike) -> Path:
         """Write the recording atomically: into a temporary sibling directory, then renamed."""
@@ -256,23 +256,26 @@ class Recording:
         return Path(path)
 
 
-def tag_arms(tags: Table | None, ranges: Table, tag_height: float) -> tuple[np.ndarray, np.ndarray]:
-    """:meth:`Recording.tag_arms` for a tags table and (a chunk of) ranges."""
+def tag_arms(tags: Table | None, tag_height: float) -> np.ndarray:
+    """:meth:`Recording.tag_arms` for a tags table (or None)."""
     if tags is None:
-        return np.array([[0.0, 0.0, tag_height]]), np.zeros(len(ranges), np.int64)
-    arms = np.column_stack([tags.x, tags.y, tags.z])
-    if "tag_id" not in ranges:  # every range from the one tag the file lists (validated)
-        return arms, np.zeros(len(ranges), np.int64)
-    index = {t: k for k, t in enumerate(tags.tag_id.tolist())}
-    return arms, np.array([index.get(t, -1) for t in ranges.tag_id.tolist()], np.int64)
+        return np.array([[0.0, 0.0, tag_height]])
+    return np.column_stack([tags.x, tags.y, tags.z])
 
 
-def anchor_slots(anchor_ids: np.ndarray, ids: np.ndarray) -> np.ndarray:
-    """Position of each of ``ids`` in ``anchor_ids``; -1 for an id that is not there."""
-    anchor_ids = np.asarray(anchor_ids)
-    order = np.argsort(anchor_ids)
-    slot = order[np.clip(np.searchsorted(anchor_ids[order], ids), 0, len(order) - 1)]
-    return np.where(anchor_ids[slot] == ids, slot, -1)
+def tag_slots(tags: Table | None, ranges: Table) -> np.ndarray:
+    """Each range's row in :func:`tag_arms` (-1: a tag tags.csv does not list)."""
+    if tags is None or "tag_id" not in ranges:  # one tag (validated: tags.csv then lists one)
+        return np.zeros(len(ranges), np.int64)
+    return id_slots(tags.tag_id, ranges.tag_id)
+
+
+def id_slots(known: np.ndarray, ids: np.ndarray) -> np.ndarray:
+    """Position of each of ``ids`` in ``known`` (anchor ids, tag ids); -1 for an id that is not there."""
+    known = np.asarray(known)
+    order = np.argsort(known)
+    slot = order[np.clip(np.searchsorted(known[order], ids), 0, len(order) - 1)]
+    return np.where(known[slot] == ids, slot, -1)
 
 
 # -- CSV (data.csvio does the reading and writing) -------------------------------------------------------

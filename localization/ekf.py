@@ -281,7 +281,7 @@ class Run:
         cfg = config or Config()
         self.chain = policy if isinstance(policy, Chain) else make_policy(policy)
         self.motion = choose_motion(cfg.motion, has_odometry, cfg.q_cv)
-        tags, _ = head.tag_arms()
+        tags = head.tag_arms()
         if self.motion.index.heading < 0 and np.any(tags[:, :2] != 0):
             raise UserError(
                 f"tags.csv puts tags off the body's point: --motion {self.motion.name} has no heading to turn "

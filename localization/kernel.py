@@ -60,9 +60,9 @@ DIAG_DTYPE = np.dtype(
     ]
 )
 
-# A self-consistent fix this far from the state (Mahalanobis^2 under P plus the fix's spread:
-# chi^2(2)'s 0.999 quantile) disagrees with it.
-FIX_FAR_D2 = 13.815510557964274
+# A self-consistent fix this far from the state (Mahalanobis^2 under P plus the fix's spread)
+# disagrees with it: chi^2(2)'s 0.999 quantile, -2 ln(1 - 0.999).
+FIX_FAR_D2 = -2.0 * np.log(1e-3)
 
 # What a range did with the model's range offset (diagnostics ``offset``): the model has none; the
 # offset is closed (held at 0, out of the filter); it opened at this range; it is open and the range
@@ -87,12 +87,11 @@ OFFSET_NONE, OFFSET_CLOSED, OFFSET_OPENED, OFFSET_MOVED, OFFSET_HELD = -1.0, 0.0
     S_START_LOOSE,
     S_NIS_ABOVE,
     S_OFFSET_OPEN,
-    S_OFFSET_N,
     S_OFFSET_VALUE,
-    S_OFFSET_T0,
+    S_OFFSET_T0,  # the first range of the closed offset's evidence (NaN: none since the start)
     S_FIX_FAR,
-) = range(20)
-N_STATE = 20
+) = range(19)
+N_STATE = 19
 # Event counters.
 E_UNKNOWN, E_NONFINITE_RANGE, E_BACKWARDS, E_NONFINITE_ODO, E_SHORT = range(5)
 N_EVENTS = 5
@@ -112,6 +111,7 @@ def new_state() -> np.ndarray:
     s = np.zeros(N_STATE)
     s[S_T_NOW] = -np.inf
     s[S_INITIALISED_AT] = np.nan
+    s[S_OFFSET_T0] = np.nan
     return s
 
 
@@ -277,7 +277,7 @@ def _emit(out, n_out, t, kind, x, P):
 def _started(st, t, reinit, n_reinit):
     """Mark the filter started at ``t``; a start after the first is a re-initialisation, recorded."""
     st[S_INITIALISED] = 1.0
-    st[S_OFFSET_OPEN], st[S_OFFSET_N] = 0.0, 0.0  # (and _offset_range clears its sums)
+    st[S_OFFSET_OPEN], st[S_OFFSET_T0] = 0.0, np.nan  # (and _offset_range clears its sums)
     if np.isnan(st[S_INITIALISED_AT]):
         st[S_INITIALISED_AT] = t
     else:
@@ -346,12 +346,12 @@ def _offset_range(P, index, st, sums, slot, cfg, t, y, S0, sigma2):
     (estimating a state that is not there costs accuracy: 2 % on the simulator's nominal runs).
     While closed, the innovations of ranges that the settled filter (position variance below
     C_OFFSET_SETTLED) finds inlying are summed per anchor (``sums`` (n_anchors, 5): count, sum,
-    sum of squares, and two scratch columns). Once they span C_OFFSET_SPAN seconds (a start's first seconds are not yet
-    settled, whatever P says), and OFFSET_MIN_ANCHORS anchors have OFFSET_MIN_RANGES each, the
-    middle of those anchors' mean innovations is the offset's evidence: a delay lengthens every
-    anchor's ranges, where NLoS and multipath lengthen some anchors' (the middle anchor, the one
-    nearer zero of two, moves only when more than half do). Beyond C_OFFSET_OPEN sigma and 3
-    standard errors (the anchors' median), the state opens at that median with the prior's variance,
+    sum of squares, and two scratch columns). Once they span C_OFFSET_SPAN seconds (a start's first
+    seconds are not yet settled, whatever P says), and OFFSET_MIN_ANCHORS anchors have
+    OFFSET_MIN_RANGES each, the middle of those anchors' mean innovations is the offset's evidence:
+    a delay lengthens every anchor's ranges, where NLoS and multipath lengthen some anchors' (the
+    middle anchor, the one nearer zero of two, moves only when more than half do). Beyond C_OFFSET_OPEN sigma and 3
+    standard errors (the anchors' median), the state opens at that value with the prior's variance,
     after this range's update (:func:`_open_offset`). Open, an outlying range (NIS against the
     nominal R above C_OFFSET_OUTLIER) does not move it: a burst of NLoS ranges on some anchors is not
     a delay of all of them, and would outlive the burst in a state that barely walks.
@@ -364,10 +364,9 @@ def _offset_range(P, index, st, sums, slot, cfg, t, y, S0, sigma2):
         return OFFSET_HELD if outlier else OFFSET_MOVED
     if outlier or P[index[I_X], index[I_X]] + P[index[I_Y], index[I_Y]] >= cfg[C_OFFSET_SETTLED]:
         return OFFSET_CLOSED
-    if st[S_OFFSET_N] == 0:  # a fresh start
+    if np.isnan(st[S_OFFSET_T0]):  # a fresh start
         sums[:, :] = 0.0
         st[S_OFFSET_T0] = t
-    st[S_OFFSET_N] += 1.0
     sums[slot, 0] += 1.0
     sums[slot, 1] += y
     sums[slot, 2] += y * y
@@ -586,16 +585,14 @@ def run_chunk(
         if consistent:
             far = _fix_distance2(x, P, index, fx, fy, rms) > FIX_FAR_D2
             st[S_FIX_FAR] = st[S_FIX_FAR] + 1.0 if far else 0.0
-        fixes_disagree = st[S_FIX_FAR] >= window
-        if (st[S_NIS_COUNT] == window and consistent) or fixes_disagree:
-            if fixes_disagree or st[S_NIS_ABOVE] / window >= cfg[C_DIV_FRACTION]:
-                st[S_FIX_FAR] = 0.0
-                # Lost: start again from scratch, as at the beginning - a fix, and a heading from
-                # the next metres of motion. Resetting only the position keeps a heading that may be
-                # half a turn off (a robot carried and turned), and a covariance that believes it.
-                st[S_INITIALISED], st[S_HAVE_START], st[S_N_FIXES] = 0.0, 0.0, 0.0
-                st[S_TRAVELLED], st[S_TURNED] = 0.0, 0.0
-                st[S_NIS_COUNT], st[S_NIS_HEAD], st[S_NIS_ABOVE] = 0.0, 0.0, 0.0
+        nis_lost = st[S_NIS_COUNT] == window and consistent and st[S_NIS_ABOVE] / window >= cfg[C_DIV_FRACTION]
+        if nis_lost or st[S_FIX_FAR] >= window:
+            # Lost: start again from scratch, as at the beginning - a fix, and a heading from
+            # the next metres of motion. Resetting only the position keeps a heading that may be
+            # half a turn off (a robot carried and turned), and a covariance that believes it.
+            st[S_INITIALISED], st[S_HAVE_START], st[S_N_FIXES] = 0.0, 0.0, 0.0
+            st[S_TRAVELLED], st[S_TURNED] = 0.0, 0.0
+            st[S_NIS_COUNT], st[S_NIS_HEAD], st[S_NIS_ABOVE], st[S_FIX_FAR] = 0.0, 0.0, 0.0, 0.0
         dg = diag[n_diag]
         dg.t, dg.slot, dg.range, dg.predicted, dg.innovation = t, slot, z, h, y
         dg.S, dg.nis, dg.R, dg.score = S, nis, R, rng[k, R_SCORE]

@@ -9,7 +9,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from data.calibration import ScoreScale, calibrate, synthetic_biases
-from data.recording import Recording, Table, anchor_slots, tag_arms
+from data.recording import Recording, Table, id_slots, tag_slots
 from localization import kernel
 from localization.multilateration import epoch_matrix, gauss_newton, leave_one_out_residuals
 from localization.policies import Chain, PolicyInputs, oracle_truth, require_scores
@@ -118,7 +118,7 @@ class RangeContext:
     def rows(self, chunk: Table) -> RangeRows:
         """``chunk`` with the context rows in front, its fixes computed (the tail is not moved on)."""
         rows = chunk if self.tail is None or not len(self.tail) else Table.concat([self.tail, chunk])
-        slot = anchor_slots(self.anchor_ids, rows.anchor_id)
+        slot = id_slots(self.anchor_ids, rows.anchor_id)
         m, enough, fixes, fix_rms = self._fixes(rows, slot, self.window)
         w_enough, w_fixes, w_rms = enough, fixes, fix_rms
         if self.init_window > self.window and not enough.all():
@@ -171,7 +171,7 @@ class RangeContext:
         buf[:, kernel.R_WIN_X : kernel.R_WIN_Y + 1] = rows.window_fixes
         buf[:, kernel.R_WIN_RMS] = rows.window_rms
         buf[:, kernel.R_WIN_ENOUGH] = rows.window_enough
-        buf[:, kernel.R_TAG] = tag_arms(self.tags, rows.table, self.tag_height)[1]
+        buf[:, kernel.R_TAG] = tag_slots(self.tags, rows.table)
         # The next chunk's context: the last finite row of every anchor.
         last = [np.flatnonzero(finite & (rows.slot == s)) for s in range(len(self.anchors))]
         keep = np.array(sorted(int(ix[-1]) for ix in last if len(ix)), np.int64)

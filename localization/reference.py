@@ -74,7 +74,7 @@ def filterpy_replay(rec: Recording, run: Result) -> tuple[np.ndarray, np.ndarray
     motion = run.motion
     inputs = held_inputs(rec, run)
     anchors = dict(zip(rec.anchor_ids.tolist(), rec.anchor_positions, strict=True))
-    tags, _ = rec.tag_arms()
+    tags = rec.tag_arms()
     d = run.diagnostics
     restarts = np.sort(run.events.get("reinitialisations", []))
     kf = FilterpyEKF(run.x[0], run.P[0])

@@ -25,6 +25,7 @@ from data import (
     load_recording,
     make_table,
 )
+from data.recording import tag_slots
 from tests.helpers import run_cli, tiny_recording
 
 finite = st.floats(-1e6, 1e6, allow_nan=False, allow_infinity=False, width=64)
@@ -311,7 +312,7 @@ def test_several_tags_round_trip_and_their_errors(tmp_path: Path, capsys) -> Non
     back = load_recording(tmp_path / "rec")
     assert back.tags == rec.tags and list(back.tags.tag_id) == ["1", "2"]
     assert set(back.ranges.tag_id) == {"1", "2"}
-    arms, slot = back.tag_arms()
+    arms, slot = back.tag_arms(), tag_slots(back.tags, back.ranges)
     np.testing.assert_array_equal(arms, tags)
     assert np.array_equal(slot, (back.ranges.tag_id == "2").astype(int))
     rc, out, _ = run_cli(capsys, "info", tmp_path / "rec")

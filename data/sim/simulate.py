@@ -12,7 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from data.recording import ANCHORS, GRID, GROUND_TRUTH, ODOMETRY, RANGES, TAGS, Recording, Table, make_table
+from data.recording import ANCHORS, GRID, GROUND_TRUTH, ODOMETRY, RANGES, TAGS, Recording, Table, make_table, tag_arms
 from data.sim.channel import WAVELENGTH, BoxSet, diffuse_taps, specular_paths
 from data.sim.geometry import Box, segment_box_lengths
 from data.sim.materials import MATERIALS
@@ -330,7 +330,7 @@ def simulate_trajectory(
     if tags is not None and not isinstance(tags, Table):
         arms = np.atleast_2d(np.asarray(tags, float))
         tags = make_table(TAGS, tag_id=[str(k + 1) for k in range(len(arms))], x=arms[:, 0], y=arms[:, 1], z=arms[:, 2])
-    arms = np.array([[0.0, 0.0, sc.robot.tag_height]]) if tags is None else np.column_stack([tags.x, tags.y, tags.z])
+    arms = tag_arms(tags, sc.robot.tag_height)
     tidx = (slot // n_a) % len(arms)
     th = np.interp(t_twr, truth["t"], truth["theta"])
     c, s = np.cos(th), np.sin(th)
