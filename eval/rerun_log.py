@@ -20,7 +20,7 @@ call per entity, not one per sample.
 
 from __future__ import annotations
 
-from collections.abc import Iterator
+from collections.abc import Collection, Iterator
 from contextlib import contextmanager
 from pathlib import Path
 
@@ -342,7 +342,7 @@ def _run_view(run: str, rec_name: str, anchor_ids: list[int], with_cir: bool) ->
 
 
 def blueprint(
-    runs: list[str], anchor_ids: dict[str, list[int]], has_maps: bool, with_cir: frozenset[str] = frozenset()
+    runs: list[str], anchor_ids: dict[str, list[int]], has_maps: bool, with_cir: Collection[str] = ()
 ) -> rrb.Blueprint:
     """A tab per recording, and in it a tab per run (``REC/POLICY``): one scenario and one run on
     screen at a time. It opens on the first novelty run of the first recording with a changed map
@@ -392,5 +392,5 @@ def log_single_run(mode: str, target: str | None, rec: Recording, name: str, pol
         log_scene(stream, name, scenario, rec)
         log_recording(stream, name, rec)
         log_run(stream, f"{name}/{policy}", rec, res)
-        cir = frozenset([name] if has_cir(rec) else [])
+        cir = [name] if has_cir(rec) else []
         stream.send_blueprint(blueprint([f"{name}/{policy}"], {name: rec.anchor_ids.tolist()}, False, cir))

@@ -32,7 +32,7 @@ CHROMIUM_FLAGS = (
 
 def test_blueprint_shows_one_recording_and_one_run_per_view() -> None:
     runs = ["nominal/fixed", "nominal/novelty-rng", "case-b/fixed", "case-b/gating", "case-b/novelty-rng"]
-    bp = blueprint(runs, {"nominal": [1, 2], "case-b": [1, 2]}, has_maps=True, with_cir=frozenset({"case-b"}))
+    bp = blueprint(runs, {"nominal": [1, 2], "case-b": [1, 2]}, has_maps=True, with_cir={"case-b"})
     top = bp.root_container
     names = [t.name for t in top.contents]
     assert names == ["nominal", "case-b", "maps"] and top.active_tab == 1  # opens where the map changed
@@ -88,6 +88,7 @@ def test_the_web_viewer_shows_the_novelty_run_where_the_map_changed(small_demo: 
     that scenario alone, and the score and R panels moving where the map changed. The screenshot
     is kept beside the test's files (and copied to $EPSNODE_SCREENSHOT if set: the docs' figure)."""
     webdriver = pytest.importorskip("selenium.webdriver", reason="selenium is not installed (pip install selenium)")
+    import matplotlib.image
     from selenium.webdriver.chrome.service import Service
 
     grpc, web = _free_port(), _free_port()
@@ -116,8 +117,6 @@ def test_the_web_viewer_shows_the_novelty_run_where_the_map_changed(small_demo: 
         while True:
             time.sleep(5.0)
             driver.save_screenshot(str(shot))
-            import matplotlib.image
-
             img = (matplotlib.image.imread(shot) * 255).astype(np.uint8)
             rows = _panel_rows(img, score_box, colours), _panel_rows(img, r_box, colours)
             if min(rows) >= 15 or time.monotonic() > deadline:

@@ -75,5 +75,5 @@ def ablate(
         with recording(rerun_mode, target) as stream:
             logged = log_runs(stream, cfg, units)
             has_maps = bool(extra_logging(stream, units)) if extra_logging else False
-            stream.send_blueprint(blueprint(logged.runs, logged.anchor_ids, has_maps, frozenset(logged.with_cir)))
+            stream.send_blueprint(blueprint(logged.runs, logged.anchor_ids, has_maps, logged.with_cir))
     return rows
