@@ -222,10 +222,10 @@ def _localize_args(s: argparse.ArgumentParser) -> None:
     s.add_argument(
         "--policy",
         type=policy_name,
-        default="gating",
-        help=f"one of {', '.join(POLICIES)}; compose with '+' (default: gating, which no outlier drags away)",
+        help=f"one of {', '.join(POLICIES)}; compose with '+' (default: gating, which no outlier drags away; "
+        "with --model, the model's own: map+novelty+gating, or novelty+gating for a model without a radio map)",
     )
-    s.add_argument("--model", type=Path, help="EPSNoDe model for the novelty policies")
+    s.add_argument("--model", type=Path, help="EPSNoDe model for the novelty and map policies")
     s.add_argument(
         "--motion", default="auto", choices=Registry(registered_motions), metavar="MODEL", help="one of: %(choices)s"
     )
@@ -247,14 +247,15 @@ def _localize(args: argparse.Namespace) -> None:
         from novelty.detector import EPSNoDe  # torch is imported only when a model is used
 
         det = EPSNoDe.load(args.model)
+    policy = args.policy or (det.default_policy if det is not None else "gating")
     config = Config(sigma=args.sigma, motion=args.motion)
     mode, target = _rerun_mode(args)
     # The run streams from the files to the files; only the Rerun view keeps it all in memory.
-    s = localize_files(args.recording, args.policy, args.out, det, config, keep=mode is not None, smooth=args.smooth)
+    s = localize_files(args.recording, policy, args.out, det, config, keep=mode is not None, smooth=args.smooth)
     used = f"{s.used} of {s.ranges} ranges used"
     ev = s.events
     msg = (
-        f"wrote {args.out}: {s.states} states ({s.motion} model), {used}; initialised at "
+        f"wrote {args.out}: {s.states} states ({s.motion} model, policy {policy}), {used}; initialised at "
         f"t={ev['initialised_at']:.2f} s, {len(ev['reinitialisations'])} re-initialisations"
     )
     skipped = {k: v for k, v in ev.items() if isinstance(v, int) and v}
@@ -270,7 +271,7 @@ def _localize(args: argparse.Namespace) -> None:
         from data import load_recording
         from eval.rerun_log import log_single_run
 
-        log_single_run(mode, target, load_recording(args.recording), Path(args.recording).name, args.policy, s.result)
+        log_single_run(mode, target, load_recording(args.recording), Path(args.recording).name, policy, s.result)
 
 
 def _evaluate_args(s: argparse.ArgumentParser) -> None:

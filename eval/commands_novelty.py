@@ -6,6 +6,7 @@ import argparse
 from pathlib import Path
 
 from data.errors import UserError
+from data.radiomap import BANDWIDTH
 from eval.arguments import COUNT, SEED, SHARE, command, executor_args, integer, real
 from novelty import DEFAULT_CORRUPTION, VARIANTS
 from novelty.search import PAPER_GRID  # stdlib only: keeps --help instant
@@ -30,6 +31,12 @@ def _train_args(s: argparse.ArgumentParser) -> None:
         help="share of training vectors with synthetic NLoS (1..n ranges lengthened by 5 cm - 3 m), target "
         f"clean: a denoising autoencoder (default {DEFAULT_CORRUPTION}; 0 trains the paper's plain autoencoder)",
     )
+    s.add_argument(
+        "--map-bandwidth",
+        type=real(0.0, 10.0, open_lo=True),
+        default=BANDWIDTH,
+        help=f"the radio map's smoothing [m], fitted where the recordings have ground truth (default {BANDWIDTH})",
+    )
     s.add_argument("--out", type=Path, required=True, help="model file to write")
 
 
@@ -50,13 +57,19 @@ def _train(args: argparse.Namespace) -> None:
         seed=args.seed,
         progress=True,
         corruption=args.corruption,
+        map_bandwidth=args.map_bandwidth,
     ).fit(recs)
     det.save(args.out)
     r = det.result_
     print(
         f"wrote {args.out}: EPSNoDe_{args.features.upper()} N={det.n_features_in_} E1={det.config_.e1} "
         f"E2={det.config_.e2}, {r.epochs} epochs, best nominal validation loss {r.best_val_loss:.5f} "
-        f"(epoch {r.best_epoch + 1})"
+        f"(epoch {r.best_epoch + 1}); "
+        + (
+            f"radio map of {det.radio_map_.bias.shape[1]} x {det.radio_map_.bias.shape[2]} cells"
+            if det.radio_map_ is not None
+            else "no radio map (a nominal recording has no ground truth)"
+        )
     )
 
 

@@ -14,6 +14,7 @@ import numpy as np
 
 from data.atomic import atomic_dir
 from data.calibration import ScoreScale
+from data.radiomap import RadioMap
 from data.recording import GROUND_TRUTH, ODOMETRY, RANGES, Recording, RecordingFiles, Table
 from eval.association import associate, default_max_gap, no_pairs_reason
 from eval.metrics import error_statistics
@@ -51,8 +52,14 @@ def run(
     config: Config | None = None,
     residual: ScoreScale | None = None,
 ) -> Result:
-    """Localise the in-memory ``rec`` with ``policy``, the novelty policies reading ``detector``."""
-    return localize(rec, policy, scorers(rec, detector, residual, rec.cir), config)
+    """Localise the in-memory ``rec`` with ``policy``, the novelty policies reading ``detector``
+    (and ``map``, its radio map)."""
+    return localize(rec, policy, scorers(rec, detector, residual, rec.cir), config, radio_map(detector))
+
+
+def radio_map(detector: EPSNoDe | None) -> RadioMap | None:
+    """The detector's nominal radio map (None: no detector, or one trained without ground truth)."""
+    return None if detector is None else detector.radio_map_
 
 
 CHUNK_ROWS = 10_000  # rows of ranges.csv / odometry.csv read at a time by the streaming localiser
@@ -97,7 +104,7 @@ def localize_files(
     cir = files.cir(mmap=True) if detector is not None else None
     if detector is not None and "point_id" in files.columns(RANGES):
         chunk_rows = 1 << 62  # a campaign's vectors group each grid point's rows wherever they are: one chunk
-    r = Run(head, files.has(ODOMETRY), policy, scorers(head, detector, None, cir), config)
+    r = Run(head, files.has(ODOMETRY), policy, scorers(head, detector, None, cir), config, radio_map(detector))
     odometry = files.chunks(ODOMETRY, chunk_rows) if files.has(ODOMETRY) else iter(())
     odometry_read: list[Table] = []  # the smoother needs the held inputs again: keep what streams by
     if smooth:

@@ -26,10 +26,11 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from data.errors import UserError
+from data.radiomap import RadioMap
 from data.recording import Recording, Table
 from localization import kernel as compiled
 from localization.models import MOTIONS, RANGE_OFFSET, MotionModel
-from localization.policies import Chain, gate_reason, make_policy
+from localization.policies import Chain, gate_reason, make_policy, require_map
 from localization.ranges import RangeContext, Scorer, odometry_buffer
 
 # What the filter records for every range (``Result.diagnostics``, ``diagnostics.csv``): the
@@ -143,6 +144,7 @@ class Localizer:
         chain: Chain,
         sigma: float,
         config: Config | None = None,
+        radio_map: RadioMap | None = None,
     ):
         cfg = config or Config()
         self.anchors = np.ascontiguousarray(anchors, float)
@@ -175,6 +177,11 @@ class Localizer:
         )
         self._fixbuf = np.zeros((max(int(cfg.init_fixes), 1), 3))
         self._offset_sums = np.zeros((len(self.anchors), 5))  # the closed offset's evidence, per anchor
+        if radio_map is None:
+            self._map, self._map_geo = np.zeros((len(self.anchors), 0, 0)), np.zeros(3)
+        else:
+            self._map = np.ascontiguousarray(radio_map.for_anchors(self.anchor_ids))
+            self._map_geo = np.array([*radio_map.origin, radio_map.spacing], float)
         self.x = np.zeros(motion.dim)
         self.P = np.zeros((motion.dim, motion.dim))
         self._u = compiled.new_input()
@@ -229,7 +236,7 @@ class Localizer:
             i, j, n_out, n_diag, n_reinit = compiled.run_chunk(
                 odo, odo_done, rng, rng_done, self.anchors, self.tags, self.motion.compiled, self._params,
                 self._index, self._init_var, self._stages, self._cfg, self.x, self.P, self._u, self._state,
-                self._ring, self._ev, out, diag, reinit, self._fixbuf, self._offset_sums,
+                self._ring, self._ev, out, diag, reinit, self._fixbuf, self._offset_sums, self._map, self._map_geo,
             )  # fmt: skip
             self.reinitialisations += reinit[:n_reinit].tolist()
             odo, rng = odo[i:], rng[j:]
@@ -277,9 +284,11 @@ class Run:
         policy: str | Chain = "fixed",
         scorers: Mapping[str, Scorer] | None = None,
         config: Config | None = None,
+        radio_map: RadioMap | None = None,
     ):
         cfg = config or Config()
         self.chain = policy if isinstance(policy, Chain) else make_policy(policy)
+        require_map(self.chain, radio_map)
         self.motion = choose_motion(cfg.motion, has_odometry, cfg.q_cv)
         tags = head.tag_arms()
         if self.motion.index.heading < 0 and np.any(tags[:, :2] != 0):
@@ -294,7 +303,8 @@ class Run:
             anchors, ids, self.tag_height, cfg.window, self.chain, scorers, cfg.init_window, head.tags
         )
         self.sigma = sigma = range_sigma(head.meta, cfg)
-        self.localizer = Localizer(anchors, ids, tags, self.motion, self.chain, sigma, cfg)
+        used_map = radio_map if self.chain.uses_map else None
+        self.localizer = Localizer(anchors, ids, tags, self.motion, self.chain, sigma, cfg, used_map)
 
     def chunks(self, odometry: Iterable[Table], ranges: Iterable[Table]) -> Iterator[Chunk]:
         odo = (odometry_buffer(c) for c in odometry) if self.motion.uses_odometry else iter(())
@@ -322,9 +332,10 @@ def localize(
     policy: str | Chain = "fixed",
     scorers: Mapping[str, Scorer] | None = None,
     config: Config | None = None,
+    radio_map: RadioMap | None = None,
 ) -> Result:
     """Run the EKF over an in-memory recording (one chunk) with a covariance policy; see :class:`Run`."""
     has_odo = rec.odometry is not None and len(rec.odometry) > 0
-    run = Run(rec, has_odo, policy, scorers, config)
+    run = Run(rec, has_odo, policy, scorers, config, radio_map)
     odometry = [rec.odometry] if has_odo else []
     return run.result(list(run.chunks(odometry, [rec.ranges])))

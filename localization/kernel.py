@@ -18,7 +18,10 @@ Layouts (column indices are the constants below):
 - ``u`` (5,): the odometry input held since the last valid row (v, omega and their (co)variances);
 - ``state`` (N_STATE,): the scalars that carry over from one chunk to the next;
 - output rows ``out``: t, event kind (0 odometry, 1 range), x (dim), P (dim * dim, row-major);
-- diagnostics ``diag``: one record of ``DIAG_DTYPE`` per range update.
+- diagnostics ``diag``: one record of ``DIAG_DTYPE`` per range update;
+- ``radio_map`` (n_anchors, nx, ny) and ``map_geo`` (origin x, y, spacing): the nominal radio map's
+  range corrections, read at the filter's tag position (:func:`map_bias`; no cells: no map). Its
+  value joins the policy's bias, so the diagnostics' ``bias_correction`` holds both.
 """
 
 from __future__ import annotations
@@ -154,18 +157,27 @@ def apply_stages(stages, y, S0, R, bias, R_nominal):
 
 
 @njit(cache=True)
+def tag_xy(x, index, tag):
+    """Where the tag at ``tag`` = (x, y, z) in the body frame is, for the state ``x``: the body's
+    point plus the lever arm turned by the heading (no turning for a tag at the body's point)."""
+    px, py = x[index[I_X]], x[index[I_Y]]
+    h = index[I_HEADING]
+    if h >= 0 and (tag[0] != 0.0 or tag[1] != 0.0):
+        c, s = np.cos(x[h]), np.sin(x[h])
+        px += c * tag[0] - s * tag[1]
+        py += s * tag[0] + c * tag[1]
+    return px, py
+
+
+@njit(cache=True)
 def range_model(x, anchor, index, tag, H):
     """h(x), with its Jacobian row written into ``H`` (dim,), for the position at ``index`` and a
     tag at ``tag`` = (x, y, z): its lever arm in the body frame and its height (``models.range_model``).
     The lever arm turns with the heading, which makes the heading observable from ranges alone."""
     z = x[index[I_Z]] if index[I_Z] >= 0 else tag[2]
-    px, py = x[index[I_X]], x[index[I_Y]]
+    px, py = tag_xy(x, index, tag)
     h = index[I_HEADING]
-    arm = h >= 0 and (tag[0] != 0.0 or tag[1] != 0.0)  # (a tag at the body's point needs no turning)
-    if arm:
-        c, s = np.cos(x[h]), np.sin(x[h])
-        px += c * tag[0] - s * tag[1]
-        py += s * tag[0] + c * tag[1]
+    arm = h >= 0 and (tag[0] != 0.0 or tag[1] != 0.0)
     dx, dy, dz = px - anchor[0], py - anchor[1], z - anchor[2]
     r = np.sqrt(dx * dx + dy * dy + dz * dz)
     rs = max(r, 1e-6)
@@ -173,6 +185,7 @@ def range_model(x, anchor, index, tag, H):
     H[index[I_X]] = dx / rs
     H[index[I_Y]] = dy / rs
     if arm:
+        c, s = np.cos(x[h]), np.sin(x[h])
         H[h] = (dx * (-s * tag[0] - c * tag[1]) + dy * (c * tag[0] - s * tag[1])) / rs
     if index[I_Z] >= 0:
         H[index[I_Z]] = dz / rs
@@ -180,6 +193,25 @@ def range_model(x, anchor, index, tag, H):
         r += x[index[I_OFFSET]]
         H[index[I_OFFSET]] = 1.0
     return r
+
+
+@njit(cache=True)
+def map_bias(grid, geo, slot, px, py):
+    """The radio map's correction [m] of anchor ``slot``'s range at the tag position (px, py): its
+    grid (``data.radiomap.RadioMap``, ``geo`` = origin x, y and spacing) read bilinearly, edges
+    held; 0 without a map (a grid of no cells). Its slope is left out of H: the map is a
+    correction of the range at the estimate, not a model the filter linearises."""
+    nx, ny = grid.shape[1], grid.shape[2]
+    if nx < 2 or ny < 2:
+        return 0.0
+    u = min(max((px - geo[0]) / geo[2], 0.0), nx - 1.0)
+    v = min(max((py - geo[1]) / geo[2], 0.0), ny - 1.0)
+    i, j = min(int(u), nx - 2), min(int(v), ny - 2)
+    fu, fv = u - i, v - j
+    g = grid[slot]
+    low = g[i, j] * (1 - fu) + g[i + 1, j] * fu
+    high = g[i, j + 1] * (1 - fu) + g[i + 1, j + 1] * fu
+    return low * (1 - fv) + high * fv
 
 
 @njit(cache=True)
@@ -427,18 +459,20 @@ def _start(x, P, index, init_var, fx, fy, tag_h, heading, var_heading, rms):
 
 _F8_1D = types.float64[::1]
 _F8_2D = types.float64[:, ::1]
+_F8_3D = types.float64[:, :, ::1]
 _DIAG = types.Array(from_dtype(DIAG_DTYPE), 1, "C")
 _RUN_CHUNK_SIGNATURE = types.UniTuple(types.int64, 5)(
     _F8_2D, types.boolean, _F8_2D, types.boolean, _F8_2D, _F8_2D,
     types.FunctionType(PREDICT_SIGNATURE), _F8_1D, types.int64[::1], _F8_1D, _F8_2D, _F8_1D,
     _F8_1D, _F8_2D, _F8_1D, _F8_1D, _F8_1D, types.int64[::1], _F8_2D, _DIAG, _F8_1D, _F8_2D, _F8_2D,
+    _F8_3D, _F8_1D,
 )  # fmt: skip
 
 
 @njit(_RUN_CHUNK_SIGNATURE, cache=True)
 def run_chunk(
     odo, odo_done, rng, rng_done, anchors, tags, predict, mp, index, init_var, stages, cfg,
-    x, P, u, st, ring, ev, out, diag, reinit, fixbuf, offset_sums,
+    x, P, u, st, ring, ev, out, diag, reinit, fixbuf, offset_sums, radio_map, map_geo,
 ):  # fmt: skip
     """Process the events of the two buffers in time order until one runs dry (and is not done).
 
@@ -548,6 +582,9 @@ def run_chunk(
         S0 = innovation_variance(P, H)
         y0 = z - h
         bias = rng[k, R_BIAS]
+        if radio_map.shape[1] > 0:
+            px, py = tag_xy(x, index, tags[tag])
+            bias += map_bias(radio_map, map_geo, slot, px, py)
         R, use, gate_nis, gate_thr = apply_stages(stages, y0, S0, sigma2 + rng[k, R_EXTRA_VAR], bias, sigma2)
         y = y0 - bias
         S = S0 + R

@@ -25,6 +25,8 @@ robust          iterated M-estimator on the normalised post-fit residual (Huber;
 residual        R = sigma^2 + err^2, err the calibrated leave-one-anchor-out multilateration residual
 novelty         R = sigma^2 + err^2, err the detector's error estimate of the range
 bias            the range corrected by the detector's error estimate: z - err (``novelty+bias``)
+map             the range corrected by the nominal radio map at the filter's tag position
+                (``data.radiomap``, fitted with the model on its recordings' ground truth)
 oracle          the simulator's truth: the true error of every range whose line of sight is blocked
                 is removed, R = sigma^2 (a perfect detector and bias estimate)
 oracle-r        the novelty rule fed that truth: R = sigma^2 + b^2, b the true error of a blocked
@@ -96,11 +98,13 @@ def gate_reason(nis: float, threshold: float) -> str:
 
 class Policy:
     """One part of a chain. ``reads`` names the error estimate it needs (a scorer of that name),
-    ``needs_truth`` whether it reads the simulator's truth."""
+    ``needs_truth`` whether it reads the simulator's truth, ``uses_map`` whether the filter
+    corrects each range by the nominal radio map (``data.radiomap``) at its tag position."""
 
     name = "policy"
     reads: str | None = None
     needs_truth = False
+    uses_map = False
 
     def columns(self, inputs: PolicyInputs) -> tuple[np.ndarray, np.ndarray] | None:
         """Added variance [m^2] and bias [m] per range row, or None for none."""
@@ -187,6 +191,17 @@ class BiasFromScore(Policy):
         return np.zeros(len(err)), np.where(np.isfinite(err), np.maximum(0.0, err), 0.0)
 
 
+class MapCorrection(Policy):
+    """Subtract the nominal radio map's range error at the filter's tag position (in the compiled
+    loop: it depends on the state). The map comes with the model (fitted on its nominal
+    recordings' ground truth) and holds what the room does to every range where nothing changed:
+    multipath, the furniture's own NLoS links. What is left of a range's error is what the map has
+    not seen - noise, and a change."""
+
+    name = "map"
+    uses_map = True
+
+
 def oracle_truth(rows: Table) -> np.ndarray:
     """What the oracles know of each range row: its true error if its line of sight is blocked
     (``los`` 0), 0 for a line-of-sight range; NaN for every row if the recording lacks either column.
@@ -232,6 +247,7 @@ POLICIES: dict[str, Callable[[], Policy]] = {
     "residual": lambda: ScoreInflation("residual"),
     "novelty": lambda: ScoreInflation("novelty"),
     "bias": BiasFromScore,
+    "map": MapCorrection,
     "oracle": Oracle,
     "oracle-r": OracleWeight,
 }
@@ -257,6 +273,10 @@ class Chain:
     @property
     def needs_truth(self) -> bool:
         return any(p.needs_truth for p in self.parts)
+
+    @property
+    def uses_map(self) -> bool:
+        return any(p.uses_map for p in self.parts)
 
     def columns(self, inputs: PolicyInputs) -> tuple[np.ndarray, np.ndarray]:
         """Added variance and bias per row: the sum over the parts (the state-independent part)."""
@@ -293,6 +313,14 @@ def make_policy(name: str) -> Chain:
             raise UserError(f"unknown policy '{name}' (known: {known}; compose with '+')")
         parts.append(POLICIES[part]())
     return Chain(parts, name)
+
+
+def require_map(chain: Chain, radio_map: object | None) -> None:
+    """The one check that a chain that corrects by the radio map has one."""
+    if chain.uses_map and radio_map is None:
+        raise UserError(
+            f"policy '{chain.name}' needs a radio map: --model MODEL, trained on recordings with ground truth"
+        )
 
 
 def require_scores(chain: Chain, available: Mapping[str, object]) -> None:

@@ -40,6 +40,7 @@ from numba import njit
 from data.atomic import atomic_file
 from data.calibration import MAX_BIAS, MIN_BIAS, ScoreScale, calibrate_scores, estimated_error
 from data.errors import UserError
+from data.radiomap import BANDWIDTH, RadioMap, fit_radio_map
 from data.recording import Recording
 from novelty import DEFAULT_CORRUPTION, VARIANTS
 from novelty.autoencoder import Autoencoder, TrainResult, train
@@ -47,7 +48,8 @@ from novelty.features import FeatureError, Features
 from novelty.vectors import Vectors, build_vectors
 
 MODEL_FORMAT = "epsnode-model"
-MODEL_VERSION = 3  # 2: the novelty policy's score scale is part of the model; 3: one scale per score
+# 2: the novelty policy's score scale is part of the model; 3: one scale per score; 4: the radio map
+MODEL_VERSION = 4
 
 # Steps of the network's own imputation of a missing anchor (its inputs <- their reconstruction).
 # 10, 30 and 100 give the same case-B ATE to 0.01 mm (0.0148 m over the ablation's ten seeds); 1 gives 0.0149.
@@ -84,6 +86,7 @@ class Config:
     seed: int
     corruption: float = 0.0  # absent from files written before denoising existed: the plain autoencoder
     max_bias: float = MAX_BIAS
+    map_bandwidth: float = BANDWIDTH
 
 
 @dataclass
@@ -183,6 +186,15 @@ class EPSNoDe:
         For trajectories: how old [s] an anchor's latest range may be to enter a vector.
     seed : int
         Seeds the split, the initial weights and the batch order.
+    progress : bool
+        Show the training's progress.
+    corruption : float
+        Share of the training vectors given a synthetic NLoS error (denoising); 0: the paper's plain autoencoder.
+    max_bias : float
+        The largest synthetic error [m].
+    map_bandwidth : float
+        The radio map's smoothing [m] (``data.radiomap``; fitted where every nominal recording has
+        ground truth, ``radio_map_``; else ``radio_map_`` is None).
     """
 
     def __init__(
@@ -200,6 +212,7 @@ class EPSNoDe:
         progress: bool = False,
         corruption: float = DEFAULT_CORRUPTION,
         max_bias: float = MAX_BIAS,
+        map_bandwidth: float = BANDWIDTH,
     ):
         self.features = features
         self.e1 = e1
@@ -214,6 +227,7 @@ class EPSNoDe:
         self.progress = progress
         self.corruption = corruption
         self.max_bias = max_bias
+        self.map_bandwidth = map_bandwidth
 
     # -- fitting ---------------------------------------------------------------------------------
     def _config(self) -> Config:
@@ -232,6 +246,7 @@ class EPSNoDe:
             ("window", self.window, 0 < self.window < float("inf")),
             ("seed", self.seed, self.seed >= 0),
             ("corruption", self.corruption, 0 <= self.corruption <= 1),
+            ("map_bandwidth", self.map_bandwidth, 0 < self.map_bandwidth <= 10),
         ):
             if not ok:
                 raise FeatureError(f"EPSNoDe: {name} = {value} is out of its range")
@@ -248,6 +263,7 @@ class EPSNoDe:
             self.seed,
             self.corruption,
             self.max_bias,
+            self.map_bandwidth,
         )
 
     def fit(self, nominal: list[Recording] | Recording) -> EPSNoDe:
@@ -313,7 +329,17 @@ class EPSNoDe:
         injected = (z_bad[:, cols] - z_held.numpy()[:, cols]) * scale[cols]
         bad = self._policy_scores(*self.anchor_scores(z_bad * scale + mean))
         self.error_scales_ = calibrate_scores([c.ravel() for c in clean], [b.ravel() for b in bad], injected.ravel())
+        # The nominal radio map (the ``map`` policy), where every nominal recording has ground truth.
+        with_truth = all(rec.ground_truth is not None and len(rec.ground_truth) > 1 for rec in recs)
+        self.radio_map_ = fit_radio_map(recs, bandwidth=cfg.map_bandwidth) if with_truth else None
         return self
+
+    @property
+    def default_policy(self) -> str:
+        """The policy ``epsnode localize --model`` runs with this model: the composition that won
+        across the tuning rooms (eval/docs/results.md), without the map where the model has none."""
+        self._check_fitted()
+        return "map+novelty+gating" if self.radio_map_ is not None else "novelty+gating"
 
     def _policy_scores(self, e: np.ndarray, block: np.ndarray) -> list[np.ndarray]:
         """The scores the error estimate is fitted on: e_i, and the block score where the block
@@ -439,6 +465,9 @@ class EPSNoDe:
             "anchor_ids": torch.as_tensor(self.anchor_ids_),
             "n_features": int(self.n_features_in_),
             "error_scales": [{"alpha": float(s.alpha), "offset": float(s.offset)} for s in self.error_scales_],
+            "radio_map": None
+            if self.radio_map_ is None
+            else {k: torch.as_tensor(v) for k, v in self.radio_map_.state().items()},
             "training": {
                 "epochs": self.result_.epochs,
                 "best_epoch": self.result_.best_epoch,
@@ -514,6 +543,11 @@ class EPSNoDe:
         det.error_scales_ = tuple(ScoreScale(float(s["alpha"]), float(s["offset"])) for s in payload["error_scales"])
         if len(det.error_scales_) != det._n_policy_scores:
             raise ModelError(f"{name}: {len(det.error_scales_)} error scales for the {cfg.features} variant's scores")
+        rm = payload["radio_map"]
+        det.radio_map_ = None if rm is None else RadioMap.from_state({k: v.numpy() for k, v in rm.items()})
+        rm_ids = None if det.radio_map_ is None else np.sort(det.radio_map_.anchor_ids)
+        if rm_ids is not None and not np.array_equal(rm_ids, np.sort(det.anchor_ids_)):
+            raise ModelError(f"{name}: the radio map's anchors are not the model's")
         t = payload["training"]
         det.result_ = TrainResult(t["epochs"], t["best_epoch"], [], list(t["val_loss"]))
         det._cache_weights()

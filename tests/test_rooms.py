@@ -124,8 +124,8 @@ def test_a_detector_trained_in_a_worker_is_the_one_trained_here(tmp_path: Path) 
     from eval.executors import local
 
     simulate_trajectory("generate:2", 0, duration=20.0).save(tmp_path / "nominal")
-    jobs = [Training("rng", s, 3, 0.65, (str(tmp_path / "nominal"),), str(tmp_path / f"w{s}.pt")) for s in (0, 1)]
+    jobs = [Training("rng", s, 3, 0.65, 0.15, (str(tmp_path / "nominal"),), str(tmp_path / f"w{s}.pt")) for s in (0, 1)]
     assert sorted(local(2)(train, jobs)) == [job.model for job in jobs]
-    train(Training("rng", 0, 3, 0.65, (str(tmp_path / "nominal"),), str(tmp_path / "here.pt")))
+    train(Training("rng", 0, 3, 0.65, 0.15, (str(tmp_path / "nominal"),), str(tmp_path / "here.pt")))
     assert (tmp_path / "here.pt").read_bytes() == (tmp_path / "w0.pt").read_bytes()
     assert (tmp_path / "w1.pt").read_bytes() != (tmp_path / "w0.pt").read_bytes()

@@ -41,6 +41,7 @@ from pathlib import Path
 import tomli_w
 
 from data.errors import UserError
+from data.radiomap import BANDWIDTH
 from data.sim import PATHS, Scenario, load_scenario
 from data.tomlfile import read_toml
 from novelty import DEFAULT_CORRUPTION, VARIANTS
@@ -61,6 +62,7 @@ class TrainingSpec:
     epochs: int = 100
     seed: int = 0
     corruption: float = DEFAULT_CORRUPTION
+    map_bandwidth: float = BANDWIDTH  # the radio map's smoothing [m] (data.radiomap)
     seeds: tuple[int, ...] = ()  # several training seeds (each a variant of its own); () = (seed,)
 
     def training_seeds(self) -> tuple[int, ...]:
@@ -88,7 +90,7 @@ class AblationConfig:
     def needs_detector(self) -> bool:
         from eval.ablation.plan import method
 
-        return any(method(p).reads_novelty for p in self.policies)
+        return any(method(p).needs_model for p in self.policies)
 
     def scenario(self, name: str) -> Scenario:
         """A scenario by built-in name or by file (relative to the config)."""
@@ -246,6 +248,8 @@ def _check_training(tr: TrainingSpec | None, file: str) -> None:
         raise UserError(f"{file}: training.duration must be in (0, 86400] s, not {tr.duration!r}")
     if not (isinstance(tr.corruption, int | float) and 0 <= tr.corruption <= 1):
         raise UserError(f"{file}: training.corruption must be a share in [0, 1], not {tr.corruption!r}")
+    if not (isinstance(tr.map_bandwidth, int | float) and 0 < tr.map_bandwidth <= 10):
+        raise UserError(f"{file}: training.map_bandwidth must be in (0, 10] m, not {tr.map_bandwidth!r}")
 
 
 def _check_recordings(cfg: AblationConfig, file: str) -> None:

@@ -19,7 +19,7 @@ from eval.ablation.config import AblationConfig, TrainingSpec
 from eval.trajectory_io import Trajectory
 from localization.policies import make_policy
 
-CACHE_VERSION = 7
+CACHE_VERSION = 8
 TRAINING_PATHS = ("lawnmower", "loop", "random")
 
 
@@ -64,8 +64,9 @@ class FilterPolicy:
         self.chain = make_policy(name)
 
     @property
-    def reads_novelty(self) -> bool:
-        return "novelty" in self.chain.reads
+    def needs_model(self) -> bool:
+        """It reads the detector: its error estimates or its radio map."""
+        return "novelty" in self.chain.reads or self.chain.uses_map
 
     @property
     def reads_residual(self) -> bool:
@@ -74,9 +75,9 @@ class FilterPolicy:
     def variants(self, cfg: AblationConfig, simulated: bool) -> list[str]:
         """The detector variants it runs with on a recording; [] where it cannot run: the oracles
         need the simulator's truth, and a real recording's room has no nominal map to train on."""
-        if (self.chain.needs_truth or self.reads_novelty) and not simulated:
+        if (self.chain.needs_truth or self.needs_model) and not simulated:
             return []
-        return list(cfg.variants) if self.reads_novelty else ["-"]
+        return list(cfg.variants) if self.needs_model else ["-"]
 
     def run(self, rec: Recording, unit: Unit) -> Outcome:
         from eval.pipeline import run
@@ -92,7 +93,7 @@ class FilterPolicy:
 class Baseline:
     """A method without the filter; its ``track`` gives times and positions."""
 
-    reads_novelty = reads_residual = logged = False
+    needs_model = reads_residual = logged = False
 
     def variants(self, cfg: AblationConfig, simulated: bool) -> list[str]:
         return ["-"]
@@ -199,6 +200,7 @@ class Training:
     seed: int
     epochs: int
     corruption: float
+    map_bandwidth: float
     recordings: tuple[str, ...]
     model: str  # where it is saved
 
@@ -214,7 +216,10 @@ def train(job: Training) -> str:
     torch.set_num_threads(1)
     try:
         recs = [load_recording(p) for p in job.recordings]
-        EPSNoDe(job.variant, epochs=job.epochs, seed=job.seed, corruption=job.corruption).fit(recs).save(job.model)
+        det = EPSNoDe(
+            job.variant, epochs=job.epochs, seed=job.seed, corruption=job.corruption, map_bandwidth=job.map_bandwidth
+        )
+        det.fit(recs).save(job.model)
     finally:
         torch.set_num_threads(threads)
     return job.model
@@ -232,11 +237,12 @@ def detectors(cfg: AblationConfig, out: Path, nominal: str) -> tuple[dict[str, P
     paths = training_recordings(cfg, out, nominal)[:-1]
     jobs = []
     for v, seed in todo:
-        key = [CACHE_VERSION, [_digest_dir(p) for p in paths], tr.epochs, seed, tr.corruption]
+        key = [CACHE_VERSION, [_digest_dir(p) for p in paths], tr.epochs, seed, tr.corruption, tr.map_bandwidth]
         digest = hashlib.sha256(json.dumps(key).encode()).hexdigest()[:12]
         f = out / "models" / f"{v}-{digest}.pt"
         if not f.is_file():
-            jobs.append(Training(v, seed, tr.epochs, tr.corruption, tuple(str(p) for p in paths), str(f)))
+            job = Training(v, seed, tr.epochs, tr.corruption, tr.map_bandwidth, tuple(str(p) for p in paths), str(f))
+            jobs.append(job)
         models[tr.label(v, seed)] = f
     return models, jobs
 

@@ -25,6 +25,8 @@ POLICY_ORDER = (
     "novelty",
     "novelty+bias",
     "novelty+gating",
+    "map+gating",
+    "map+novelty+gating",
     "oracle",
     "oracle-r",
     *BASELINES,

@@ -83,7 +83,7 @@ def room_rows(rows: list[dict]) -> list[RoomRow]:
         best = min(classical, key=lambda p: np.mean(list(classical[p].values())))
         nominal_fixed = _runs(here, "fixed", "-", False)
         oracle = _runs(here, "oracle", "-", True)
-        for policy, variant in sorted({(r["policy"], r["variant"]) for r in here if "novelty" in r["policy"]}):
+        for policy, variant in sorted({(r["policy"], r["variant"]) for r in here if r["variant"] != "-"}):
             mine = _runs(here, policy, variant, True)
             ratio, pairs = _ratio(mine, classical[best])
             nominal = [r for r in here if r["policy"] == policy and r["variant"] == variant and r["scenario"] == room]

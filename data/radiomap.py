@@ -1,0 +1,144 @@
+"""The nominal radio map: each anchor's mean range error as a function of where the tag is.
+
+Multipath and the room's own NLoS links (a desk between the robot and an anchor) bias a range by
+an amount that belongs to the place: the same anchor, the same spot, the same few centimetres,
+day after day. The filter cannot average such an error away - it persists for as long as the robot
+is there, and the filter takes it as news with every range (its NEES on the generated rooms' nominal
+maps was in band 65 % of the time). Nominal recordings with ground truth show it: their range
+minus the true distance, at the tag's true position. :func:`fit_radio_map` smooths those errors
+into one grid per anchor; the filter subtracts the map's value at its own estimate of the tag's
+position from every range (the ``map`` policy, ``localization.kernel``), and what is left is the
+part of the error that is new - which is what the filter's sigma is for, and what a novelty detector
+looks for.
+
+The smoother is a Nadaraya-Watson kernel estimate with shrinkage: at a cell c,
+b(c) = sum_j K(c - p_j) e_j / (sum_j K(c - p_j) + n0 K(0)), K a Gaussian of ``bandwidth``, so a cell
+with few training ranges near it is pulled towards no correction, and a place never visited gets
+none. The grid is 2-D (the tag's x, y; a ground robot's tag height does not change).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from data.errors import UserError
+from data.recording import Recording, id_slots, tag_slots
+
+# Chosen on the tuning rooms (eval/configs/rooms-tuning.toml; see eval/docs/results.md): the
+# simulator's diffuse multipath is static over about 25 cm, the filter's position error a few cm.
+BANDWIDTH = 0.15  # [m], the kernel's standard deviation
+SPACING = 0.05  # [m], the grid's cell
+PRIOR_RANGES = 5.0  # n0: how many ranges of zero error a cell's estimate starts from
+
+
+@dataclass(frozen=True)
+class RadioMap:
+    """One grid of range corrections [m] per anchor: ``bias[k, i, j]`` at the tag position
+    ``origin + (i, j) * spacing`` for anchor ``anchor_ids[k]``; read bilinearly, edges held."""
+
+    anchor_ids: np.ndarray  # (n_anchors,)
+    origin: np.ndarray  # (2,) x, y of cell (0, 0) [m]
+    spacing: float
+    bias: np.ndarray  # (n_anchors, nx, ny)
+
+    def __post_init__(self) -> None:
+        b = np.asarray(self.bias)
+        if b.ndim != 3 or b.shape[0] != len(self.anchor_ids) or min(b.shape[1:], default=0) < 2:
+            raise UserError(f"radio map: bias grid of shape {b.shape} for {len(self.anchor_ids)} anchors")
+        if not (np.isfinite(self.spacing) and self.spacing > 0) or not np.all(np.isfinite(b)):
+            raise UserError("radio map: spacing and biases must be finite (spacing > 0)")
+
+    def for_anchors(self, anchor_ids: np.ndarray) -> np.ndarray:
+        """The grids in the order of ``anchor_ids`` (a recording's): zeros for an anchor the map lacks."""
+        slot = id_slots(self.anchor_ids, np.asarray(anchor_ids))
+        out = np.zeros((len(slot), *self.bias.shape[1:]))
+        out[slot >= 0] = self.bias[slot[slot >= 0]]
+        return out
+
+    def at(self, anchor_ids: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+        """The correction of each (anchor, tag position) [m]: the same bilinear read as the filter's."""
+        grids = self.for_anchors(np.unique(anchor_ids))
+        k = np.searchsorted(np.unique(anchor_ids), anchor_ids)
+        nx, ny = self.bias.shape[1:]
+        u = np.clip((np.asarray(x, float) - self.origin[0]) / self.spacing, 0, nx - 1)
+        v = np.clip((np.asarray(y, float) - self.origin[1]) / self.spacing, 0, ny - 1)
+        i, j = np.minimum(u.astype(int), nx - 2), np.minimum(v.astype(int), ny - 2)
+        fu, fv = u - i, v - j
+        g = grids[k]
+        r = np.arange(len(k))
+        low = g[r, i, j] * (1 - fu) + g[r, i + 1, j] * fu
+        high = g[r, i, j + 1] * (1 - fu) + g[r, i + 1, j + 1] * fu
+        return low * (1 - fv) + high * fv
+
+    def state(self) -> dict:
+        return {
+            "anchor_ids": np.asarray(self.anchor_ids),
+            "origin": np.asarray(self.origin, float),
+            "spacing": float(self.spacing),
+            "bias": np.asarray(self.bias, float),
+        }
+
+    @classmethod
+    def from_state(cls, s: dict) -> RadioMap:
+        origin, bias = np.asarray(s["origin"], float), np.asarray(s["bias"], float)
+        return cls(np.asarray(s["anchor_ids"]), origin, float(s["spacing"]), bias)
+
+
+def range_errors(rec: Recording) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Each range's (anchor id, tag x, tag y, range minus true distance) where ground truth covers it:
+    the truth interpolated to the range's time, the tag's lever arm turned by the true yaw (where
+    the truth has one; without yaw the tag is taken at the body's point)."""
+    gt = rec.ground_truth
+    if gt is None or len(gt) < 2:
+        raise UserError(f"{rec.meta.get('name', 'recording')}: a radio map needs ground truth")
+    r = rec.ranges
+    inside = (r.t >= gt.t[0]) & (r.t <= gt.t[-1]) & np.isfinite(r.range)
+    r = r.select(inside)
+    bx, by = np.interp(r.t, gt.t, gt.x), np.interp(r.t, gt.t, gt.y)
+    arms = rec.tag_arms()[tag_slots(rec.tags, r)]
+    if "yaw" in gt:
+        yaw = np.interp(r.t, gt.t, np.unwrap(gt.yaw))
+        c, s = np.cos(yaw), np.sin(yaw)
+        bx, by = bx + c * arms[:, 0] - s * arms[:, 1], by + s * arms[:, 0] + c * arms[:, 1]
+    a = rec.anchor_positions[rec.anchor_index(r.anchor_id)]
+    true = np.sqrt((bx - a[:, 0]) ** 2 + (by - a[:, 1]) ** 2 + (arms[:, 2] - a[:, 2]) ** 2)
+    return r.anchor_id, bx, by, r.range - true
+
+
+def fit_radio_map(
+    nominal: Sequence[Recording],
+    bandwidth: float = BANDWIDTH,
+    spacing: float = SPACING,
+    prior_ranges: float = PRIOR_RANGES,
+) -> RadioMap:
+    """The radio map of nominal recordings with ground truth (see the module docstring)."""
+    from scipy.ndimage import gaussian_filter
+
+    parts = [range_errors(rec) for rec in nominal]
+    ids, x, y, e = (np.concatenate(p) for p in zip(*parts, strict=True))
+    if len(e) == 0:
+        raise UserError("a radio map needs ranges inside the ground truth's time span")
+    margin = 4 * bandwidth
+    origin = np.array([x.min() - margin, y.min() - margin])
+    shape = np.ceil((np.array([x.max(), y.max()]) + margin - origin) / spacing).astype(int) + 1
+    anchor_ids = np.unique(ids)
+    i = np.clip(np.round((x - origin[0]) / spacing).astype(int), 0, shape[0] - 1)
+    j = np.clip(np.round((y - origin[1]) / spacing).astype(int), 0, shape[1] - 1)
+    k = np.searchsorted(anchor_ids, ids)
+    bias = np.zeros((len(anchor_ids), *shape))
+    s = bandwidth / spacing
+    peak = 1.0 / (2 * np.pi * s * s)  # K(0) of the normalised kernel on the grid
+    for a in range(len(anchor_ids)):
+        m = k == a
+        sums = np.zeros(shape)
+        counts = np.zeros(shape)
+        np.add.at(sums, (i[m], j[m]), e[m])
+        np.add.at(counts, (i[m], j[m]), 1.0)
+        sums = gaussian_filter(sums, s, mode="constant", truncate=4.0)
+        counts = gaussian_filter(counts, s, mode="constant", truncate=4.0)
+        denom = counts + prior_ranges * peak
+        np.divide(sums, denom, out=bias[a], where=denom > 1e-12 * peak)  # nothing near: no correction
+    return RadioMap(anchor_ids, origin, float(spacing), bias)
