@@ -31,7 +31,7 @@ from data.recording import Recording, Table
 from localization import kernel as compiled
 from localization.models import MOTIONS, RANGE_OFFSET, MotionModel
 from localization.policies import Chain, gate_reason, make_policy, require_map
-from localization.ranges import RangeContext, Scorer, odometry_buffer
+from localization.ranges import DEFAULT_SIGMA, RangeContext, Scorer, odometry_buffer
 
 # What the filter records for every range (``Result.diagnostics``, ``diagnostics.csv``): the
 # kernel's record, with the anchor's id for its slot and the gate's reason for its two numbers.
@@ -109,7 +109,7 @@ class Result:
 def range_sigma(meta: dict, config: Config | None = None) -> float:
     """The range std the filter assumes [m]: the config's, else the recording's ``range_variance``, else 5 cm."""
     cfg = config or Config()
-    return max(cfg.sigma or float(np.sqrt(meta.get("range_variance", 0.05**2))), 1e-3)
+    return max(cfg.sigma or float(np.sqrt(meta.get("range_variance", DEFAULT_SIGMA**2))), 1e-3)
 
 
 def choose_motion(name: str = "auto", has_odometry: bool = True, q_cv: float = 0.5) -> MotionModel:
@@ -299,10 +299,10 @@ class Run:
         # Where the state has no z: the tags' mean height (multilateration fixes mix the tags' ranges).
         self.tag_height = float(np.mean(tags[:, 2]))
         anchors, ids = head.anchor_positions, head.anchor_ids
-        self.context = RangeContext(
-            anchors, ids, self.tag_height, cfg.window, self.chain, scorers, cfg.init_window, head.tags
-        )
         self.sigma = sigma = range_sigma(head.meta, cfg)
+        self.context = RangeContext(
+            anchors, ids, self.tag_height, cfg.window, self.chain, scorers, cfg.init_window, head.tags, sigma
+        )
         used_map = radio_map if self.chain.uses_map else None
         self.localizer = Localizer(anchors, ids, tags, self.motion, self.chain, sigma, cfg, used_map)
 

@@ -12,7 +12,8 @@ Layouts (column indices are the constants below):
 - odometry buffer ``odo`` (n, 7): t, v, omega, var_v, var_omega, cov_v_omega, ok (1 = finite row);
 - range buffer ``rng`` (n, 15): t, slot (-1 = unknown anchor), range, score (what the policy read,
   for the diagnostics), added variance and bias (the policy's state-independent part), fix x,
-  fix y, fix RMS, enough (1 = a multilateration fix from three or more anchors), the same
+  fix y, fix RMS, enough (1 = a multilateration fix from three or more anchors, 2 = one with a
+  mirror image the ranges fit as well: ``multilateration.multistart_fix``), the same
   fix over the longer init window (for starting where ranges are too sparse for the first), and
   the tag's row in ``tags`` (n_tags, 3): each tag's lever arm in the body frame and its height;
 - ``u`` (5,): the odometry input held since the last valid row (v, omega and their (co)variances);
@@ -619,7 +620,8 @@ def run_chunk(
         # The second sign of a lost filter: self-consistent fixes that keep disagreeing with it. A
         # policy that down-weights (robust) keeps its NIS small however far off it is, and after a
         # burst of long ranges the ranges that would pull it back look impossibly short.
-        if consistent:
+        # (An ambiguous fix says nothing against the state: its mirror image may be where the robot is.)
+        if consistent and rng[k, R_ENOUGH] < 2:
             far = _fix_distance2(x, P, index, fx, fy, rms) > FIX_FAR_D2
             st[S_FIX_FAR] = st[S_FIX_FAR] + 1.0 if far else 0.0
         nis_lost = st[S_NIS_COUNT] == window and consistent and st[S_NIS_ABOVE] / window >= cfg[C_DIV_FRACTION]

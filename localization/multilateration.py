@@ -50,6 +50,69 @@ def gauss_newton(
     return x, rms
 
 
+# Two fixes more than MIRROR_DISTANCE apart are told apart by one epoch's ranges when their sums of
+# squared residuals differ by more than MIRROR_EVIDENCE sigma^2. Chosen on the nominal maps of
+# generated rooms 20-199 (gating, seed 0; neither tuning nor report rooms): filters lost for good
+# (ATE > 0.5 m) 14 of 180 with Gauss-Newton from the centroid alone; with 9, 25 and 16 sigma^2:
+# 3, 3 and 1 (room-052, lost before too), and with 16 no room worse than before.
+MIRROR_DISTANCE = 1.0  # [m]
+MIRROR_EVIDENCE = 16.0
+
+
+def multistart_fix(
+    anchors: np.ndarray,
+    ranges: np.ndarray,
+    tag_height: float,
+    sigma: float,
+    prior: np.ndarray | None = None,
+    fresh: np.ndarray | None = None,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray | None]:
+    """:func:`gauss_newton` fixes from the anchors' centroid and from either side of the line they
+    spread along: per epoch the fix, its RMS residual, whether it is ambiguous (another fix, far
+    from it, that the ranges cannot tell from it), and the last unambiguous fix of the ``fresh``
+    epochs (else ``prior``).
+
+    Anchors close to a line in (x, y) - all on one wall - leave every fix a mirror image across that
+    line that fits the ranges almost as well, and Gauss-Newton from their centroid converges on
+    either (room-008 of the report rooms: a third of its epochs, and the filter started and
+    restarted 14 m outside the room). How well the two fit is the only evidence of the side: where
+    their sums of squared residuals differ by more than ``MIRROR_EVIDENCE`` sigma^2 the better wins.
+    Else the epoch is ambiguous (three anchors on a wall always are), and its fix is the one nearest
+    the last unambiguous fix before it (``prior``: the one before these epochs), or without one the
+    centroid start's. Where every start converges on one point the fix is the centroid start's, to
+    the bit.
+    """
+    n = len(ranges)
+    n_used = np.sum(np.isfinite(ranges), axis=1)
+    c = anchors[:, :2].mean(axis=0)
+    _, sv, vt = np.linalg.svd(anchors[:, :2] - c, full_matrices=False)
+    reach = max(1.0, float(sv[0]) / np.sqrt(len(anchors)))  # the anchors' RMS extent along their line
+    starts = (c, c + reach * vt[-1], c - reach * vt[-1])
+    runs = [gauss_newton(anchors, ranges, tag_height, np.tile(x0, (n, 1))) for x0 in starts]
+    fixes = np.stack([f for f, _ in runs])  # (3, E, 2)
+    rmss = np.stack([r for _, r in runs])
+    ssr = rmss * rmss * n_used / sigma**2  # in sigma^2
+    e = np.arange(n)
+    best = np.argmin(ssr, axis=0)
+    far = np.linalg.norm(fixes - fixes[best, e][None], axis=2) > MIRROR_DISTANCE
+    ambiguous = (far & (ssr - ssr[best, e][None] < MIRROR_EVIDENCE)).any(axis=0)
+    best[~far[0]] = 0  # the centroid's own fix wherever it is in the best one's basin
+    # Ambiguous epochs follow the side the last unambiguous one showed (fresh epochs only, in order).
+    sure = ~ambiguous & (np.ones(n, bool) if fresh is None else fresh)
+    last = np.maximum.accumulate(np.where(sure, e, -1))
+    near = np.full((n, 2), np.nan)
+    near[last >= 0] = fixes[best[last[last >= 0]], last[last >= 0]]
+    if prior is not None:
+        near[last < 0] = prior
+    follow = ambiguous & np.isfinite(near[:, 0])
+    side = np.argmin(np.linalg.norm(fixes - near[None], axis=2), axis=0)
+    best[follow] = side[follow]
+    best[ambiguous & ~follow] = 0
+    k = np.flatnonzero(sure)
+    last_sure = fixes[best[k[-1]], k[-1]] if len(k) else prior
+    return fixes[best, e], rmss[best, e], ambiguous, last_sure
+
+
 def epoch_matrix(t: np.ndarray, slot: np.ndarray, values: np.ndarray, n_slots: int, window: float) -> np.ndarray:
     """For each row: the latest value of every slot at most ``window`` s old (NaN otherwise), (n, n_slots)."""
     rows, _ = latest_rows(t, slot, n_slots, window)

@@ -11,8 +11,11 @@ import numpy as np
 from data.calibration import ScoreScale, calibrate, synthetic_biases
 from data.recording import Recording, Table, id_slots, tag_slots
 from localization import kernel
-from localization.multilateration import epoch_matrix, gauss_newton, leave_one_out_residuals
+from localization.multilateration import epoch_matrix, leave_one_out_residuals, multistart_fix
 from localization.policies import Chain, PolicyInputs, oracle_truth, require_scores
+
+# The range std [m] where neither the user nor the recording (``range_variance``) gives one.
+DEFAULT_SIGMA = 0.05
 
 
 def odometry_buffer(odo: Table) -> np.ndarray:
@@ -58,6 +61,7 @@ class RangeRows:
     window_enough: np.ndarray
     window_fixes: np.ndarray
     window_rms: np.ndarray
+    ambiguous: np.ndarray  # the epoch window's fix has a mirror image the ranges cannot tell from it
 
 
 # A scorer gives each range row's error estimate [m] (NaN: none): the small interface to any detector.
@@ -103,8 +107,10 @@ class RangeContext:
         scorers: Mapping[str, Scorer] | None = None,
         init_window: float | None = None,
         tags: Table | None = None,
+        sigma: float = DEFAULT_SIGMA,
     ):
         self.tags = tags  # the recording's tags.csv (None: one tag)
+        self.sigma = sigma  # the range std the fixes' evidence is weighed in (``multistart_fix``)
         self.scorers = {"residual": ResidualScorer(), **(scorers or {})}
         require_scores(chain, self.scorers)
         self.anchors = anchors
@@ -114,24 +120,38 @@ class RangeContext:
         self.init_window = max(init_window or window, window)
         self.chain = chain
         self.tail: Table | None = None
+        self.last_sure: np.ndarray | None = None  # the last unambiguous fix (``multistart_fix``)
 
     def rows(self, chunk: Table) -> RangeRows:
-        """``chunk`` with the context rows in front, its fixes computed (the tail is not moved on)."""
+        """``chunk`` with the context rows in front, its fixes computed (the tail is not moved on,
+        the last unambiguous fix is)."""
         rows = chunk if self.tail is None or not len(self.tail) else Table.concat([self.tail, chunk])
         slot = id_slots(self.anchor_ids, rows.anchor_id)
-        m, enough, fixes, fix_rms = self._fixes(rows, slot, self.window)
+        fresh = np.arange(len(rows)) >= len(rows) - len(chunk)  # the context rows in front were seen
+        m, enough, fixes, fix_rms, ambiguous = self._fixes(rows, slot, self.window, fresh=fresh)
         w_enough, w_fixes, w_rms = enough, fixes, fix_rms
         if self.init_window > self.window and not enough.all():
             # Rows without a fix in the epoch window get one over the longer init window.
-            _, more, more_fixes, more_rms = self._fixes(rows, slot, self.init_window, ~enough)
+            _, more, more_fixes, more_rms, _ = self._fixes(rows, slot, self.init_window, ~enough, keep=False)
             w_enough = enough | more
             w_fixes = np.where(enough[:, None], fixes, more_fixes)
             w_rms = np.where(enough, fix_rms, more_rms)
-        return RangeRows(rows, slot, m, enough, fixes, fix_rms, self.anchors, self.tag_height, w_enough, w_fixes, w_rms)
+        return RangeRows(
+            rows, slot, m, enough, fixes, fix_rms, self.anchors, self.tag_height, w_enough, w_fixes, w_rms, ambiguous
+        )
 
-    def _fixes(self, rows: Table, slot: np.ndarray, window: float, where: np.ndarray | None = None):
+    def _fixes(
+        self,
+        rows: Table,
+        slot: np.ndarray,
+        window: float,
+        where: np.ndarray | None = None,
+        fresh: np.ndarray | None = None,
+        keep: bool = True,
+    ):
         """Each row's latest range per anchor within ``window`` and, where three or more anchors
-        have one (and ``where`` holds), their Gauss-Newton fix and its RMS residual."""
+        have one (and ``where`` holds), their fix (``multistart_fix``), its RMS residual and whether
+        it is ambiguous; ``keep``: remember the last unambiguous fix of the ``fresh`` rows."""
         finite = (slot >= 0) & np.isfinite(rows.range)
         n = len(rows)
         m = np.full((n, len(self.anchors)), np.nan)
@@ -143,10 +163,15 @@ class RangeContext:
             enough &= where
         fixes = np.full((n, 2), np.nan)
         fix_rms = np.full(n, np.nan)
+        ambiguous = np.zeros(n, bool)
         if enough.any():
-            x0 = np.tile(self.anchors[:, :2].mean(axis=0), (int(enough.sum()), 1))
-            fixes[enough], fix_rms[enough] = gauss_newton(self.anchors, m[enough], self.tag_height, x0)
-        return m, enough, fixes, fix_rms
+            f = None if fresh is None else fresh[enough]
+            fixes[enough], fix_rms[enough], ambiguous[enough], last = multistart_fix(
+                self.anchors, m[enough], self.tag_height, self.sigma, self.last_sure, f
+            )
+            if keep:
+                self.last_sure = last
+        return m, enough, fixes, fix_rms, ambiguous
 
     def buffer(self, chunk: Table) -> np.ndarray:
         """Range rows of the compiled loop for ``chunk`` (see ``kernel``)."""
@@ -167,7 +192,7 @@ class RangeContext:
         buf[:, kernel.R_BIAS] = bias
         buf[:, kernel.R_FIX_X : kernel.R_FIX_Y + 1] = rows.fixes
         buf[:, kernel.R_FIX_RMS] = rows.fix_rms
-        buf[:, kernel.R_ENOUGH] = rows.enough
+        buf[:, kernel.R_ENOUGH] = rows.enough + rows.ambiguous  # 2: an ambiguous fix
         buf[:, kernel.R_WIN_X : kernel.R_WIN_Y + 1] = rows.window_fixes
         buf[:, kernel.R_WIN_RMS] = rows.window_rms
         buf[:, kernel.R_WIN_ENOUGH] = rows.window_enough

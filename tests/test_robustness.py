@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from data import ODOMETRY, RANGES, make_table
-from data.sim import simulate_trajectory
+from data.sim import load_scenario, simulate_trajectory
 from localization import kernel
 from localization.ekf import localize
 
@@ -222,3 +222,35 @@ def test_the_offset_state_opens_only_for_an_offset(run, offset: float) -> None:
     _, err_clean = mahalanobis(run, clean)
     late = np.sqrt(np.mean(err[res.t > 20.0] ** 2))
     assert late < 1.5 * np.sqrt(np.mean(err_clean[clean.t > 20.0] ** 2)) + 0.005, late
+
+
+def test_anchors_along_one_wall_give_the_fix_on_the_side_the_ranges_show() -> None:
+    """Eight anchors on one wall (generated room-008): every fix has a mirror image behind the wall."""
+    from localization.multilateration import gauss_newton, multistart_fix
+
+    anchors = load_scenario("generate:8").anchors
+    rng = np.random.default_rng(3)
+    tags = np.column_stack([rng.uniform(1.5, 8.0, 200), rng.uniform(1.0, 5.0, 200)])
+    d = np.sqrt(((tags[:, None, :] - anchors[None, :, :2]) ** 2).sum(-1) + (0.35 - anchors[None, :, 2]) ** 2)
+    ranges = d + rng.normal(0, 0.05, d.shape)
+    centroid, _ = gauss_newton(anchors, ranges, 0.35, np.tile(anchors[:, :2].mean(0), (200, 1)))
+    fix, rms, ambiguous, last = multistart_fix(anchors, ranges, 0.35, 0.05)
+    wrong = np.linalg.norm(fix - tags, axis=1) > 1.0
+    assert np.mean(np.linalg.norm(centroid - tags, axis=1) > 1.0) > 0.1  # Gauss-Newton from the centroid alone
+    assert wrong.sum() <= 2 and np.mean(ambiguous) < 0.1 and np.all(rms[~wrong] < 0.15)
+    assert np.array_equal(last, fix[np.flatnonzero(~ambiguous)[-1]])
+    # Three of them cannot tell the sides: ambiguous, and then the side of the last sure fix is kept.
+    three = ranges.copy()
+    three[:, 3:] = np.nan
+    _, _, amb3, _ = multistart_fix(anchors, three, 0.35, 0.05)
+    assert amb3.mean() > 0.9
+    followed, _, _, _ = multistart_fix(anchors, three, 0.35, 0.05, prior=tags[0])
+    assert np.linalg.norm(followed[0] - tags[0]) < 0.5
+
+
+def test_a_room_with_its_anchors_on_one_wall_is_tracked_from_the_start() -> None:
+    rec = simulate_trajectory("generate:8", 0, path="lawnmower", duration=60.0)
+    res = localize(rec, "gating")
+    gt = rec.ground_truth
+    e = np.hypot(res.position[:, 0] - np.interp(res.t, gt.t, gt.x), res.position[:, 1] - np.interp(res.t, gt.t, gt.y))
+    assert np.sqrt(np.mean(e**2)) < 0.2 and e.max() < 1.0  # it started 14 m behind the wall, and again

@@ -96,7 +96,8 @@ def test_room_report_pairs_by_map_and_seed_against_the_rooms_best_classical_poli
 def test_ablate_runs_generated_rooms_with_a_detector_per_room(tmp_path: Path, capsys) -> None:
     cfg = tmp_path / "rooms.toml"
     cfg.write_text(
-        'rooms = [3, 4]\nseeds = [0]\npolicies = ["fixed", "gating", "novelty"]\nvariants = ["rng"]\nduration = 20.0\n'
+        'rooms = [3, 4]\nseeds = [0]\npolicies = ["fixed", "gating", "novelty", "map+gating"]\nvariants = ["rng"]\n'
+        "duration = 20.0\n"
         "[training]\ntrajectories = 1\nduration = 20.0\nepochs = 2\nseeds = [0, 1]\n"
     )
     rc, _, err = run_cli(capsys, "ablate", cfg, "--out", tmp_path / "out", "--workers", "1")
@@ -111,6 +112,11 @@ def test_ablate_runs_generated_rooms_with_a_detector_per_room(tmp_path: Path, ca
     summary = (tmp_path / "out" / "summary.md").read_text()
     assert "## Across rooms" in summary and "| room-003 | novelty | rng/s1 | gating |" in summary
     assert (tmp_path / "out" / "rooms.png").is_file()
+    # The room's radio map, from one nominal trajectory of 20 s, already takes the place's own errors
+    # out of its nominal runs (the tuning rooms: 0.58 x fixed in the median room, 60 s, three trajectories).
+    ate = {(r["room"], r["policy"], r["variant"]): float(r["ate_rmse"]) for r in rows if r["scenario"] == r["room"]}
+    for room in ("room-003", "room-004"):
+        assert ate[room, "map+gating", "rng/s0"] < 0.9 * ate[room, "fixed", "-"], ate
     from eval.rerun_log import entity_counts
 
     logged = " ".join(entity_counts(tmp_path / "out" / "ablation.rrd"))
