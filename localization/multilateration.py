@@ -57,6 +57,10 @@ def gauss_newton(
 # 3, 3 and 1 (room-052, lost before too), and with 16 no room worse than before.
 MIRROR_DISTANCE = 1.0  # [m]
 MIRROR_EVIDENCE = 16.0
+# Only anchors near a line leave a fix a mirror image: their spread across the line below this share
+# of their spread along it (those 14 rooms: 0.002-0.12; the built-in office: 0.83). Elsewhere one
+# start from the centroid, as ever.
+MIRROR_LINE = 0.25
 
 
 def multistart_fix(
@@ -80,12 +84,15 @@ def multistart_fix(
     Else the epoch is ambiguous (three anchors on a wall always are), and its fix is the one nearest
     the last unambiguous fix before it (``prior``: the one before these epochs), or without one the
     centroid start's. Where every start converges on one point the fix is the centroid start's, to
-    the bit.
+    the bit; anchors spread in both directions (``MIRROR_LINE``) get that one start only.
     """
     n = len(ranges)
     n_used = np.sum(np.isfinite(ranges), axis=1)
     c = anchors[:, :2].mean(axis=0)
     _, sv, vt = np.linalg.svd(anchors[:, :2] - c, full_matrices=False)
+    if len(sv) < 2 or sv[1] >= MIRROR_LINE * sv[0]:
+        fix, rms = gauss_newton(anchors, ranges, tag_height, np.tile(c, (n, 1)))
+        return fix, rms, np.zeros(n, bool), prior
     reach = max(1.0, float(sv[0]) / np.sqrt(len(anchors)))  # the anchors' RMS extent along their line
     starts = (c, c + reach * vt[-1], c - reach * vt[-1])
     runs = [gauss_newton(anchors, ranges, tag_height, np.tile(x0, (n, 1))) for x0 in starts]
