@@ -201,18 +201,36 @@ def summarize_rooms(rows: list[dict]) -> str:
 
 
 def room_figure(rows: list[dict]):
-    """Per-room ratio to the best classical policy on changed maps, rooms sorted, a series per policy."""
+    """Per-room ratio to the best classical policy on changed maps, rooms sorted: a colour per policy,
+    a marker per detector variant, its training seeds side by side in the same style."""
     import matplotlib.pyplot as plt
 
     per_room = room_rows(rows)
     rooms = sorted({r.room for r in per_room})
+    policies = sorted({r.policy for r in per_room})
+    families = sorted({r.variant.split("/")[0] for r in per_room})
     fig, ax = plt.subplots(figsize=(max(6.0, 0.35 * len(rooms) + 2), 3.6))
-    for policy, variant in sorted({(r.policy, r.variant) for r in per_room}):
-        value = {r.room: r.changed_ratio for r in per_room if (r.policy, r.variant) == (policy, variant)}
-        ax.plot(range(len(rooms)), [value.get(room, np.nan) for room in rooms], "o", label=f"{policy} {variant}")
+    colours = plt.get_cmap("tab10")
+    for p, policy in enumerate(policies):
+        for f, family in enumerate(families):
+            shown = False
+            for policy_, variant in sorted({(r.policy, r.variant) for r in per_room if r.policy == policy}):
+                if variant.split("/")[0] != family:
+                    continue
+                value = {r.room: r.changed_ratio for r in per_room if (r.policy, r.variant) == (policy_, variant)}
+                x = np.arange(len(rooms)) + 0.5 * (p - (len(policies) - 1) / 2) / len(policies)
+                y = [value.get(room, np.nan) for room in rooms]
+                label = None if shown else f"{policy} {family}"
+                ax.plot(x, y, "os^vD"[f % 5], color=colours(p % 10), ms=4, alpha=0.8, ls="none", label=label)
+                shown = True
     ax.axhline(1.0, color="k", lw=0.8)
     ax.axhline(0.85, color="k", lw=0.8, ls=":")
     ax.set_xticks(range(len(rooms)), rooms, rotation=90, fontsize=7)
+    ax.set_yscale("log")
+    ticks = [0.25, 0.5, 0.85, 1.0, 1.5, 2.0, 3.0, 5.0]
+    ax.yaxis.set_minor_formatter(plt.NullFormatter())
+    ax.set_yticks(ticks, [f"{t:g}" for t in ticks])
     ax.set_ylabel("ATE / best classical (changed maps)")
     ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.0, 1.0))
+    fig.tight_layout()
     return fig
