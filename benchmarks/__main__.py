@@ -213,7 +213,7 @@ def bench_kernel(quick: bool) -> dict:
         n = K.run_chunk(
             odo, True, rng, True, L.anchors, L.tags, run.motion.compiled, L._params, L._index,
             L._init_var, L._stages, L._cfg, x, P, u, st, np.zeros_like(L._ring), np.zeros(K.N_EVENTS, np.int64),
-            out, diag, reinit, np.zeros_like(L._fixbuf), np.zeros_like(L._offset_sums),
+            out, diag, reinit, np.zeros_like(L._fixbuf), np.zeros_like(L._offset_sums), L._map, L._map_geo,
         )  # fmt: skip
         elapsed = time.perf_counter() - t0
         used.append(int(diag["used"][: n[3]].sum()))
