@@ -324,15 +324,25 @@ def test_oracles_know_only_what_the_map_change_did(nominal_runs) -> None:
         localize(no_flag, "oracle")
 
 
-@pytest.mark.parametrize("policy", ["fixed", "residual", "novelty+bias"])
-def test_streaming_from_files_equals_the_in_memory_run(tmp_path, policy: str) -> None:
-    rec = simulate_trajectory("case-c", 5, duration=60.0)
+@pytest.mark.parametrize(
+    ("scenario", "policy"),
+    [
+        ("case-c", "fixed"),
+        ("case-c", "residual"),
+        ("case-c", "novelty+bias"),
+        ("generate:8", "gating"),  # anchors along one wall: the fixes' side carried from chunk to chunk
+        ("generate:8", "map+novelty+gating"),  # and the radio map read in the streamed loop
+    ],
+)
+def test_streaming_from_files_equals_the_in_memory_run(tmp_path, scenario: str, policy: str) -> None:
+    rec = simulate_trajectory(scenario, 5, duration=60.0)
     rec.save(tmp_path / "rec")
     det = None
     if "novelty" in policy:
         from novelty.detector import EPSNoDe
 
-        det = EPSNoDe("rng", epochs=5, seed=0).fit(simulate_trajectory("nominal", 100, duration=30.0))
+        nominal = "nominal" if scenario == "case-c" else scenario
+        det = EPSNoDe("rng", epochs=5, seed=0).fit(simulate_trajectory(nominal, 100, duration=30.0))
     res = run(load_recording(tmp_path / "rec"), policy, det)
     s = localize_files(tmp_path / "rec", policy, tmp_path / "run", det, chunk_rows=333)  # many chunks
     tr = read_trajectory(tmp_path / "run")
