@@ -40,6 +40,10 @@ DIAGNOSTIC_COLUMNS = tuple(
 )
 
 
+class NeverStarted(UserError):
+    """The log ended before the filter could start: a fact about the log, not a fault of the run."""
+
+
 # The NIS bound of the divergence rule: chi^2(1)'s 0.99 quantile, written out so that a run needs no
 # scipy.stats import (half a second of start-up); tests/test_ekf.py holds it to scipy's value.
 DIVERGENCE_NIS = 6.6348966010212145
@@ -196,11 +200,11 @@ class Localizer:
         return None if np.isnan(t) else float(t)
 
     def require_initialised(self) -> None:
-        """Raise the user's error if the run ended before the filter could start."""
+        """Raise :class:`NeverStarted` if the run ended before the filter could start."""
         if self.initialised_at is None:
-            raise UserError(
-                "the filter never initialised: no epoch had ranges from three anchors"
-                + (" and enough motion" if self.motion.index.heading >= 0 else "")
+            raise NeverStarted(
+                "the filter never initialised: no epoch had a self-consistent fix from three or more anchors"
+                + (" and enough motion after it" if self.motion.index.heading >= 0 else "")
             )
 
     @property

@@ -135,3 +135,21 @@ def test_a_detector_trained_in_a_worker_is_the_one_trained_here(tmp_path: Path) 
     train(Training("rng", 0, 3, 0.65, 0.15, (str(tmp_path / "nominal"),), str(tmp_path / "here.pt")))
     assert (tmp_path / "here.pt").read_bytes() == (tmp_path / "w0.pt").read_bytes()
     assert (tmp_path / "w1.pt").read_bytes() != (tmp_path / "w0.pt").read_bytes()
+
+
+def test_a_recording_the_filter_never_starts_on_is_reported_and_the_sweep_goes_on(tmp_path: Path, capsys) -> None:
+    """Room 204's metal shelf hides two of its five anchors all the time on this path: no fix is ever
+    self-consistent. The run is a row of its own (``started`` 0, no metrics), left out of the tables."""
+    cfg = tmp_path / "rooms.toml"
+    cfg.write_text('rooms = [204]\nseeds = [1]\npolicies = ["fixed", "gating"]\nduration = 60.0\npath = "random"\n')
+    rc, _, err = run_cli(capsys, "ablate", cfg, "--out", tmp_path / "out", "--workers", "1")
+    assert rc == 0, err
+    lines = (tmp_path / "out" / "results.csv").read_text().splitlines()
+    rows = [dict(zip(lines[0].split(","), line.split(","), strict=True)) for line in lines[1:]]
+    failed = {r["scenario"] for r in rows if r["started"] == "0"}
+    assert failed == {"room-204-1-metal-shelf"}
+    assert all(r["ate_rmse"] == "" for r in rows if r["started"] == "0")
+    assert all(float(r["ate_rmse"]) < 0.5 for r in rows if r["started"] == "1")
+    summary = (tmp_path / "out" / "summary.md").read_text()
+    assert "never started" in summary and "room-204-1-metal-shelf seed 1" in summary
+    assert "| room-204-1-metal-shelf |" not in summary

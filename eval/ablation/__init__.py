@@ -73,7 +73,8 @@ def ablate(
 
         target = rerun_target or (str(out / "ablation.rrd") if rerun_mode == "save" else None)
         with recording(rerun_mode, target) as stream:
-            logged = log_runs(stream, cfg, units)
+            ran = [u for u, r in zip(units, rows, strict=True) if r.get("started", 1)]  # (as in the tables)
+            logged = log_runs(stream, cfg, ran)
             has_maps = bool(extra_logging(stream, units)) if extra_logging else False
             stream.send_blueprint(blueprint(logged.runs, logged.anchor_ids, has_maps, logged.with_cir))
     return rows

@@ -11,7 +11,7 @@ import numpy as np
 
 from data.atomic import atomic_file
 from eval.ablation.plan import BASELINES
-from eval.ablation.runner import RESULT_COLUMNS
+from eval.ablation.runner import RESULT_COLUMNS, started
 from eval.metrics import paired_comparison
 
 # The robust tricks that need no learning: what a novelty policy has to beat.
@@ -172,14 +172,30 @@ def write_outputs(out: Path, rows: list[dict], cfg_text: str, extra: dict) -> No
             f.write(",".join(_fmt(r[c]) for c in RESULT_COLUMNS) + "\n")
     from eval.ablation.rooms import room_figure, summarize_rooms
 
-    rooms = summarize_rooms(rows)  # generated rooms: the cross-room tables, and their figure
+    ran = started(rows)
+    rooms = summarize_rooms(ran)  # generated rooms: the cross-room tables, and their figure
     with atomic_file(out / "summary.md") as f:
-        f.write("# Ablation\n\n" + (rooms + "\n\n## Every map\n\n" if rooms else "") + summarize(rows) + "\n")
-    figures.save(figures.box_plots(rows, order=POLICY_ORDER), out / "ate_boxplots.png")
+        f.write(
+            "# Ablation\n\n" + (rooms + "\n\n## Every map\n\n" if rooms else "") + summarize(ran) + "\n"
+            + _never_started(rows)
+        )  # fmt: skip
+    figures.save(figures.box_plots(ran, order=POLICY_ORDER), out / "ate_boxplots.png")
     if rooms:
-        figures.save(room_figure(rows), out / "rooms.png")
+        figures.save(room_figure(ran), out / "rooms.png")
     with atomic_file(out / "run.json") as f:
         json.dump({"config": cfg_text, **extra}, f, indent=2)
+
+
+def _never_started(rows: list[dict]) -> str:
+    """The runs left out of every table because the filter never started on their recording."""
+    failed = sorted({(r["scenario"], r["seed"]) for r in rows if not r.get("started", 1)})
+    if not failed:
+        return ""
+    listed = ", ".join(f"{sc} seed {seed}" for sc, seed in failed)
+    return (
+        f"\nLeft out of every table and ratio: {len(failed)} recording(s) on which the filter never started "
+        f"(no self-consistent fix from three or more anchors): {listed}.\n"
+    )
 
 
 def _fmt(v) -> str:

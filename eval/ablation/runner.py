@@ -30,6 +30,7 @@ RESULT_COLUMNS = (
     "nees_in_band",
     "nis_in_band",
     "reinitialisations",
+    "started",  # 0: the filter never started on this recording (its metrics are empty)
     "runtime_s",
 )
 
@@ -37,12 +38,18 @@ RESULT_COLUMNS = (
 def run_unit(unit: Unit) -> dict:
     """One run; returns its results.csv row (and its cache ``key``)."""
     from eval.evaluate import run_metrics
+    from localization.ekf import NeverStarted
 
     rec = load_recording(unit.recording)
     t0 = time.perf_counter()
-    outcome = method(unit.policy).run(rec, unit)
+    try:
+        outcome = method(unit.policy).run(rec, unit)
+    except NeverStarted:
+        # A recording on which no fix was ever self-consistent (a metal shelf hiding two of five
+        # anchors all the time): every filter policy fails alike, the sweep goes on and says so.
+        outcome = None
     runtime = time.perf_counter() - t0
-    m = run_metrics(rec, outcome.trajectory, outcome.nis)
+    m = run_metrics(rec, outcome.trajectory, outcome.nis) if outcome is not None else {}
     ate, cons = m.get("ate", {}), m.get("consistency", {})
     return {
         "scenario": unit.scenario,
@@ -54,7 +61,8 @@ def run_unit(unit: Unit) -> dict:
         "rpe_1m_rmse": m.get("rpe_1m", {}).get("rmse", np.nan),
         "nees_in_band": cons.get("nees_in_band", np.nan),
         "nis_in_band": cons.get("nis_in_band", np.nan),
-        "reinitialisations": outcome.reinitialisations,
+        "reinitialisations": outcome.reinitialisations if outcome is not None else 0,
+        "started": int(outcome is not None),
         "runtime_s": runtime,
         "key": unit.key(),
     }
@@ -71,7 +79,7 @@ def execute(
     for u in units:
         f = cache / f"{u.key()}.json"
         if f.is_file():
-            rows[u.key()] = json.loads(f.read_text())
+            rows[u.key()] = {"started": 1, **json.loads(f.read_text())}  # (rows cached before the column)
         else:
             todo.append(u)
     # Longest first (a unit costs about as much as its recording has ranges and odometry), so that no
@@ -86,6 +94,11 @@ def execute(
         bar.update()
     bar.close()
     return [rows[u.key()] for u in units]
+
+
+def started(rows: list[dict]) -> list[dict]:
+    """The rows of runs whose filter started: what every table, ratio and figure compares."""
+    return [r for r in rows if r.get("started", 1)]
 
 
 def _cost(unit: Unit) -> int:
