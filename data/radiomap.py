@@ -59,19 +59,18 @@ class RadioMap:
         return out
 
     def at(self, anchor_ids: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
-        """The correction of each (anchor, tag position) [m]: the same bilinear read as the filter's."""
-        grids = self.for_anchors(np.unique(anchor_ids))
-        k = np.searchsorted(np.unique(anchor_ids), anchor_ids)
+        """The correction of each (anchor, tag position) [m]: the same bilinear read as the filter's
+        (``kernel.map_bias``); 0 for an anchor the map lacks."""
+        slot = id_slots(self.anchor_ids, np.asarray(anchor_ids))
         nx, ny = self.bias.shape[1:]
         u = np.clip((np.asarray(x, float) - self.origin[0]) / self.spacing, 0, nx - 1)
         v = np.clip((np.asarray(y, float) - self.origin[1]) / self.spacing, 0, ny - 1)
         i, j = np.minimum(u.astype(int), nx - 2), np.minimum(v.astype(int), ny - 2)
         fu, fv = u - i, v - j
-        g = grids[k]
-        r = np.arange(len(k))
-        low = g[r, i, j] * (1 - fu) + g[r, i + 1, j] * fu
-        high = g[r, i, j + 1] * (1 - fu) + g[r, i + 1, j + 1] * fu
-        return low * (1 - fv) + high * fv
+        g, k = self.bias, np.maximum(slot, 0)
+        low = g[k, i, j] * (1 - fu) + g[k, i + 1, j] * fu
+        high = g[k, i, j + 1] * (1 - fu) + g[k, i + 1, j + 1] * fu
+        return np.where(slot >= 0, low * (1 - fv) + high * fv, 0.0)
 
     def state(self) -> dict:
         return {

@@ -132,7 +132,7 @@ class RangeContext:
         w_enough, w_fixes, w_rms = enough, fixes, fix_rms
         if self.init_window > self.window and not enough.all():
             # Rows without a fix in the epoch window get one over the longer init window.
-            _, more, more_fixes, more_rms, _ = self._fixes(rows, slot, self.init_window, ~enough, keep=False)
+            _, more, more_fixes, more_rms, _ = self._fixes(rows, slot, self.init_window, ~enough, fresh, keep=False)
             w_enough = enough | more
             w_fixes = np.where(enough[:, None], fixes, more_fixes)
             w_rms = np.where(enough, fix_rms, more_rms)

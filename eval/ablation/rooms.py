@@ -211,18 +211,17 @@ def room_figure(rows: list[dict]):
     families = sorted({r.variant.split("/")[0] for r in per_room})
     fig, ax = plt.subplots(figsize=(max(6.0, 0.35 * len(rooms) + 2), 3.6))
     colours = plt.get_cmap("tab10")
-    for p, policy in enumerate(policies):
-        for f, family in enumerate(families):
-            shown = False
-            for policy_, variant in sorted({(r.policy, r.variant) for r in per_room if r.policy == policy}):
-                if variant.split("/")[0] != family:
-                    continue
-                value = {r.room: r.changed_ratio for r in per_room if (r.policy, r.variant) == (policy_, variant)}
-                x = np.arange(len(rooms)) + 0.5 * (p - (len(policies) - 1) / 2) / len(policies)
-                y = [value.get(room, np.nan) for room in rooms]
-                label = None if shown else f"{policy} {family}"
-                ax.plot(x, y, "os^vD"[f % 5], color=colours(p % 10), ms=4, alpha=0.8, ls="none", label=label)
-                shown = True
+    labelled: set[tuple[str, str]] = set()
+    runs = {(r.policy, r.variant) for r in per_room}
+    for policy, variant in sorted(runs, key=lambda pv: (pv[0], pv[1].split("/")[0], pv[1])):
+        p, family = policies.index(policy), variant.split("/")[0]
+        value = {r.room: r.changed_ratio for r in per_room if (r.policy, r.variant) == (policy, variant)}
+        x = np.arange(len(rooms)) + 0.5 * (p - (len(policies) - 1) / 2) / len(policies)
+        y = [value.get(room, np.nan) for room in rooms]
+        label = None if (policy, family) in labelled else f"{policy} {family}"
+        labelled.add((policy, family))
+        marker = "os^vD"[families.index(family) % 5]
+        ax.plot(x, y, marker, color=colours(p % 10), ms=4, alpha=0.8, ls="none", label=label)
     ax.axhline(1.0, color="k", lw=0.8)
     ax.axhline(0.85, color="k", lw=0.8, ls=":")
     ax.set_xticks(range(len(rooms)), rooms, rotation=90, fontsize=7)
