@@ -34,10 +34,14 @@ from eval.arguments import (
 # -- data --------------------------------------------------------------------------------------------
 
 
-def _import_args(s: argparse.ArgumentParser) -> None:
-    from data.importers import IMPORTERS
+def _importers() -> dict:
+    from data.importers import IMPORTERS  # here: every command builds this parser; only `import` needs them
 
-    s.add_argument("dataset", choices=Registry(lambda: IMPORTERS), metavar="DATASET", help="one of: %(choices)s")
+    return IMPORTERS
+
+
+def _import_args(s: argparse.ArgumentParser) -> None:
+    s.add_argument("dataset", choices=Registry(_importers), metavar="DATASET", help="one of: %(choices)s")
     s.add_argument("src", type=Path, help="the dataset's folder")
     s.add_argument("--out", type=Path, required=True, help="recording directory to write")
     s.add_argument(

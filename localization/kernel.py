@@ -28,8 +28,8 @@ Layouts (column indices are the constants below):
 from __future__ import annotations
 
 import numpy as np
-from numba import from_dtype, njit, types
 
+from localization.jit import from_dtype, njit, types
 from localization.models import PREDICT_SIGNATURE
 from localization.policies import STAGE_GATING, STAGE_GEMAN_MCCLURE, STAGE_HUBER
 

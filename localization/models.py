@@ -16,7 +16,8 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
-from numba import njit, types
+
+from localization.jit import njit, types
 
 # The compiled prediction every model provides: predict(x, P, u, dt, params) moves x and P in place.
 # u is the odometry input held at that time: v, omega, var_v, var_omega, cov_v_omega (see

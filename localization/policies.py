@@ -41,6 +41,7 @@ from __future__ import annotations
 
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
+from statistics import NormalDist
 
 import numpy as np
 
@@ -128,11 +129,10 @@ class Gating(Policy):
 
     @property
     def threshold(self) -> float:
-        # chi^2(1)'s quantile as scipy.stats.chi2.ppf computes it (2 P^-1(1/2, p)), from
-        # scipy.special: scipy.stats would add half a second to every run's start.
-        from scipy.special import gammaincinv
-
-        return float(2.0 * gammaincinv(0.5, self.probability))
+        # chi^2(1)'s quantile is the square of the normal's at (1 + p) / 2. The standard library's
+        # (Wichura's AS241, ~1e-16) rather than scipy's: importing scipy.special or scipy.stats
+        # costs every run's start 0.1-0.5 s. tests/test_ekf.py holds it to scipy.stats.chi2.ppf.
+        return NormalDist().inv_cdf(0.5 + 0.5 * self.probability) ** 2
 
     def stage(self) -> tuple[int, float, float]:
         return (STAGE_GATING, self.threshold, 0.0)

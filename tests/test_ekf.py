@@ -233,7 +233,8 @@ def test_policies_known_answers() -> None:
     outlier = Context(z=5.0, y=1.0, S0=0.01, sigma2=0.0025)
     inlier = Context(5.0, 0.01, 0.01, 0.0025)
     gating = make_policy("gating")
-    assert Gating(0.99).threshold == pytest.approx(chi2.ppf(0.99, 1))
+    for p in (0.5, 0.9, 0.95, 0.99, 0.999, 0.9999):  # the standard library's quantile, to scipy's
+        assert Gating(p).threshold == pytest.approx(chi2.ppf(p, 1), rel=1e-13, abs=0)
     d = gating.decide(outlier)
     assert not d.use and d.gate == f"nis {1.0 / 0.0125:.1f} > {chi2.ppf(0.99, 1):.2f}"
     assert gating.decide(inlier).use and gating.decide(inlier).gate == ""

@@ -359,3 +359,24 @@ def test_rerun_spawn_finds_the_viewer_beside_the_interpreter(tmp_path: Path, cap
     rc, out, err = run_cli(capsys, "localize", tmp_path / "rec", "--out", tmp_path / "run", "--rerun", "spawn")
     assert rc == 2 and err.count("\n") == 1 and "no Rerun viewer found" in err
     assert not (tmp_path / "run").exists()  # known before any work
+
+
+def test_localize_imports_only_what_it_uses(tmp_path: Path) -> None:
+    """`epsnode localize` on a recording (no model, no viewer) imports none of the heavy libraries it
+    does not use: every one is start-up time and memory of each run (issue 20's start-up)."""
+    import subprocess
+    import sys
+
+    simulate_trajectory("nominal", 0, duration=20.0).save(tmp_path / "rec")
+    heavy = [
+        "torch", "matplotlib", "ray", "rerun", "sklearn", "filterpy", "scipy.linalg", "scipy.stats",
+        "scipy.special", "scipy.optimize", "scipy.ndimage", "data.importers", "data.sim",
+    ]  # fmt: skip
+    code = (
+        "import sys; from eval.cli import main\n"
+        f"rc = main(['localize', {str(tmp_path / 'rec')!r}, '--out', {str(tmp_path / 'out')!r}])\n"
+        f"print(rc, *[m for m in {heavy!r} if m in sys.modules])"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert out.split()[-1] == "0", out  # it ran, and nothing heavy came with it
+    assert (tmp_path / "out" / "trajectory.csv").is_file()
