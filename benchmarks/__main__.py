@@ -194,7 +194,7 @@ def _event_buffers(rec):
 def bench_kernel(quick: bool) -> dict:
     """The compiled loop alone (``kernel.run_chunk`` over prepared buffers) against the minimal loop
     of ``benchmarks.kernel_limit`` on the same events: range updates/s and the ratio of the two."""
-    from benchmarks.kernel_limit import minimal_loop
+    from benchmarks.kernel_limit import minimal_loop, model_loop
     from data.sim import simulate_trajectory
     from localization import kernel as K
 
@@ -211,7 +211,7 @@ def bench_kernel(quick: bool) -> dict:
         diag, reinit = np.empty(len(rng), K.DIAG_DTYPE), np.empty(len(rng))
         t0 = time.perf_counter()
         n = K.run_chunk(
-            odo, True, rng, True, L.anchors, L.tags, run.motion.compiled, L._params, L._index,
+            odo, True, rng, True, L.anchors, L.tags, run.motion.compiled.native, L._params, L._index,
             L._init_var, L._stages, L._cfg, x, P, u, st, np.zeros_like(L._ring), np.zeros(K.N_EVENTS, np.int64),
             out, diag, reinit, np.zeros_like(L._fixbuf), np.zeros_like(L._offset_sums), L._map, L._map_geo,
         )  # fmt: skip
@@ -225,15 +225,27 @@ def bench_kernel(quick: bool) -> dict:
         minimal_loop(odo, rng, L.anchors, L.tags[0, 2], x, P, 0.05**2, 1e-4, out)
         return time.perf_counter() - t0
 
-    ours(), limit()  # compile / load the caches
-    t_ours = min(ours() for _ in range(7))
-    t_limit = min(limit() for _ in range(7))
+    def model():
+        x, P, u = np.r_[2.0, 1.5, np.zeros(dim - 2)], np.eye(dim) * 0.1, K.new_input()
+        out = np.empty((n_events, 1 + dim + dim * dim))
+        predict = run.motion.compiled.native
+        t0 = time.perf_counter()
+        model_loop(odo, rng, L.anchors, L.tags, L._index, predict, L._params, x, P, u, 0.05**2, out)
+        return time.perf_counter() - t0
+
+    ours(), limit(), model()  # compile / load the caches
+    # Interleaved, so that the machine's drift during the run falls on all three alike.
+    times = np.array([[ours(), limit(), model()] for _ in range(7)]).min(axis=0)
+    t_ours, t_limit, t_model = times
     return {
         "kernel_events": n_events,
         "kernel_range_updates_per_s": used[-1] / t_ours,
         "kernel_events_per_s": n_events / t_ours,
         "minimal_loop_events_per_s": n_events / t_limit,
         "kernel_over_minimal_loop": t_ours / t_limit,
+        "model_arithmetic_loop_events_per_s": n_events / t_model,
+        "kernel_over_model_arithmetic_loop": t_ours / t_model,
+        "model_arithmetic_over_minimal_loop": t_model / t_limit,
     }
 
 

@@ -1,7 +1,14 @@
-"""The limit the filter core is measured against: a minimal compiled loop doing only the EKF's
-arithmetic on the same event buffers (``localization.kernel`` layouts) - odometry predictions of a
-3-state differential drive, scalar range updates with a fixed R - and nothing else: no policy, no
-initialisation, no divergence check, no diagnostics, no output rows. Benchmark code, not a filter.
+"""The limits the filter core is measured against, on the same event buffers (``localization.kernel``
+layouts); benchmark code, not a filter.
+
+- :func:`minimal_loop`, the target's reference: a minimal compiled loop doing only an EKF's
+  arithmetic - odometry predictions of a 3-state differential drive with Q = q dt I, scalar range
+  updates with a fixed R (P -= P H^T H P / S) - and nothing else: no policy, no initialisation, no
+  divergence check, no diagnostics.
+- :func:`model_loop`, to tell the two costs apart: the filter's own arithmetic (its motion model's
+  compiled prediction, its range model, its Joseph-form update, all of its states) and nothing else.
+  The filter over it is the cost of what the filter does beyond an EKF; it over the minimal loop is
+  the cost of the model (a Q from the wheel speeds' variances, the range offset's state, Joseph form).
 """
 
 from __future__ import annotations
@@ -76,3 +83,43 @@ def _row(out, n, x, P):
         out[n, 1 + k] = x[k]
         for m in range(3):
             out[n, 4 + 3 * k + m] = P[k, m]
+
+
+_update = K.update.native
+_range_model = K.range_model.native
+
+
+@njit(cache=True)
+def model_loop(odo, rng, anchors, tags, index, predict, mp, x, P, u, r_var, out):
+    """The filter's own EKF arithmetic on the same events, and nothing else: its motion model's
+    compiled prediction (the full Q, every state), its range model (lever arm, offset state) and its
+    Joseph-form update with a fixed R, each event's state into a row of ``out`` - what any EKF with
+    this model must compute, without the policies, starts, checks and diagnostics of the filter."""
+    i = j = 0
+    n_o, n_r = odo.shape[0], rng.shape[0]
+    t_now = odo[0, K.O_T] if n_o else 0.0
+    dim = x.shape[0]
+    H = np.zeros(dim)
+    work = np.zeros((dim + 3, dim))
+    n_out = 0
+    while i < n_o or j < n_r:
+        is_odo = j >= n_r or (i < n_o and odo[i, K.O_T] <= rng[j, K.R_T])
+        t = odo[i, K.O_T] if is_odo else rng[j, K.R_T]
+        predict(x, P, u, t - t_now, mp)
+        t_now = t
+        if is_odo:
+            for c in range(5):
+                u[c] = odo[i, K.O_V + c]
+            i += 1
+        else:
+            slot, tag = int(rng[j, K.R_SLOT]), int(rng[j, K.R_TAG])
+            h = _range_model(x, anchors[slot], index, tags[tag], H)
+            _update(x, P, rng[j, K.R_RANGE] - h, H, r_var, work, -1)
+            j += 1
+        out[n_out, 0] = t
+        for k in range(dim):
+            out[n_out, 1 + k] = x[k]
+            for m in range(dim):
+                out[n_out, 1 + dim + dim * k + m] = P[k, m]
+        n_out += 1
+    return n_out

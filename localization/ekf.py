@@ -3,7 +3,8 @@
 Events (odometry rows, range rows) are processed in time order. An odometry row at t reports the
 wheel speeds over the interval that ends at t; between rows the last speeds are held. Each range is
 one scalar update whose noise R the covariance policy decides. The loop itself is compiled
-(``localization.kernel``) and runs chunk by chunk, so a log streams through constant memory.
+(``localization.kernel``; a short log's runs as the same code interpreted, :func:`runs_compiled`)
+and runs chunk by chunk, so a log streams through constant memory.
 There is one way to run it, :class:`Run` (tables in, chunks of states out); :func:`localize` is
 that run over an in-memory recording, as one chunk. ``tests/test_ekf.py`` checks it against
 filterpy's ``ExtendedKalmanFilter`` (``localization.reference``) to 1e-9.
@@ -42,6 +43,18 @@ DIAGNOSTIC_COLUMNS = tuple(
 
 class NeverStarted(UserError):
     """The log ended before the filter could start: a fact about the log, not a fault of the run."""
+
+
+# A log of fewer events runs its loop as plain Python (``localization.jit``), unless the compiled
+# loop is loaded in this process already: loading numba and its cached code costs 0.7-1 s and
+# 130 MB here, what the interpreted loop (130 us an event) takes for ~6 000 events. Both give the
+# same bits, so this decides only how long a run takes.
+INTERPRETED_EVENTS = 3_000
+
+
+def runs_compiled(events: int) -> bool:
+    """Whether a run that has handed ``events`` events to the loop so far runs it compiled."""
+    return compiled.run_chunk.loaded or events > INTERPRETED_EVENTS
 
 
 # The NIS bound of the divergence rule: chi^2(1)'s 0.99 quantile, written out so that a run needs no
@@ -226,6 +239,7 @@ class Localizer:
         odo, rng = np.zeros((0, compiled.N_ODO)), np.zeros((0, compiled.N_RNG))
         odo_done = rng_done = False
         dim = self.motion.dim
+        seen = 0  # events handed to the loop so far
         while True:
             # Refill whichever buffer ran dry; a stream is done when its iterator is exhausted.
             if len(odo) == 0 and not odo_done:
@@ -237,8 +251,12 @@ class Localizer:
             out = np.empty((len(odo) + len(rng), 2 + dim + dim * dim))
             diag = np.empty(len(rng), compiled.DIAG_DTYPE)
             reinit = np.empty(len(rng))
-            i, j, n_out, n_diag, n_reinit = compiled.run_chunk(
-                odo, odo_done, rng, rng_done, self.anchors, self.tags, self.motion.compiled, self._params,
+            seen += len(odo) + len(rng)
+            native = runs_compiled(seen)
+            run_chunk = compiled.run_chunk.native if native else compiled.run_chunk.python
+            predict = self.motion.compiled.native if native else self.motion.compiled.python
+            i, j, n_out, n_diag, n_reinit = run_chunk(
+                odo, odo_done, rng, rng_done, self.anchors, self.tags, predict, self._params,
                 self._index, self._init_var, self._stages, self._cfg, self.x, self.P, self._u, self._state,
                 self._ring, self._ev, out, diag, reinit, self._fixbuf, self._offset_sums, self._map, self._map_geo,
             )  # fmt: skip

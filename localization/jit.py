@@ -1,38 +1,101 @@
-"""numba for the filter's compiled code, imported without numba's check for a BLAS.
+"""The filter's compiled code, runnable compiled (numba) or as the plain Python it is written in.
 
-When numba first loads or compiles a function it imports its array maths (``numba.np.arraymath``),
-which asks once whether scipy's BLAS is there by importing ``scipy.linalg.cython_blas`` - all of
-scipy.linalg: 0.2-0.4 s and 20 MB of every run's start here, for code that makes no BLAS call.
-The answer is used for one thing only: the inner product inside ``np.convolve`` / ``np.correlate``,
-which without it is numba's plain loop (the same sums, unblocked). So that module is imported here
-with the check answered "no"; the block is lifted at once, so scipy.linalg imports as usual later,
-and numba's ``np.dot`` / ``np.linalg`` still find the BLAS when they are compiled (they look again).
+Loading numba and its cached machine code costs a run's start about a second and 130 MB here,
+more than a short log (Labyrinth's 30 s: 450 events) takes to filter in plain Python. So every
+function of the loop (``localization.kernel``, the models' predictions) is a :class:`Kernel`:
+one body, two ways to run it -
+
+- ``native``: compiled with numba on first use (loaded from numba's on-disk cache after the first
+  run), calling the ``native`` of every other kernel it names;
+- ``python``: the same body interpreted, calling the ``python`` of every other kernel; numba is
+  not imported.
+
+Both do the same IEEE operations in the same order on the same arrays (``math`` functions, glibc's
+in both), so they give the same bits; ``tests/test_ekf.py`` holds them equal. Calling a kernel
+directly runs ``native``. The filter picks per run (``localization.ekf.Localizer.run``).
 """
 
 from __future__ import annotations
 
+import functools
 import sys
-
-import numba  # noqa: F401  (numba itself first: its array maths imports from it)
-
-
-def _array_maths_without_blas() -> None:
-    if "numba.np.arraymath" in sys.modules:  # loaded already (numba used before us): nothing to save
-        return
-    blas = "scipy.linalg.cython_blas"
-    held = sys.modules.get(blas)
-    sys.modules[blas] = None  # an import of it raises ImportError
-    try:
-        import numba.np.arraymath  # noqa: F401
-    finally:
-        if held is None:
-            del sys.modules[blas]
-        else:
-            sys.modules[blas] = held
+import types as pytypes
+from collections.abc import Callable
+from typing import Any
 
 
-_array_maths_without_blas()
+class Kernel:
+    """A function of the compiled loop; ``signature``, if given, builds its numba signature from the
+    ``numba`` module (compiled eagerly on first use, so a first-class function can point at it)."""
 
-from numba import from_dtype, njit, types  # noqa: E402
+    def __init__(self, fn: Callable, signature: Callable[[Any], Any] | None = None):
+        self.py_func = fn
+        self._signature = signature
+        self._native = None
+        self._python = None
+        functools.update_wrapper(self, fn)
 
-__all__ = ["from_dtype", "njit", "types"]
+    @property
+    def loaded(self) -> bool:
+        """Whether ``native`` is compiled (or loaded) in this process already."""
+        return self._native is not None
+
+    @property
+    def python(self) -> Callable:
+        if self._python is None:
+            self._python = _rebound(self.py_func, lambda k: k.python)
+        return self._python
+
+    @property
+    def native(self) -> Callable:
+        if self._native is None:
+            numba = _numba()
+            fn = _rebound(self.py_func, lambda k: k.native)
+            if self._signature is None:
+                self._native = numba.njit(cache=True)(fn)
+            else:
+                self._native = numba.njit(self._signature(numba), cache=True)(fn)
+        return self._native
+
+    def __call__(self, *args):
+        return self.native(*args)
+
+
+def kernel(signature: Callable[[Any], Any] | None = None) -> Callable[[Callable], Kernel]:
+    """Decorator: the function as a :class:`Kernel`."""
+    return lambda fn: Kernel(fn, signature)
+
+
+def _rebound(fn: Callable, pick: Callable[[Kernel], Callable]) -> Callable:
+    """``fn`` with every kernel among its module's globals replaced by ``pick(kernel)``."""
+    names = {n: pick(v) for n, v in fn.__globals__.items() if isinstance(v, Kernel) and n in fn.__code__.co_names}
+    env = {**fn.__globals__, **names}
+    out = pytypes.FunctionType(fn.__code__, env, fn.__name__, fn.__defaults__, fn.__closure__)
+    out.__module__, out.__qualname__, out.__doc__ = fn.__module__, fn.__qualname__, fn.__doc__
+    return out
+
+
+@functools.cache
+def _numba():
+    """numba, with its array maths imported without its check for a BLAS.
+
+    That module asks once whether scipy's BLAS is there by importing ``scipy.linalg.cython_blas`` -
+    all of scipy.linalg: 0.2-0.4 s and 20 MB here, for code that makes no BLAS call. The answer is
+    used for one thing only, the inner product inside ``np.convolve`` / ``np.correlate`` (numba's
+    plain loop without it); ``np.dot`` and ``np.linalg`` look for the BLAS again when compiled.
+    The block is lifted at once, so scipy.linalg imports as usual afterwards.
+    """
+    import numba
+
+    if "numba.np.arraymath" not in sys.modules:
+        blas = "scipy.linalg.cython_blas"
+        held = sys.modules.get(blas)
+        sys.modules[blas] = None  # an import of it raises ImportError
+        try:
+            import numba.np.arraymath  # noqa: F401
+        finally:
+            if held is None:
+                del sys.modules[blas]
+            else:
+                sys.modules[blas] = held
+    return numba

@@ -27,10 +27,12 @@ Layouts (column indices are the constants below):
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
-from localization.jit import from_dtype, njit, types
-from localization.models import PREDICT_SIGNATURE
+from localization.jit import kernel
+from localization.models import predict_signature
 from localization.policies import STAGE_GATING, STAGE_GEMAN_MCCLURE, STAGE_HUBER
 
 # -- buffers -----------------------------------------------------------------------------------------
@@ -124,7 +126,7 @@ def new_input() -> np.ndarray:
     return np.array([0.0, 0.0, 1e-4, 1e-3, 0.0])
 
 
-@njit(cache=True)
+@kernel()
 def apply_stages(stages, y, S0, R, bias, R_nominal):
     """Run the state-dependent policy stages on one range whose state-independent part gave
     (R, bias); returns (R, use, gate_nis, gate_threshold). The gate asks whether the range is
@@ -146,31 +148,32 @@ def apply_stages(stages, y, S0, R, bias, R_nominal):
         elif code == STAGE_HUBER or code == STAGE_GEMAN_MCCLURE:
             yb = y - bias
             R0 = R
-            sigma = np.sqrt(R0)
+            sigma = math.sqrt(R0)
             for _ in range(int(stages[k, 2])):
                 u = abs(yb * R / (S0 + R)) / sigma  # normalised post-fit residual
                 if code == STAGE_HUBER:
                     w = 1.0 if u <= stages[k, 1] else stages[k, 1] / u
                 else:
-                    w = 1.0 / (1.0 + (u / stages[k, 1]) ** 2) ** 2
+                    q = 1.0 + (u / stages[k, 1]) * (u / stages[k, 1])
+                    w = 1.0 / (q * q)
                 R = R0 / max(w, 1e-6)
     return R, use, gate_nis, gate_thr
 
 
-@njit(cache=True)
+@kernel()
 def tag_xy(x, index, tag):
     """Where the tag at ``tag`` = (x, y, z) in the body frame is, for the state ``x``: the body's
     point plus the lever arm turned by the heading (no turning for a tag at the body's point)."""
     px, py = x[index[I_X]], x[index[I_Y]]
     h = index[I_HEADING]
     if h >= 0 and (tag[0] != 0.0 or tag[1] != 0.0):
-        c, s = np.cos(x[h]), np.sin(x[h])
+        c, s = math.cos(x[h]), math.sin(x[h])
         px += c * tag[0] - s * tag[1]
         py += s * tag[0] + c * tag[1]
     return px, py
 
 
-@njit(cache=True)
+@kernel()
 def range_model(x, anchor, index, tag, H):
     """h(x), with its Jacobian row written into ``H`` (dim,), for the position at ``index`` and a
     tag at ``tag`` = (x, y, z): its lever arm in the body frame and its height (``models.range_model``).
@@ -180,13 +183,13 @@ def range_model(x, anchor, index, tag, H):
     h = index[I_HEADING]
     arm = h >= 0 and (tag[0] != 0.0 or tag[1] != 0.0)
     dx, dy, dz = px - anchor[0], py - anchor[1], z - anchor[2]
-    r = np.sqrt(dx * dx + dy * dy + dz * dz)
+    r = math.sqrt(dx * dx + dy * dy + dz * dz)
     rs = max(r, 1e-6)
     H[:] = 0.0
     H[index[I_X]] = dx / rs
     H[index[I_Y]] = dy / rs
     if arm:
-        c, s = np.cos(x[h]), np.sin(x[h])
+        c, s = math.cos(x[h]), math.sin(x[h])
         H[h] = (dx * (-s * tag[0] - c * tag[1]) + dy * (c * tag[0] - s * tag[1])) / rs
     if index[I_Z] >= 0:
         H[index[I_Z]] = dz / rs
@@ -196,7 +199,7 @@ def range_model(x, anchor, index, tag, H):
     return r
 
 
-@njit(cache=True)
+@kernel()
 def map_bias(grid, geo, slot, px, py):
     """The radio map's correction [m] of anchor ``slot``'s range at the tag position (px, py): its
     grid (``data.radiomap.RadioMap``, ``geo`` = origin x, y and spacing) read bilinearly, edges
@@ -215,7 +218,7 @@ def map_bias(grid, geo, slot, px, py):
     return low * (1 - fv) + high * fv
 
 
-@njit(cache=True)
+@kernel()
 def innovation_variance(P, H):
     """H P H^T for one range."""
     n = H.shape[0]
@@ -228,13 +231,13 @@ def innovation_variance(P, H):
     return s
 
 
-@njit(cache=True)
+@kernel()
 def new_work(dim):
     """Scratch space for :func:`update`, allocated once per chunk rather than once per range."""
     return np.zeros((dim + 3, dim))
 
 
-@njit(cache=True)
+@kernel()
 def update(x, P, y, H, R, work, frozen):
     """Scalar Joseph-form update (filterpy's ``ExtendedKalmanFilter.update``, dim_z = 1):
     P = (I - K H) P (I - K H)^T + K R K^T, symmetrised.
@@ -279,12 +282,12 @@ def update(x, P, y, H, R, work, frozen):
             P[j, i] = m
 
 
-@njit(cache=True)
+@kernel()
 def initial_P(P, index, init_var, var_heading, rms):
     """A start's covariance: the fix's spread on position, ``var_heading`` on a heading state, the
     model's own variances on the rest."""
-    r = rms if np.isfinite(rms) else 0.0
-    s2 = max(r, 0.1) ** 2
+    r = rms if math.isfinite(rms) else 0.0
+    s2 = max(r, 0.1) * max(r, 0.1)
     P[:, :] = 0.0
     for i in range(P.shape[0]):
         P[i, i] = init_var[i]
@@ -295,7 +298,7 @@ def initial_P(P, index, init_var, var_heading, rms):
         P[index[I_HEADING], index[I_HEADING]] = var_heading
 
 
-@njit(cache=True)
+@kernel()
 def _emit(out, n_out, t, kind, x, P):
     n = x.shape[0]
     out[n_out, 0] = t
@@ -306,12 +309,12 @@ def _emit(out, n_out, t, kind, x, P):
             out[n_out, 2 + n + i * n + j] = P[i, j]
 
 
-@njit(cache=True)
+@kernel()
 def _started(st, t, reinit, n_reinit):
     """Mark the filter started at ``t``; a start after the first is a re-initialisation, recorded."""
     st[S_INITIALISED] = 1.0
     st[S_OFFSET_OPEN], st[S_OFFSET_T0] = 0.0, np.nan  # (and _offset_range clears its sums)
-    if np.isnan(st[S_INITIALISED_AT]):
+    if math.isnan(st[S_INITIALISED_AT]):
         st[S_INITIALISED_AT] = t
     else:
         reinit[n_reinit] = t
@@ -319,7 +322,7 @@ def _started(st, t, reinit, n_reinit):
     return n_reinit
 
 
-@njit(cache=True)
+@kernel()
 def _agreed_start(fixbuf, st, fx, fy, rms, spread):
     """Keep the last ``len(fixbuf)`` self-consistent fixes; True once they all lie within
     ``spread`` of their median, which (with their largest RMS) is left in S_START_X/Y (S_START_RMS).
@@ -339,24 +342,25 @@ def _agreed_start(fixbuf, st, fx, fy, rms, spread):
         return False
     mx, my = np.median(fixbuf[:, 0]), np.median(fixbuf[:, 1])
     for q in range(n):
-        if np.hypot(fixbuf[q, 0] - mx, fixbuf[q, 1] - my) > spread:
+        dx, dy = fixbuf[q, 0] - mx, fixbuf[q, 1] - my
+        if math.sqrt(dx * dx + dy * dy) > spread:
             return False
     st[S_START_X], st[S_START_Y], st[S_START_RMS] = mx, my, np.max(fixbuf[:, 2])
     return True
 
 
-@njit(cache=True)
+@kernel()
 def _fix_distance2(x, P, index, fx, fy, rms):
     """The squared Mahalanobis distance of a fix from the state's position, under the position's
     covariance plus the fix's own spread (its RMS, at least 0.1 m, as a start takes it)."""
     ex, ey = fx - x[index[I_X]], fy - x[index[I_Y]]
-    f2 = max(rms, 0.1) ** 2
+    f2 = max(rms, 0.1) * max(rms, 0.1)
     a11, a22 = P[index[I_X], index[I_X]] + f2, P[index[I_Y], index[I_Y]] + f2
     a12 = P[index[I_X], index[I_Y]]
     return (a22 * ex * ex - 2.0 * a12 * ex * ey + a11 * ey * ey) / (a11 * a22 - a12 * a12)
 
 
-@njit(cache=True)
+@kernel()
 def _close(P, o):
     """Hold state ``o`` out of the filter: no variance, no covariance (what its random walk added
     since the last range is dropped), so that every other state moves as in a model without it."""
@@ -369,7 +373,7 @@ def _close(P, o):
 OFFSET_MIN_ANCHORS, OFFSET_MIN_RANGES = 3, 10
 
 
-@njit(cache=True)
+@kernel()
 def _offset_range(P, index, st, sums, slot, cfg, t, y, S0, sigma2):
     """The range offset's part in one range's update: returns its ``OFFSET_*`` code; the update
     gives the offset no gain unless the code is ``OFFSET_MOVED``.
@@ -397,7 +401,7 @@ def _offset_range(P, index, st, sums, slot, cfg, t, y, S0, sigma2):
         return OFFSET_HELD if outlier else OFFSET_MOVED
     if outlier or P[index[I_X], index[I_X]] + P[index[I_Y], index[I_Y]] >= cfg[C_OFFSET_SETTLED]:
         return OFFSET_CLOSED
-    if np.isnan(st[S_OFFSET_T0]):  # a fresh start
+    if math.isnan(st[S_OFFSET_T0]):  # a fresh start
         sums[:, :] = 0.0
         st[S_OFFSET_T0] = t
     sums[slot, 0] += 1.0
@@ -412,7 +416,7 @@ def _offset_range(P, index, st, sums, slot, cfg, t, y, S0, sigma2):
         n = sums[a, 0]
         if n >= OFFSET_MIN_RANGES:
             mean = sums[a, 1] / n
-            sums[k, 3], sums[k, 4] = mean, np.sqrt(max(sums[a, 2] / n - mean * mean, 0.0) / n)
+            sums[k, 3], sums[k, 4] = mean, math.sqrt(max(sums[a, 2] / n - mean * mean, 0.0) / n)
             k += 1
     if k < OFFSET_MIN_ANCHORS:
         return OFFSET_CLOSED
@@ -422,13 +426,13 @@ def _offset_range(P, index, st, sums, slot, cfg, t, y, S0, sigma2):
     lower, upper = sums[(k - 1) // 2, 3], sums[k // 2, 3]
     value = lower if lower > 0 else (upper if upper < 0 else 0.0)
     se = 0.5 * (sums[(k - 1) // 2, 4] + sums[k // 2, 4])  # the anchors' median standard error
-    if abs(value) <= max(cfg[C_OFFSET_OPEN] * np.sqrt(sigma2), 3.0 * se):
+    if abs(value) <= max(cfg[C_OFFSET_OPEN] * math.sqrt(sigma2), 3.0 * se):
         return OFFSET_CLOSED
     st[S_OFFSET_OPEN], st[S_OFFSET_VALUE] = 1.0, value
     return OFFSET_OPENED
 
 
-@njit(cache=True)
+@kernel()
 def _sort_column(a, col, k):
     """Insertion sort of ``a[:k, col]`` in place."""
     for i in range(1, k):
@@ -440,14 +444,14 @@ def _sort_column(a, col, k):
         a[j + 1, col] = v
 
 
-@njit(cache=True)
+@kernel()
 def _open_offset(x, P, o, st, prior):
     """Open the offset state, after the range that showed it updated the filter as closed."""
     x[o] = st[S_OFFSET_VALUE]
     P[o, o] = prior
 
 
-@njit(cache=True)
+@kernel()
 def _start(x, P, index, init_var, fx, fy, tag_h, heading, var_heading, rms):
     x[:] = 0.0
     x[index[I_X]], x[index[I_Y]] = fx, fy
@@ -458,19 +462,17 @@ def _start(x, P, index, init_var, fx, fy, tag_h, heading, var_heading, rms):
     initial_P(P, index, init_var, var_heading, rms)
 
 
-_F8_1D = types.float64[::1]
-_F8_2D = types.float64[:, ::1]
-_F8_3D = types.float64[:, :, ::1]
-_DIAG = types.Array(from_dtype(DIAG_DTYPE), 1, "C")
-_RUN_CHUNK_SIGNATURE = types.UniTuple(types.int64, 5)(
-    _F8_2D, types.boolean, _F8_2D, types.boolean, _F8_2D, _F8_2D,
-    types.FunctionType(PREDICT_SIGNATURE), _F8_1D, types.int64[::1], _F8_1D, _F8_2D, _F8_1D,
-    _F8_1D, _F8_2D, _F8_1D, _F8_1D, _F8_1D, types.int64[::1], _F8_2D, _DIAG, _F8_1D, _F8_2D, _F8_2D,
-    _F8_3D, _F8_1D,
-)  # fmt: skip
+def _run_chunk_signature(numba):
+    t = numba.types
+    f1, f2, f3 = t.float64[::1], t.float64[:, ::1], t.float64[:, :, ::1]
+    diag = t.Array(numba.from_dtype(DIAG_DTYPE), 1, "C")
+    return t.UniTuple(t.int64, 5)(
+        f2, t.boolean, f2, t.boolean, f2, f2, t.FunctionType(predict_signature(numba)), f1, t.int64[::1], f1, f2,
+        f1, f1, f2, f1, f1, f1, t.int64[::1], f2, diag, f1, f2, f2, f3, f1,
+    )  # fmt: skip
 
 
-@njit(_RUN_CHUNK_SIGNATURE, cache=True)
+@kernel(_run_chunk_signature)
 def run_chunk(
     odo, odo_done, rng, rng_done, anchors, tags, predict, mp, index, init_var, stages, cfg,
     x, P, u, st, ring, ev, out, diag, reinit, fixbuf, offset_sums, radio_map, map_geo,
@@ -486,7 +488,7 @@ def run_chunk(
     n_out = n_diag = n_reinit = 0
     n_o, n_r = odo.shape[0], rng.shape[0]
     needs_heading = index[I_HEADING] >= 0
-    sigma2 = cfg[C_SIGMA] ** 2
+    sigma2 = cfg[C_SIGMA] * cfg[C_SIGMA]
     window = int(cfg[C_DIV_WINDOW])
     H = np.zeros(x.shape[0])
     work = new_work(x.shape[0])
@@ -509,7 +511,7 @@ def run_chunk(
         if t < t_now:
             ev[E_BACKWARDS] += 1
             continue
-        dt = t - t_now if np.isfinite(t_now) else 0.0
+        dt = t - t_now if math.isfinite(t_now) else 0.0
         initialised = st[S_INITIALISED] > 0
         if is_odo:
             if odo[k, O_OK] > 0:
@@ -534,7 +536,7 @@ def run_chunk(
             ev[E_UNKNOWN] += 1
             continue
         z = rng[k, R_RANGE]
-        if not np.isfinite(z):
+        if not math.isfinite(z):
             ev[E_NONFINITE_RANGE] += 1
             continue
         enough = rng[k, R_ENOUGH] > 0
@@ -568,7 +570,7 @@ def run_chunk(
             moved = st[S_TRAVELLED] >= cfg[C_INIT_DISTANCE]
             if moved or t - st[S_T_FIRST_FIX] >= cfg[C_INIT_TIMEOUT]:
                 # A constant turn's chord points along the mean heading: add half the turn.
-                heading = np.arctan2(fy - st[S_START_Y], fx - st[S_START_X]) + 0.5 * st[S_TURNED] if moved else 0.0
+                heading = math.atan2(fy - st[S_START_Y], fx - st[S_START_X]) + 0.5 * st[S_TURNED] if moved else 0.0
                 # A chord between fixes from stale ranges says little of the heading: leave it open.
                 known = moved and not loose and st[S_START_LOOSE] == 0
                 _start(x, P, index, init_var, fx, fy, tags[0, 2], heading, 0.3**2 if known else np.pi**2, rms)
@@ -596,7 +598,7 @@ def run_chunk(
         # plain filter dragged by NLoS ranges predicts its line-of-sight ranges up to a metre or so
         # too long, and dropping those would leave it only the NLoS ones. (A lost filter sees such
         # ranges too; the divergence check below still reads them and restarts it.)
-        if use and y < -max(cfg[C_SHORT] * np.sqrt(S), cfg[C_SHORT_M]):
+        if use and y < -max(cfg[C_SHORT] * math.sqrt(S), cfg[C_SHORT_M]):
             use = False
             gate_nis, gate_thr = nis, -cfg[C_SHORT]
             ev[E_SHORT] += 1
@@ -633,10 +635,10 @@ def run_chunk(
             st[S_TRAVELLED], st[S_TURNED] = 0.0, 0.0
             st[S_NIS_COUNT], st[S_NIS_HEAD], st[S_NIS_ABOVE], st[S_FIX_FAR] = 0.0, 0.0, 0.0, 0.0
         dg = diag[n_diag]
-        dg.t, dg.slot, dg.range, dg.predicted, dg.innovation = t, slot, z, h, y
-        dg.S, dg.nis, dg.R, dg.score = S, nis, R, rng[k, R_SCORE]
-        dg.used, dg.bias_correction, dg.gate_nis, dg.gate_threshold = 1.0 if use else 0.0, bias, gate_nis, gate_thr
-        dg.offset, dg.tag = offset, tag
+        dg["t"], dg["slot"], dg["range"], dg["predicted"], dg["innovation"] = t, slot, z, h, y
+        dg["S"], dg["nis"], dg["R"], dg["score"] = S, nis, R, rng[k, R_SCORE]
+        dg["used"], dg["bias_correction"] = 1.0 if use else 0.0, bias
+        dg["gate_nis"], dg["gate_threshold"], dg["offset"], dg["tag"] = gate_nis, gate_thr, offset, tag
         n_diag += 1
         _emit(out, n_out, t, 1.0, x, P)
         n_out += 1

@@ -12,20 +12,22 @@ filter and every caller ask the object; a new model is a new class and one line 
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
 
-from localization.jit import njit, types
+from localization.jit import Kernel, kernel
 
-# The compiled prediction every model provides: predict(x, P, u, dt, params) moves x and P in place.
-# u is the odometry input held at that time: v, omega, var_v, var_omega, cov_v_omega (see
-# ``OdometryInput``); models that read no odometry ignore it. The filter loop calls it through this
-# signature (a numba first-class function), so one compiled loop serves every model.
-PREDICT_SIGNATURE = types.void(
-    types.float64[::1], types.float64[:, ::1], types.float64[::1], types.float64, types.float64[::1]
-)
+
+def predict_signature(numba):
+    """The compiled prediction every model provides: predict(x, P, u, dt, params) moves x and P in
+    place. u is the odometry input held at that time: v, omega, var_v, var_omega, cov_v_omega (see
+    ``OdometryInput``); models that read no odometry ignore it. The filter loop calls it through this
+    signature (a numba first-class function), so one compiled loop serves every model."""
+    t = numba.types
+    return t.void(t.float64[::1], t.float64[:, ::1], t.float64[::1], t.float64, t.float64[::1])
 
 
 @dataclass(frozen=True)
@@ -72,15 +74,15 @@ class MotionModel:
         Where position (and heading, if any) sit in the state.
     uses_odometry : bool
         Whether it is driven by odometry rows (the filter then feeds them, and the recording needs them).
-    compiled : numba function of ``PREDICT_SIGNATURE``
-        The prediction the filter loop runs.
+    compiled : Kernel of ``predict_signature``
+        The prediction the filter loop runs (``localization.jit``: compiled, or as plain Python).
     """
 
     name: str
     dim: int
     index: StateIndex
     uses_odometry: bool = False
-    compiled: Callable
+    compiled: Kernel
 
     def params(self) -> np.ndarray:
         """The float parameters ``compiled`` reads."""
@@ -107,13 +109,13 @@ class MotionModel:
         return np.array(np.asarray(x)[..., self.index.heading])
 
 
-@njit(PREDICT_SIGNATURE, cache=True)
+@kernel(predict_signature)
 def _predict_odometry(x, P, u, dt, mp):
     # DiffDrive.predict written out so that nothing is allocated: F = I except F[0, 2] = a,
     # F[1, 2] = b, so F P F^T is two row updates then two column updates, in place; Q = G cov_u G^T.
     v, w, var_v, var_w, cov_vw = u[0], u[1], u[2], u[3], u[4]
     th = x[2] + 0.5 * w * dt
-    c, s = np.cos(th), np.sin(th)
+    c, s = math.cos(th), math.sin(th)
     d = v * dt
     turn = w * dt
     n = x.shape[0]  # 3, or 4 with a range offset (a random walk of mp[5] [m^2/s])
@@ -124,9 +126,9 @@ def _predict_odometry(x, P, u, dt, mp):
     for i in range(n):
         P[i, 0] += a * P[i, 2]
         P[i, 1] += b * P[i, 2]
-    var_d = var_v * dt**2 + mp[0] * abs(d)
-    var_turn = var_w * dt**2 + mp[1] * abs(turn) + mp[2] * abs(d)
-    cov = cov_vw * dt**2
+    var_d = var_v * (dt * dt) + mp[0] * abs(d)
+    var_turn = var_w * (dt * dt) + mp[1] * abs(turn) + mp[2] * abs(d)
+    cov = cov_vw * (dt * dt)
     # Rows of G = d f / d (distance, turn): (c, -d s / 2), (s, d c / 2), (0, 1).
     g00, g01, g10, g11 = c, -0.5 * d * s, s, 0.5 * d * c
     q0 = (var_d * g00 + cov * g01, cov * g00 + var_turn * g01)  # cov_u @ G[0]
@@ -209,7 +211,7 @@ class DiffDrive(MotionModel):
         return x_new, F, Q
 
 
-@njit(PREDICT_SIGNATURE, cache=True)
+@kernel(predict_signature)
 def _predict_cv(x, P, u, dt, mp):
     # ConstantVelocity.predict without allocations: F = I plus dt at (i, n + i), so F x and
     # F P F^T are row then column updates in place.
@@ -225,9 +227,9 @@ def _predict_cv(x, P, u, dt, mp):
             P[r, i] += dt * P[r, n + i]
     jitter = 1e-9 * max(dt, 1e-3)
     for i in range(n):
-        P[i, i] += q * dt**3 / 3 + jitter
-        P[i, n + i] += q * dt**2 / 2
-        P[n + i, i] += q * dt**2 / 2
+        P[i, i] += q * (dt * dt * dt) / 3 + jitter
+        P[i, n + i] += q * (dt * dt) / 2
+        P[n + i, i] += q * (dt * dt) / 2
         P[n + i, n + i] += q * dt + jitter
     if m > 2 * n:
         P[2 * n, 2 * n] += mp[2] * dt

@@ -295,8 +295,9 @@ class Chain:
 
     def decide(self, ctx: Context) -> Decision:
         """The decision for one range, computed by the same code the filter runs."""
-        from localization.kernel import apply_stages
+        from localization.kernel import apply_stages as stages  # interpreted: one range needs no numba
 
+        apply_stages = stages.python
         inputs = PolicyInputs({s: np.array([ctx.score]) for s in self.reads}, np.array([ctx.true_bias]))
         extra, bias = self.columns(inputs)
         R0 = ctx.sigma2

@@ -413,3 +413,91 @@ def test_the_divergence_bound_is_the_chi2_quantile() -> None:
     from localization.ekf import DIVERGENCE_NIS
 
     assert DIVERGENCE_NIS == float(chi2.ppf(0.99, df=1))
+
+
+def _both_ways(monkeypatch, rec: Recording, policy: str, **kw):
+    """``localize`` with the loop interpreted, then compiled (``localization.ekf.runs_compiled``)."""
+    import localization.ekf as ekf
+
+    out = []
+    for compiled_loop in (False, True):
+        monkeypatch.setattr(ekf, "runs_compiled", lambda events, c=compiled_loop: c)
+        out.append(localize(rec, policy, **kw))
+    return out
+
+
+def _assert_same_bits(a, b) -> None:
+    for name in ("t", "x", "P"):
+        assert np.array_equal(getattr(a, name), getattr(b, name), equal_nan=True), name
+    for k, col in a.diagnostics.items():
+        assert np.array_equal(col, b.diagnostics[k], equal_nan=np.asarray(col).dtype.kind == "f"), k
+    assert a.events == b.events
+
+
+def _slipping(rec: Recording) -> Recording:
+    """Wheels that say "standing" for 12 s while the robot drives on, UWB out meanwhile: lost, restarted."""
+    r, o = rec.ranges, rec.odometry
+    odo = {k: v.copy() for k, v in o.columns.items()}
+    stuck = (o.t > 30) & (o.t < 42)
+    odo["v_right"][stuck] = odo["v_left"][stuck] = 0.0
+    keep = ~((r.t > 30) & (r.t < 42))
+    return Recording(rec.anchors, r.select(keep), make_table(ODOMETRY, **odo), rec.ground_truth, None, None, rec.meta)
+
+
+@pytest.mark.parametrize(
+    "case",
+    ["policies", "offset", "two-tags", "no-odometry", "radio-map", "restart", "labyrinth"],
+)
+def test_the_interpreted_loop_gives_the_compiled_loops_bits(case: str, monkeypatch, request) -> None:
+    """The loop's two ways of running (``localization.jit``) agree bit for bit - states,
+    covariances, every diagnostic, the event counts - through each branch of the kernel: every
+    stage of the policies, the range offset opening, lever arms, a model without heading, the
+    radio map's reads, a lost filter's restart; and real ranges (Labyrinth: the start from the
+    longer window's fix, the offset opening on its 10 cm)."""
+    from data.radiomap import fit_radio_map
+
+    rec = simulate_trajectory("case-b", 7, duration=40.0)
+    runs = []
+    if case == "policies":
+        errors = 3.0 * np.abs(np.random.default_rng(7).normal(0, 0.05, len(rec.ranges)))
+        for policy in ("fixed", "gating", "robust", "robust-gm", "novelty+bias+gating", "oracle"):
+            runs.append(_both_ways(monkeypatch, rec, policy, scorers={"novelty": lambda rows: errors}))
+    elif case == "offset":
+        longer = replace(rec, ranges=rec.ranges.with_columns(range=rec.ranges.range + 0.15))
+        runs.append(_both_ways(monkeypatch, longer, "gating"))
+        assert kernel.OFFSET_OPENED in runs[0][0].diagnostics["offset"]
+    elif case == "two-tags":
+        two = np.array([[0.0, 0.15, 0.35], [0.0, -0.15, 0.35]])
+        runs.append(_both_ways(monkeypatch, simulate_trajectory("nominal", 5, duration=30.0, tags=two), "gating"))
+    elif case == "no-odometry":
+        runs.append(_both_ways(monkeypatch, replace(rec, odometry=None), "gating", config=Config(motion="cv3d")))
+    elif case == "radio-map":
+        radio_map = fit_radio_map([simulate_trajectory("nominal", s, duration=40.0) for s in (1, 2)])
+        runs.append(_both_ways(monkeypatch, rec, "map+gating", radio_map=radio_map))
+        assert np.any(runs[0][0].diagnostics["bias_correction"] != 0)
+    elif case == "restart":
+        runs.append(_both_ways(monkeypatch, _slipping(simulate_trajectory("nominal", 11, duration=80.0)), "gating"))
+        assert any(t > 42 for t in runs[0][0].events["reinitialisations"])
+    else:
+        from data.importers import import_labyrinth
+
+        lab = import_labyrinth(request.getfixturevalue("labyrinth_dir"))
+        for policy in ("fixed", "gating", "robust", "residual"):
+            runs.append(_both_ways(monkeypatch, lab, policy))
+    for python, native in runs:
+        _assert_same_bits(python, native)
+
+
+def test_a_short_log_runs_without_numba(tmp_path) -> None:
+    """A log of a few hundred events is filtered without importing numba (its load costs ~1 s)."""
+    import subprocess
+    import sys
+
+    simulate_trajectory("nominal", 3, duration=8.0).save(tmp_path / "rec")
+    code = (
+        "import sys; from data import load_recording; from localization.ekf import localize\n"
+        f"res = localize(load_recording({str(tmp_path / 'rec')!r}), 'gating')\n"
+        "print(len(res.t), 'numba' in sys.modules)"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.split()
+    assert int(out[0]) > 100 and out[1] == "False"

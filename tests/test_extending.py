@@ -5,17 +5,17 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from numba import njit
 
 from data.sim import simulate_trajectory
 from eval.cli import main
 from localization.ekf import Config, localize
-from localization.models import MOTIONS, PREDICT_SIGNATURE, ConstantVelocity, MotionModel, StateIndex
+from localization.jit import kernel
+from localization.models import MOTIONS, ConstantVelocity, MotionModel, StateIndex, predict_signature
 from localization.policies import POLICIES, Policy, PolicyInputs
 from localization.reference import filterpy_replay
 
 
-@njit(PREDICT_SIGNATURE, cache=False)
+@kernel(predict_signature)
 def _predict_random_walk(x, P, u, dt, params):
     for i in range(x.shape[0]):
         P[i, i] += params[0] * dt
