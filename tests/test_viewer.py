@@ -111,11 +111,13 @@ def test_the_web_viewer_shows_the_novelty_run_where_the_map_changed(small_demo: 
         shot = tmp_path / "viewer.png"
         colours = anchor_colours(4)
         # The right half holds the four panels (score, R, residual, nis) over three quarters of the
-        # height below the two rows of tabs; the software rasteriser takes a while to load it all.
+        # height below the two rows of tabs. The viewer takes a while to load it all (300 s on this
+        # machine on a slow day), and each screenshot is a whole frame from the software rasteriser,
+        # which on two cores slows that loading: look every 30 s, until the panels show.
         score_box, r_box = (0.52, 0.13, 0.99, 0.27), (0.52, 0.30, 0.99, 0.43)
-        deadline = time.monotonic() + 240.0
+        deadline = time.monotonic() + 600.0
         while True:
-            time.sleep(5.0)
+            time.sleep(30.0)
             driver.save_screenshot(str(shot))
             img = (matplotlib.image.imread(shot) * 255).astype(np.uint8)
             rows = _panel_rows(img, score_box, colours), _panel_rows(img, r_box, colours)
