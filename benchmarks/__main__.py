@@ -288,8 +288,14 @@ def bench_localize_long(quick: bool) -> dict:
             args = ("localize", str(d / "rec"), "--policy", "fixed")
             _peak_child_rss_mb("eval.cli", *args, "--out", str(d / "warm-old"), code=old)  # numba's cache
             _peak_child_rss_mb("eval.cli", *args, "--out", str(d / "warm-new"))
-            t_old, m_old = _best_child(3, "eval.cli", *args, "--out", str(d / "old"), code=old)
-            t_new, m_new = _best_child(3, "eval.cli", *args, "--out", str(d / "new"))
+            # Alternating, so that the machine's drift over the minute falls on both alike.
+            runs = [
+                (_peak_child_rss_mb("eval.cli", *args, "--out", str(d / "old"), code=old),
+                 _peak_child_rss_mb("eval.cli", *args, "--out", str(d / "new")))
+                for _ in range(3)
+            ]  # fmt: skip
+            t_old, m_old = min(o[0] for o, _ in runs), max(o[1] for o, _ in runs)
+            t_new, m_new = min(n[0] for _, n in runs), max(n[1] for _, n in runs)
         finally:
             _remove_worktree(old)
         a, b = read_numbers(d / "old" / "trajectory.csv"), read_numbers(d / "new" / "trajectory.csv")
