@@ -6,7 +6,6 @@ stamp keeps its milliseconds.
 
 from __future__ import annotations
 
-from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -40,30 +39,16 @@ class Trajectory:
 
 
 class RunWriter:
-    """Writes a run's three files chunk by chunk, so a long run streams to disk.
-
-    A chunk is formatted and written on a thread of its own while the filter goes on with the next
-    (pyarrow's kernels release the GIL: on two cores the writing, most of a long run's time, overlaps
-    the reading and filtering). One chunk at most waits, so memory stays that of a chunk; a failed
-    write is raised by the next call (or by :meth:`close`), in order.
-    """
+    """Writes a run's three files chunk by chunk, so a long run streams to disk."""
 
     def __init__(self, out: Path, motion: MotionModel):
         self.heading = motion.index.heading
         self._files = [open(out / name, "wb") for name in ("trajectory.csv", "diagnostics.csv", "trajectory.tum")]
         write_header(self._files[0], TRAJECTORY_COLUMNS)
         write_header(self._files[1], DIAGNOSTIC_COLUMNS)
-        self._thread = ThreadPoolExecutor(max_workers=1, thread_name_prefix="run-writer")
-        self._pending: Future | None = None
 
     def write(self, t: np.ndarray, position: np.ndarray, heading: np.ndarray, P: np.ndarray, diagnostics: dict) -> None:
-        """States (t, position (n, 3), heading, P (n, dim, dim)) and the diagnostics of their updates
-        (arrays the caller does not change afterwards: they are written while it goes on)."""
-        if self._pending is not None:
-            self._pending.result()
-        self._pending = self._thread.submit(self._write, t, position, heading, P, diagnostics)
-
-    def _write(self, t: np.ndarray, position: np.ndarray, heading: np.ndarray, P: np.ndarray, diagnostics: dict):
+        """States (t, position (n, 3), heading, P (n, dim, dim)) and the diagnostics of their updates."""
         h = self.heading
         if h >= 0:
             cov = [P[:, 0, 0], P[:, 0, 1], P[:, 1, 1], P[:, 0, h], P[:, 1, h], P[:, h, h]]
@@ -78,14 +63,8 @@ class RunWriter:
         append_columns(self._files[1], [diagnostics[k] for k in DIAGNOSTIC_COLUMNS])
 
     def close(self) -> None:
-        """Wait for the last chunk and close the files (raising its error, if writing it failed)."""
-        try:
-            if self._pending is not None:
-                self._pending.result()
-        finally:
-            self._thread.shutdown()
-            for f in self._files:
-                f.close()
+        for f in self._files:
+            f.close()
 
 
 def read_trajectory(path: str | Path) -> Trajectory:
