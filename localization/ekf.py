@@ -3,7 +3,7 @@
 Events (odometry rows, range rows) are processed in time order. An odometry row at t reports the
 wheel speeds over the interval that ends at t; between rows the last speeds are held. Each range is
 one scalar update whose noise R the covariance policy decides. The loop itself is compiled
-(``localization.kernel``; a short log's runs as the same code interpreted, :func:`runs_compiled`)
+(``localization.kernel``; for a short log the same code runs interpreted, :func:`runs_compiled`)
 and runs chunk by chunk, so a log streams through constant memory.
 There is one way to run it, :class:`Run` (tables in, chunks of states out); :func:`localize` is
 that run over an in-memory recording, as one chunk. ``tests/test_ekf.py`` checks it against
@@ -47,7 +47,7 @@ class NeverStarted(UserError):
 
 # A log of fewer events runs its loop as plain Python (``localization.jit``), unless the compiled
 # loop is loaded in this process already: loading numba and its cached code costs 0.7-1 s and
-# 130 MB here, what the interpreted loop (130 us an event) takes for ~6 000 events. Both give the
+# ~150 MB here, what the interpreted loop (130 us an event) takes for ~6 000 events. Both give the
 # same bits, so this decides only how long a run takes.
 INTERPRETED_EVENTS = 3_000
 

@@ -1,7 +1,7 @@
 """The filter's compiled code, runnable compiled (numba) or as the plain Python it is written in.
 
-Loading numba and its cached machine code costs a run's start about a second and 130 MB here,
-more than a short log (Labyrinth's 30 s: 450 events) takes to filter in plain Python. So every
+Loading numba and its cached machine code costs a run's start 0.7-1 s and ~150 MB here, more
+than a short log (Labyrinth's 30 s: 466 events, 0.06 s) takes to filter in plain Python. So every
 function of the loop (``localization.kernel``, the models' predictions) is a :class:`Kernel`:
 one body, two ways to run it -
 
@@ -12,7 +12,7 @@ one body, two ways to run it -
 
 Both do the same IEEE operations in the same order on the same arrays (``math`` functions, glibc's
 in both), so they give the same bits; ``tests/test_ekf.py`` holds them equal. Calling a kernel
-directly runs ``native``. The filter picks per run (``localization.ekf.Localizer.run``).
+directly runs ``native``. The filter picks the way (``localization.ekf.runs_compiled``).
 """
 
 from __future__ import annotations
