@@ -154,7 +154,8 @@ def apply_stages(stages, y, S0, R, bias, R_nominal):
                 if code == STAGE_HUBER:
                     w = 1.0 if u <= stages[k, 1] else stages[k, 1] / u
                 else:
-                    q = 1.0 + (u / stages[k, 1]) * (u / stages[k, 1])
+                    v = u / stages[k, 1]
+                    q = 1.0 + v * v
                     w = 1.0 / (q * q)
                 R = R0 / max(w, 1e-6)
     return R, use, gate_nis, gate_thr
@@ -287,7 +288,8 @@ def initial_P(P, index, init_var, var_heading, rms):
     """A start's covariance: the fix's spread on position, ``var_heading`` on a heading state, the
     model's own variances on the rest."""
     r = rms if math.isfinite(rms) else 0.0
-    s2 = max(r, 0.1) * max(r, 0.1)
+    m = max(r, 0.1)
+    s2 = m * m
     P[:, :] = 0.0
     for i in range(P.shape[0]):
         P[i, i] = init_var[i]
@@ -354,7 +356,8 @@ def _fix_distance2(x, P, index, fx, fy, rms):
     """The squared Mahalanobis distance of a fix from the state's position, under the position's
     covariance plus the fix's own spread (its RMS, at least 0.1 m, as a start takes it)."""
     ex, ey = fx - x[index[I_X]], fy - x[index[I_Y]]
-    f2 = max(rms, 0.1) * max(rms, 0.1)
+    m = max(rms, 0.1)
+    f2 = m * m
     a11, a22 = P[index[I_X], index[I_X]] + f2, P[index[I_Y], index[I_Y]] + f2
     a12 = P[index[I_X], index[I_Y]]
     return (a22 * ex * ex - 2.0 * a12 * ex * ey + a11 * ey * ey) / (a11 * a22 - a12 * a12)

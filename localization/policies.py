@@ -295,13 +295,13 @@ class Chain:
 
     def decide(self, ctx: Context) -> Decision:
         """The decision for one range, computed by the same code the filter runs."""
-        from localization.kernel import apply_stages as stages  # interpreted: one range needs no numba
+        from localization.kernel import apply_stages
 
-        apply_stages = stages.python
         inputs = PolicyInputs({s: np.array([ctx.score]) for s in self.reads}, np.array([ctx.true_bias]))
         extra, bias = self.columns(inputs)
         R0 = ctx.sigma2
-        R, use, gate_nis, gate_thr = apply_stages(self.stages, ctx.y, ctx.S0, R0 + extra[0], bias[0], R0)
+        # Interpreted (the same bits as compiled): one range is not worth loading numba for.
+        R, use, gate_nis, gate_thr = apply_stages.python(self.stages, ctx.y, ctx.S0, R0 + extra[0], bias[0], R0)
         return Decision(R, bool(use), float(bias[0]), "" if use else gate_reason(gate_nis, gate_thr))
 
 

@@ -201,17 +201,7 @@ def test_faults_are_handled(nominal_runs) -> None:
 
 
 def test_divergence_is_detected_and_recovered() -> None:
-    rec = simulate_trajectory("nominal", 11, duration=80.0)
-    r, o = rec.ranges, rec.odometry
-    # Wheels slip: odometry says "standing" for 12 s while the robot drives on, and UWB is out meanwhile.
-    keep = ~((r.t > 30) & (r.t < 42))
-    odo = {k: v.copy() for k, v in o.columns.items()}
-    stuck = (o.t > 30) & (o.t < 42)
-    odo["v_right"][stuck] = 0.0
-    odo["v_left"][stuck] = 0.0
-    bad = Recording(
-        rec.anchors, r.select(keep), make_table(ODOMETRY, **odo), rec.ground_truth, None, rec.cir, dict(rec.meta)
-    )
+    bad = _slipping(simulate_trajectory("nominal", 11, duration=80.0))  # (defined below)
     res = localize(bad, "gating")
     assert any(t > 42 for t in res.events["reinitialisations"])
     e = np.linalg.norm(position_errors(bad, res), axis=1)
@@ -441,7 +431,9 @@ def _slipping(rec: Recording) -> Recording:
     stuck = (o.t > 30) & (o.t < 42)
     odo["v_right"][stuck] = odo["v_left"][stuck] = 0.0
     keep = ~((r.t > 30) & (r.t < 42))
-    return Recording(rec.anchors, r.select(keep), make_table(ODOMETRY, **odo), rec.ground_truth, None, None, rec.meta)
+    return Recording(
+        rec.anchors, r.select(keep), make_table(ODOMETRY, **odo), rec.ground_truth, None, rec.cir, dict(rec.meta)
+    )
 
 
 @pytest.mark.parametrize(
