@@ -267,11 +267,6 @@ def _remove_worktree(where: Path) -> None:
     subprocess.run(["git", "-C", str(root), "worktree", "remove", "--force", str(where)], capture_output=True)
 
 
-def _best_child(repeat: int, module: str, *args: str, code: Path | None = None) -> tuple[float, float]:
-    runs = [_peak_child_rss_mb(module, *args, code=code) for _ in range(repeat)]
-    return min(w for w, _ in runs), max(m for _, m in runs)
-
-
 def bench_localize_long(quick: bool) -> dict:
     """``epsnode localize --policy fixed`` on a simulated 30-minute log (5 with --quick), today's
     code against the baseline commit's, each in fresh processes; the outputs compared."""
@@ -318,20 +313,41 @@ def bench_localize_long(quick: bool) -> dict:
 
 
 def bench_labyrinth() -> dict:
-    """``epsnode localize`` on the real 30 s Labyrinth recording, wall time of the whole command."""
+    """``epsnode localize`` on the real 30 s Labyrinth recording, wall time of the whole command,
+    today's code and the baseline commit's alternating (best of five each): the issue's 1.4 s was
+    the baseline's on the machine of its day, so the ratio is what carries from one machine to another."""
     src = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "labyrinth"
     if not src.is_dir():
         return {"skipped": f"{src} is absent"}
     with tempfile.TemporaryDirectory() as d:
-        rec = Path(d) / "lab"
+        d = Path(d)
+        rec = d / "lab"
         subprocess.run(
             [sys.executable, "-m", "eval.cli", "import", "labyrinth", str(src), "--out", str(rec)],
             check=True,
             capture_output=True,
         )
-        _peak_child_rss_mb("eval.cli", "localize", str(rec), "--out", str(Path(d) / "warm"))
-        wall, rss = _best_child(5, "eval.cli", "localize", str(rec), "--out", str(Path(d) / "out"))
-    return {"localize_labyrinth_wall_s": wall, "localize_labyrinth_peak_rss_mb": rss}
+        old = _baseline_worktree(d / "baseline")
+        try:
+            codes = {"new": None} if old is None else {"new": None, "old": old}
+            for name, code in codes.items():  # numba's cache, the page cache
+                _peak_child_rss_mb("eval.cli", "localize", str(rec), "--out", str(d / f"warm-{name}"), code=code)
+            runs = {name: [] for name in codes}
+            for _ in range(5):
+                for name, code in codes.items():
+                    args = ("localize", str(rec), "--out", str(d / name))
+                    runs[name].append(_peak_child_rss_mb("eval.cli", *args, code=code))
+        finally:
+            if old is not None:
+                _remove_worktree(old)
+    out = {
+        "localize_labyrinth_wall_s": min(w for w, _ in runs["new"]),
+        "localize_labyrinth_peak_rss_mb": max(m for _, m in runs["new"]),
+    }
+    if "old" in runs:
+        out["localize_labyrinth_baseline_wall_s"] = min(w for w, _ in runs["old"])
+        out["localize_labyrinth_speedup"] = out["localize_labyrinth_baseline_wall_s"] / out["localize_labyrinth_wall_s"]
+    return out
 
 
 def bench_ablation(quick: bool) -> dict:
