@@ -33,6 +33,19 @@ def heading_rms_deg(rec, res, after: float = 10.0) -> float:
     return float(np.sqrt(np.mean(err[res.t > after] ** 2)))
 
 
+def two_over_one(seed: int, noise: float | None, sigma: float | None) -> tuple[float, float]:
+    """The one-tag and the two-tag run's heading RMS [deg] of one seed under one range model."""
+    rms = []
+    for tags in (None, TWO_TAGS):
+        rec = simulate_trajectory("nominal", seed, duration=60.0, tags=tags)
+        if noise is not None:
+            r = rec.ranges
+            white = np.random.default_rng(seed).normal(0.0, noise, len(r))
+            rec = replace(rec, ranges=r.with_columns(range=r.true_range + white))
+        rms.append(heading_rms_deg(rec, localize(rec, "gating", config=Config(sigma=sigma))))
+    return rms[0], rms[1]
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m benchmarks.two_tags", description=__doc__.splitlines()[0])
     p.add_argument("--seeds", type=int, nargs="*", default=[2000, 2001, 2002, 2003])
@@ -40,16 +53,9 @@ def main(argv: list[str] | None = None) -> int:
     for label, noise, sigma in RANGE_MODELS:
         ratios = []
         for seed in args.seeds:
-            rms = []
-            for tags in (None, TWO_TAGS):
-                rec = simulate_trajectory("nominal", seed, duration=60.0, tags=tags)
-                if noise is not None:
-                    r = rec.ranges
-                    white = np.random.default_rng(seed).normal(0.0, noise, len(r))
-                    rec = replace(rec, ranges=r.with_columns(range=r.true_range + white))
-                rms.append(heading_rms_deg(rec, localize(rec, "gating", config=Config(sigma=sigma))))
-            ratios.append(rms[1] / rms[0])
-            print(f"{label:<50} seed {seed}: one tag {rms[0]:.2f} deg, two {rms[1]:.2f} deg, {ratios[-1]:.2f}x")
+            one, two = two_over_one(seed, noise, sigma)
+            ratios.append(two / one)
+            print(f"{label:<50} seed {seed}: one tag {one:.2f} deg, two {two:.2f} deg, {ratios[-1]:.2f}x")
         print(f"{label:<50} two over one: {min(ratios):.2f}-{max(ratios):.2f}x", flush=True)
     return 0
 

@@ -17,3 +17,12 @@ def test_the_filter_benchmarks_run_and_write_their_figures(tmp_path: Path) -> No
     assert done.returncode == 0, done.stderr[-2000:]
     figures = json.loads(out.read_text())
     assert figures["kernel"]["kernel_range_updates_per_s"] > 0 and figures["ekf"]["ekf_max_abs_difference"] < 1e-9
+
+
+def test_two_tags_take_most_of_the_heading_error_out_where_their_ranges_are_precise() -> None:
+    """With true ranges and 3 mm of white noise two tags 0.3 m apart observe the heading the one-tag
+    run only infers from its motion (seed 2000: 2.3 -> 0.65 deg)."""
+    from benchmarks.two_tags import two_over_one
+
+    one, two = two_over_one(2000, 0.003, 0.003)
+    assert two < 0.5 * one
