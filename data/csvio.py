@@ -12,6 +12,11 @@ Writing: numbers in their shortest exact form, as Python's ``repr`` writes them 
 bytes. pyarrow casts the numbers to text (the same shortest digits); where its notation differs
 from ``repr`` (no ``.0`` on an integral value, exponents below 1e-4 and from 1e16) it is rewritten
 in columns, and the few values in neither form go through ``repr`` itself.
+
+Small files: pyarrow takes 0.2-0.4 s to import here, longer than Python's ``csv`` and ``repr`` take
+for a file under SMALL_FILE bytes or a write of fewer than SMALL_ROWS rows (a 30 s log's whole
+run). Those go through the plain reader and ``repr`` (the form pyarrow's text is rewritten to:
+the same bytes, tested), and a run on a short log never imports pyarrow.
 """
 
 from __future__ import annotations
@@ -19,24 +24,36 @@ from __future__ import annotations
 import csv
 import functools
 import os
+import re
 from collections.abc import Iterator
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
-from typing import BinaryIO
+from typing import TYPE_CHECKING, BinaryIO
 
 import numpy as np
-import pyarrow as pa
-import pyarrow.compute as pc
-import pyarrow.csv as pacsv
 
 from data.errors import RecordingError
 
-# pyarrow's default allocator (mimalloc) keeps the pages a streaming read frees: the peak of a long
-# log's run grows by a third with it. The system allocator gives them back at the same speed here.
-pa.set_memory_pool(pa.system_memory_pool())
+if TYPE_CHECKING:
+    import pyarrow as pa
 
 WRITE_CHUNK = 1 << 13  # rows formatted at a time: memory stays small whatever the length of the log
 READ_BLOCK = 1 << 16  # bytes pyarrow parses at a time; it reads ~32 blocks ahead, so this bounds its memory
+SMALL_FILE = 1 << 20  # [bytes] files read without pyarrow
+SMALL_ROWS = 4096  # writes formatted without pyarrow
+
+
+@functools.cache
+def _arrow():
+    """pyarrow, its compute and csv modules, imported on first use."""
+    import pyarrow as pa
+    import pyarrow.compute as pc
+    import pyarrow.csv as pacsv
+
+    # pyarrow's default allocator (mimalloc) keeps the pages a streaming read frees: the peak of a
+    # long log's run grows by a third with it. The system allocator gives them back as fast here.
+    pa.set_memory_pool(pa.system_memory_pool())
+    return pa, pc, pacsv
 
 
 # -- writing -------------------------------------------------------------------------------------------
@@ -44,6 +61,7 @@ READ_BLOCK = 1 << 16  # bytes pyarrow parses at a time; it reads ~32 blocks ahea
 
 def format_numbers(values: np.ndarray) -> pa.Array:
     """Numbers as text in their shortest exact form, exactly as ``repr`` (and numpy's ``str``) write them."""
+    pa, pc, _ = _arrow()
     values = np.asarray(values)
     if values.dtype.kind in "iub":
         return pc.cast(pa.array(values.astype(np.int64)), pa.string())
@@ -84,6 +102,7 @@ def format_numbers(values: np.ndarray) -> pa.Array:
 
 
 def _rewrite(text: pa.Array, mask: np.ndarray, fn) -> pa.Array:
+    pa, pc, _ = _arrow()
     selected = pa.array(mask)
     return pc.replace_with_mask(text, selected, fn(pc.filter(text, selected)))
 
@@ -91,6 +110,7 @@ def _rewrite(text: pa.Array, mask: np.ndarray, fn) -> pa.Array:
 def _to_exponent(magnitude: np.ndarray, lead: int, exponent: str) -> pa.Array:
     """Positive numbers of one decimal exponent that pyarrow writes "0.000015" (the first digit at
     index ``lead``) as "1.5e-05"."""
+    pa, pc, _ = _arrow()
     text = pc.cast(pa.array(magnitude), pa.string())
     first, rest = pc.utf8_slice_codeunits(text, lead, lead + 1), pc.utf8_slice_codeunits(text, lead + 1)
     return pc.replace_substring(pc.binary_join_element_wise(first, ".", rest, exponent, ""), ".e", "e")
@@ -98,6 +118,7 @@ def _to_exponent(magnitude: np.ndarray, lead: int, exponent: str) -> pa.Array:
 
 def format_text(values: np.ndarray) -> pa.Array:
     """Text cells (a column the format does not know), quoted where CSV needs it."""
+    pa, pc, _ = _arrow()
     text = pa.array(np.asarray(values, dtype=str).tolist(), pa.string())
     needs = pc.match_substring_regex(text, '[,"\r\n]')
     quoted = pc.binary_join_element_wise('"', pc.replace_substring(text, '"', '""'), '"', "")
@@ -131,6 +152,13 @@ def append_files(targets: list[tuple[BinaryIO, list[np.ndarray], str]]) -> None:
     one length; a column that two files share (the same array object) is formatted once."""
     distinct = {id(c): c for _, columns, _ in targets for c in columns}
     n = len(next(iter(distinct.values()))) if distinct else 0
+    if n < SMALL_ROWS:
+        text = {k: _plain_cells(c) for k, c in distinct.items()}
+        for f, columns, sep in targets:
+            rows = zip(*(text[id(c)] for c in columns), strict=True)
+            f.write("".join(sep.join(row) + "\n" for row in rows).encode())
+        return
+    pc = _arrow()[1]
     for lo in range(0, n, WRITE_CHUNK):
         # pyarrow's kernels release the GIL: the columns are formatted side by side.
         chunks = [c[lo : lo + WRITE_CHUNK] for c in distinct.values()]
@@ -141,6 +169,20 @@ def append_files(targets: list[tuple[BinaryIO, list[np.ndarray], str]]) -> None:
             offsets, data = lines.buffers()[1], lines.buffers()[2]
             bounds = np.frombuffer(offsets, dtype=np.int32)[lines.offset : lines.offset + len(lines) + 1]
             f.write(data[int(bounds[0]) : int(bounds[-1])])
+
+
+def _plain_cells(values: np.ndarray) -> list[str]:
+    """One column's cells as :func:`format_cells` writes them, by ``repr`` and ``str``."""
+    values = np.asarray(values)
+    if values.dtype.kind in "US":
+        cells = np.asarray(values, dtype=str).tolist()
+        return ['"' + s.replace('"', '""') + '"' if _NEEDS_QUOTES.search(s) else s for s in cells]
+    if values.dtype.kind in "iub":
+        return [str(v) for v in values.astype(np.int64).tolist()]
+    return [repr(v) for v in values.astype(np.float64).tolist()]
+
+
+_NEEDS_QUOTES = re.compile('[,"\r\n]')
 
 
 @functools.cache
@@ -169,19 +211,22 @@ def iter_columns(path: Path, header: list[str], text: set[str], chunk_rows: int)
     the names in ``text``), with the file line of the chunk's first row. At least one chunk, maybe
     empty; every error names the file, line and column."""
     done = 0  # rows yielded so far
-    try:
-        for columns in _arrow_chunks(path, header, text, chunk_rows):
-            yield columns, done + 2
-            done += len(next(iter(columns.values())))
-        if done == 0:
-            yield {h: np.zeros(0, dtype=str if h in text else np.float64) for h in header}, 2
-        return
-    except (pa.ArrowInvalid, UnicodeDecodeError):
-        pass  # a file pyarrow refuses: the plain reader says why, or reads what the format allows
+    if path.stat().st_size >= SMALL_FILE:
+        pa = _arrow()[0]
+        try:
+            for columns in _arrow_chunks(path, header, text, chunk_rows):
+                yield columns, done + 2
+                done += len(next(iter(columns.values())))
+            if done == 0:
+                yield {h: np.zeros(0, dtype=str if h in text else np.float64) for h in header}, 2
+            return
+        except (pa.ArrowInvalid, UnicodeDecodeError):
+            pass  # a file pyarrow refuses: the plain reader says why, or reads what the format allows
     yield from _plain_chunks(path, header, text, chunk_rows, skip=done)
 
 
 def _arrow_chunks(path: Path, header: list[str], text: set[str], chunk_rows: int) -> Iterator[Columns]:
+    pa, _, pacsv = _arrow()
     types = {h: pa.string() if h in text else pa.float64() for h in header}
     reader = pacsv.open_csv(
         path,

@@ -29,6 +29,38 @@ def test_numbers_are_written_as_repr_writes_them(values: np.ndarray) -> None:
     assert format_numbers(values).to_pylist() == [repr(float(v)) for v in values]
 
 
+@settings(max_examples=150, deadline=None)
+@given(
+    numbers=hnp.arrays(np.float64, st.integers(0, 30), elements=st.floats(width=64) | edges),
+    words=st.lists(st.text(st.sampled_from('ab ,"\r\n'), max_size=4), min_size=30, max_size=30),
+)
+def test_a_small_write_is_the_bytes_pyarrow_writes(numbers: np.ndarray, words: list[str]) -> None:
+    """Under SMALL_ROWS rows the cells are written by repr and str, without pyarrow: the same bytes."""
+    import io
+
+    n = len(numbers)
+    columns = [numbers, np.arange(n) - 3, np.array(words[:n], dtype=str), numbers[::-1].copy()]
+    written = {}
+    for small in (csvio.SMALL_ROWS, 0):
+        f = io.BytesIO()
+        with pytest.MonkeyPatch.context() as m:
+            m.setattr(csvio, "SMALL_ROWS", small)
+            csvio.append_files([(f, columns, ","), (f, columns[:2], " ")])
+        written[small] = f.getvalue()
+    assert written[csvio.SMALL_ROWS] == written[0]
+
+
+def test_a_small_file_reads_as_pyarrow_reads_it(tmp_path: Path, monkeypatch) -> None:
+    v = np.random.default_rng(1).normal(size=(200, 3)) * [1e-6, 1.0, 1e12]
+    write_columns(tmp_path / "a.csv", ["a", "b", "c"], list(v.T))
+    plain = read_numbers(tmp_path / "a.csv")
+    monkeypatch.setattr(csvio, "SMALL_FILE", 0)
+    arrow = read_numbers(tmp_path / "a.csv")
+    for k in "abc":
+        np.testing.assert_array_equal(plain[k], arrow[k])
+        np.testing.assert_array_equal(plain[k], v[:, "abc".index(k)])
+
+
 def test_known_forms() -> None:
     v = np.array([0.0, -0.0, 1.0, 0.1, 2.5e-05, -1.5e-06, 1e-07, 1e16, 1e15, 1700000000.123, np.nan, -np.inf])
     expected = ["0.0", "-0.0", "1.0", "0.1", "2.5e-05", "-1.5e-06", "1e-07", "1e+16", "1000000000000000.0"]
@@ -42,6 +74,7 @@ def test_a_file_pyarrow_refuses_is_read_on_from_where_it_stopped(tmp_path: Path,
     plain reader takes over; no row is lost or read twice, whatever the chunk size (pyarrow reads
     64-byte blocks here, so that it has yielded rows before it stops)."""
     monkeypatch.setattr(csvio, "READ_BLOCK", 64)
+    monkeypatch.setattr(csvio, "SMALL_FILE", 0)  # a file this small is read by the plain reader anyway
     n = 12
     rows = [f"{0.1 * i!r},1,{1.0 + i}" for i in range(n)]
     rows[5:] = [f" {r.replace(',', ' , ')} " for r in rows[5:]]

@@ -363,14 +363,15 @@ def test_rerun_spawn_finds_the_viewer_beside_the_interpreter(tmp_path: Path, cap
 
 def test_localize_imports_only_what_it_uses(tmp_path: Path) -> None:
     """`epsnode localize` on a recording (no model, no viewer) imports none of the heavy libraries it
-    does not use: every one is start-up time and memory of each run (issue 20's start-up)."""
+    does not use: every one is start-up time and memory of each run (issue 20's start-up); a short
+    one (20 s) not even pyarrow (``data.csvio.SMALL_FILE``)."""
     import subprocess
     import sys
 
     simulate_trajectory("nominal", 0, duration=20.0).save(tmp_path / "rec")
     heavy = [
         "torch", "matplotlib", "ray", "rerun", "sklearn", "filterpy", "scipy.linalg", "scipy.stats",
-        "scipy.special", "scipy.optimize", "scipy.ndimage", "data.importers", "data.sim",
+        "scipy.special", "scipy.optimize", "scipy.ndimage", "data.importers", "data.sim", "pyarrow",
     ]  # fmt: skip
     code = (
         "import sys; from eval.cli import main\n"
