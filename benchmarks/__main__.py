@@ -267,6 +267,19 @@ def _remove_worktree(where: Path) -> None:
     subprocess.run(["git", "-C", str(root), "worktree", "remove", "--force", str(where)], capture_output=True)
 
 
+def _alternating(repeat: int, out: Path, codes: dict[str, Path | None], *args: str) -> dict[str, tuple[float, float]]:
+    """``epsnode ARGS --out out/NAME`` with each checkout of ``codes`` (None: this one): once each to
+    warm numba's and the page cache, then ``repeat`` rounds taking turns, so that the machine's drift
+    falls on all alike. Per name: the best wall time and the highest peak RSS [MB]."""
+    for name, code in codes.items():
+        _peak_child_rss_mb("eval.cli", *args, "--out", str(out / f"warm-{name}"), code=code)
+    runs: dict[str, list[tuple[float, float]]] = {name: [] for name in codes}
+    for _ in range(repeat):
+        for name, code in codes.items():
+            runs[name].append(_peak_child_rss_mb("eval.cli", *args, "--out", str(out / name), code=code))
+    return {name: (min(w for w, _ in r), max(m for _, m in r)) for name, r in runs.items()}
+
+
 def bench_localize_long(quick: bool) -> dict:
     """``epsnode localize --policy fixed`` on a simulated 30-minute log (5 with --quick), today's
     code against the baseline commit's, each in fresh processes; the outputs compared."""
@@ -280,19 +293,10 @@ def bench_localize_long(quick: bool) -> dict:
         if old is None:
             return {"skipped": f"no git worktree of {BASELINE_COMMIT} (not a git checkout?)"}
         try:
-            args = ("localize", str(d / "rec"), "--policy", "fixed")
-            _peak_child_rss_mb("eval.cli", *args, "--out", str(d / "warm-old"), code=old)  # numba's cache
-            _peak_child_rss_mb("eval.cli", *args, "--out", str(d / "warm-new"))
-            # Alternating, so that the machine's drift over the minute falls on both alike.
-            runs = [
-                (_peak_child_rss_mb("eval.cli", *args, "--out", str(d / "old"), code=old),
-                 _peak_child_rss_mb("eval.cli", *args, "--out", str(d / "new")))
-                for _ in range(3)
-            ]  # fmt: skip
-            t_old, m_old = min(o[0] for o, _ in runs), max(o[1] for o, _ in runs)
-            t_new, m_new = min(n[0] for _, n in runs), max(n[1] for _, n in runs)
+            best = _alternating(3, d, {"old": old, "new": None}, "localize", str(d / "rec"), "--policy", "fixed")
         finally:
             _remove_worktree(old)
+        (t_old, m_old), (t_new, m_new) = best["old"], best["new"]
         a, b = read_numbers(d / "old" / "trajectory.csv"), read_numbers(d / "new" / "trajectory.csv")
         # The same states to rounding (the filter core's arithmetic was reordered) ...
         diff = max(float(np.nanmax(np.abs(a[k] - b[k]))) for k in a)
@@ -330,23 +334,14 @@ def bench_labyrinth() -> dict:
         old = _baseline_worktree(d / "baseline")
         try:
             codes = {"new": None} if old is None else {"new": None, "old": old}
-            for name, code in codes.items():  # numba's cache, the page cache
-                _peak_child_rss_mb("eval.cli", "localize", str(rec), "--out", str(d / f"warm-{name}"), code=code)
-            runs = {name: [] for name in codes}
-            for _ in range(5):
-                for name, code in codes.items():
-                    args = ("localize", str(rec), "--out", str(d / name))
-                    runs[name].append(_peak_child_rss_mb("eval.cli", *args, code=code))
+            best = _alternating(5, d, codes, "localize", str(rec))
         finally:
             if old is not None:
                 _remove_worktree(old)
-    out = {
-        "localize_labyrinth_wall_s": min(w for w, _ in runs["new"]),
-        "localize_labyrinth_peak_rss_mb": max(m for _, m in runs["new"]),
-    }
-    if "old" in runs:
-        out["localize_labyrinth_baseline_wall_s"] = min(w for w, _ in runs["old"])
-        out["localize_labyrinth_speedup"] = out["localize_labyrinth_baseline_wall_s"] / out["localize_labyrinth_wall_s"]
+    out = {"localize_labyrinth_wall_s": best["new"][0], "localize_labyrinth_peak_rss_mb": best["new"][1]}
+    if "old" in best:
+        out["localize_labyrinth_baseline_wall_s"] = best["old"][0]
+        out["localize_labyrinth_speedup"] = best["old"][0] / best["new"][0]
     return out
 
 

@@ -41,6 +41,7 @@ WRITE_CHUNK = 1 << 13  # rows formatted at a time: memory stays small whatever t
 READ_BLOCK = 1 << 16  # bytes pyarrow parses at a time; it reads ~32 blocks ahead, so this bounds its memory
 SMALL_FILE = 1 << 20  # [bytes] files read without pyarrow
 SMALL_ROWS = 4096  # writes formatted without pyarrow
+_NEEDS_QUOTES = re.compile('[,"\r\n]')  # a text cell with one of these is quoted
 
 
 @functools.cache
@@ -120,7 +121,7 @@ def format_text(values: np.ndarray) -> pa.Array:
     """Text cells (a column the format does not know), quoted where CSV needs it."""
     pa, pc, _ = _arrow()
     text = pa.array(np.asarray(values, dtype=str).tolist(), pa.string())
-    needs = pc.match_substring_regex(text, '[,"\r\n]')
+    needs = pc.match_substring_regex(text, _NEEDS_QUOTES.pattern)
     quoted = pc.binary_join_element_wise('"', pc.replace_substring(text, '"', '""'), '"', "")
     return pc.if_else(needs, quoted, text)
 
@@ -180,9 +181,6 @@ def _plain_cells(values: np.ndarray) -> list[str]:
     if values.dtype.kind in "iub":
         return [str(v) for v in values.astype(np.int64).tolist()]
     return [repr(v) for v in values.astype(np.float64).tolist()]
-
-
-_NEEDS_QUOTES = re.compile('[,"\r\n]')
 
 
 @functools.cache
