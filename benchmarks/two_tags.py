@@ -1,7 +1,8 @@
 """Two tags 0.3 m apart against one: the heading RMS (after the first 10 s) of nominal 60 s runs,
-with the simulator's ranges and with true ranges plus white noise, under the gating policy.
+with the simulator's ranges and with true ranges plus white noise, under the gating policy, with
+the default motion model and with the one that estimates the odometry's calibration.
 
-    python -m benchmarks.two_tags            # seeds 2000-2003, every range model below
+    python -m benchmarks.two_tags            # seeds 2000-2003, every range model and motion below
 
 An experiment behind method.md's "Several tags", not a speed figure: what two tags can take out of
 the heading error is set by how well their ranges tell the two lever arms apart.
@@ -33,7 +34,10 @@ def heading_rms_deg(rec, res, after: float = 10.0) -> float:
     return float(np.sqrt(np.mean(err[res.t > after] ** 2)))
 
 
-def two_over_one(seed: int, noise: float | None, sigma: float | None) -> tuple[float, float]:
+MOTIONS = ["auto", "odometry+calib+offset"]
+
+
+def two_over_one(seed: int, noise: float | None, sigma: float | None, motion: str = "auto") -> tuple[float, float]:
     """The one-tag and the two-tag run's heading RMS [deg] of one seed under one range model."""
     rms = []
     for tags in (None, TWO_TAGS):
@@ -42,7 +46,7 @@ def two_over_one(seed: int, noise: float | None, sigma: float | None) -> tuple[f
             r = rec.ranges
             white = np.random.default_rng(seed).normal(0.0, noise, len(r))
             rec = replace(rec, ranges=r.with_columns(range=r.true_range + white))
-        rms.append(heading_rms_deg(rec, localize(rec, "gating", config=Config(sigma=sigma))))
+        rms.append(heading_rms_deg(rec, localize(rec, "gating", config=Config(sigma=sigma, motion=motion))))
     return rms[0], rms[1]
 
 
@@ -50,13 +54,15 @@ def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m benchmarks.two_tags", description=__doc__.splitlines()[0])
     p.add_argument("--seeds", type=int, nargs="*", default=[2000, 2001, 2002, 2003])
     args = p.parse_args(argv)
-    for label, noise, sigma in RANGE_MODELS:
-        ratios = []
-        for seed in args.seeds:
-            one, two = two_over_one(seed, noise, sigma)
-            ratios.append(two / one)
-            print(f"{label:<50} seed {seed}: one tag {one:.2f} deg, two {two:.2f} deg, {ratios[-1]:.2f}x")
-        print(f"{label:<50} two over one: {min(ratios):.2f}-{max(ratios):.2f}x", flush=True)
+    for motion in MOTIONS:
+        for label, noise, sigma in RANGE_MODELS:
+            ratios = []
+            label = f"{motion}, {label}"
+            for seed in args.seeds:
+                one, two = two_over_one(seed, noise, sigma, motion)
+                ratios.append(two / one)
+                print(f"{label:<72} seed {seed}: one tag {one:.2f} deg, two {two:.2f} deg, {ratios[-1]:.2f}x")
+            print(f"{label:<72} two over one: {min(ratios):.2f}-{max(ratios):.2f}x", flush=True)
     return 0
 
 

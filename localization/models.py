@@ -113,7 +113,7 @@ class MotionModel:
 def _predict_odometry(x, P, u, dt, mp):
     # DiffDrive.predict written out so that nothing is allocated: F = I except F[0, 2] = a,
     # F[1, 2] = b, so F P F^T is two row updates then two column updates, in place; Q = G cov_u G^T.
-    v, w, var_v, var_w, cov_vw = u[0], u[1], u[2], u[3], u[4]
+    v, w = u[0], u[1]
     th = x[2] + 0.5 * w * dt
     c, s = math.cos(th), math.sin(th)
     d = v * dt
@@ -126,6 +126,19 @@ def _predict_odometry(x, P, u, dt, mp):
     for i in range(n):
         P[i, 0] += a * P[i, 2]
         P[i, 1] += b * P[i, 2]
+    _add_odometry_noise(P, u, dt, d, turn, c, s, mp)
+    if n > 3:
+        P[3, 3] += mp[5] * dt
+    x[0] += d * c
+    x[1] += d * s
+    x[2] += turn
+
+
+@kernel()
+def _add_odometry_noise(P, u, dt, d, turn, c, s, mp):
+    # Q = G cov_u G^T + the random walks, added to the (x, y, theta) block; cov_u is the row's
+    # wheel-speed (co)variances plus the parts that grow with the distance d and the turn.
+    var_v, var_w, cov_vw = u[2], u[3], u[4]
     var_d = var_v * (dt * dt) + mp[0] * abs(d)
     var_turn = var_w * (dt * dt) + mp[1] * abs(turn) + mp[2] * abs(d)
     cov = cov_vw * (dt * dt)
@@ -143,11 +156,41 @@ def _predict_odometry(x, P, u, dt, mp):
     P[2, 0] += q0[1]
     P[1, 2] += q1[1]
     P[2, 1] += q1[1]
-    if n > 3:
+
+
+@kernel(predict_signature)
+def _predict_odometry_calibrated(x, P, u, dt, mp):
+    # CalibratedDiffDrive.predict, in place as _predict_odometry: the turn is
+    # turn (1 + e) + kappa d with kappa, e the last two states, so F = I plus
+    # rows 0, 1: a (e2 + d/2 ek + turn/2 ee) and b (...), row 2: d ek + turn ee (k, e = n - 2, n - 1).
+    v, w = u[0], u[1]
+    n = x.shape[0]  # 5, or 6 with a range offset (state 3)
+    k, e = n - 2, n - 1
+    d = v * dt
+    turn = w * dt
+    dth = turn * (1.0 + x[e]) + x[k] * d
+    th = x[2] + 0.5 * dth
+    c, s = math.cos(th), math.sin(th)
+    a, b = -d * s, d * c
+    hd, ht = 0.5 * d, 0.5 * turn
+    for j in range(n):
+        r = P[2, j] + hd * P[k, j] + ht * P[e, j]
+        P[0, j] += a * r
+        P[1, j] += b * r
+        P[2, j] += d * P[k, j] + turn * P[e, j]
+    for i in range(n):
+        r = P[i, 2] + hd * P[i, k] + ht * P[i, e]
+        P[i, 0] += a * r
+        P[i, 1] += b * r
+        P[i, 2] += d * P[i, k] + turn * P[i, e]
+    _add_odometry_noise(P, u, dt, d, turn, c, s, mp)
+    if n > 5:
         P[3, 3] += mp[5] * dt
+    P[k, k] += mp[6] * dt
+    P[e, e] += mp[7] * dt
     x[0] += d * c
     x[1] += d * s
-    x[2] += turn
+    x[2] += dth
 
 
 class DiffDrive(MotionModel):
@@ -208,6 +251,68 @@ class DiffDrive(MotionModel):
         cov_u = np.array([[var_d, u.cov_v_omega * dt**2], [u.cov_v_omega * dt**2, var_turn]])
         walk = [self.q_position, self.q_position, self.q_heading] + [RANGE_OFFSET.q] * self.offset
         Q = G @ cov_u @ G.T + np.diag(walk) * dt
+        return x_new, F, Q
+
+
+class CalibratedDiffDrive(DiffDrive):
+    """DiffDrive that also estimates the odometry's calibration: state [x, y, theta, (offset),
+    kappa, e]. The turn over a step is ``turn (1 + e) + kappa d``: ``kappa`` [rad/m] the heading the
+    wheels gain per metre driven when their radii differ (a wheel-radius ratio 1 + r on a wheel
+    base b gives kappa = r / b), ``e`` the turn's scale error (a wrong wheel base).
+
+    DiffDrive takes these errors as noise that grows with the motion (``k_turn``, ``k_drift``), so
+    when they are systematic its heading lags behind by a steady bias; as states, ranges estimate
+    them and the bias goes. The priors (``sd_kappa``, ``sd_scale``) are the simulator's odometry:
+    wheel radii 1 % apart on a 0.3 m wheel base (kappa sd 0.047 rad/m), a wheel base 2 % off.
+    Both states start from zero at every (re)start.
+    """
+
+    compiled = staticmethod(_predict_odometry_calibrated)
+
+    def __init__(
+        self,
+        sd_kappa: float = 0.05,
+        sd_scale: float = 0.02,
+        q_kappa: float = 1e-7,
+        q_scale: float = 1e-7,
+        offset: bool = False,
+        **noise: float,
+    ):
+        super().__init__(offset=offset, **noise)
+        self.dim += 2
+        self.name = "odometry+calib+offset" if offset else "odometry+calib"
+        self.kappa = self.dim - 2  # and the turn scale error at kappa + 1
+        self.sd_kappa, self.sd_scale = sd_kappa, sd_scale
+        # Random walks [(rad/m)^2/s, 1/s]: calibration that changes slowly (load, tyre wear).
+        self.q_kappa, self.q_scale = q_kappa, q_scale
+
+    def params(self) -> np.ndarray:
+        return np.r_[super().params(), self.q_kappa, self.q_scale]
+
+    def initial_variances(self) -> np.ndarray:
+        return np.r_[super().initial_variances(), self.sd_kappa**2, self.sd_scale**2]
+
+    def predict(self, x: np.ndarray, u: OdometryInput, dt: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        k, e = self.kappa, self.kappa + 1
+        d = u.v * dt
+        turn = u.omega * dt
+        dth = turn * (1.0 + x[e]) + x[k] * d
+        th = x[2] + 0.5 * dth
+        c, s = np.cos(th), np.sin(th)
+        x_new = np.array(x, float)
+        x_new[:3] = [x[0] + d * c, x[1] + d * s, x[2] + dth]
+        F = np.eye(self.dim)
+        # d(x, y)/d(theta, kappa, e) through the midpoint heading; d theta/d(kappa, e) = (d, turn).
+        for row, g in ((0, -d * s), (1, d * c)):
+            F[row, [2, k, e]] = g * np.array([1.0, 0.5 * d, 0.5 * turn])
+        F[2, [k, e]] = [d, turn]
+        G = np.zeros((self.dim, 2))
+        G[:3] = [[c, -0.5 * d * s], [s, 0.5 * d * c], [0.0, 1.0]]
+        var_d = u.var_v * dt**2 + self.k_d * abs(d)
+        var_turn = u.var_omega * dt**2 + self.k_turn * abs(turn) + self.k_drift * abs(d)
+        cov_u = np.array([[var_d, u.cov_v_omega * dt**2], [u.cov_v_omega * dt**2, var_turn]])
+        walk = [self.q_position, self.q_position, self.q_heading] + [RANGE_OFFSET.q] * self.offset
+        Q = G @ cov_u @ G.T + np.diag([*walk, self.q_kappa, self.q_scale]) * dt
         return x_new, F, Q
 
 
@@ -289,6 +394,8 @@ RANGE_OFFSET = RangeOffsetPrior()
 MOTIONS: dict[str, Callable[[float], MotionModel]] = {
     "odometry": lambda q_cv: DiffDrive(),
     "odometry+offset": lambda q_cv: DiffDrive(offset=True),
+    "odometry+calib": lambda q_cv: CalibratedDiffDrive(),
+    "odometry+calib+offset": lambda q_cv: CalibratedDiffDrive(offset=True),
     "cv2d": lambda q_cv: ConstantVelocity(2, q_cv),
     "cv2d+offset": lambda q_cv: ConstantVelocity(2, q_cv, offset=True),
     "cv3d": lambda q_cv: ConstantVelocity(3, q_cv),

@@ -19,7 +19,7 @@ from eval.pipeline import localize_files, run
 from eval.trajectory_io import read_trajectory
 from localization import kernel
 from localization.ekf import Config, choose_motion, localize
-from localization.models import OdometryInput, range_model
+from localization.models import MOTIONS, OdometryInput, range_model
 from localization.policies import Context, Gating, make_policy
 from localization.ranges import ResidualScorer
 from localization.reference import FilterpyEKF, filterpy_replay
@@ -41,7 +41,7 @@ def position_errors(rec: Recording, res) -> np.ndarray:
 @given(
     seed=st.integers(0, 10**6),
     steps=st.integers(5, 60),
-    motion_name=st.sampled_from(["odometry", "odometry+offset", "cv2d", "cv2d+offset", "cv3d"]),
+    motion_name=st.sampled_from(sorted(MOTIONS)),
 )
 def test_compiled_steps_match_the_numpy_models_and_filterpy(seed: int, steps: int, motion_name: str) -> None:
     """The compiled predict and update against models.py in numpy and filterpy's EKF; P stays SPD."""
@@ -140,6 +140,34 @@ def test_nominal_consistency(nominal_runs) -> None:
         assert in_band(d["nis"][d["used"] == 1], 1) >= 0.90
         assert np.sqrt(np.mean(np.sum(e**2, axis=1))) < 0.05
         assert res.events["reinitialisations"] == []
+
+
+def test_calibration_states_find_the_odometrys_errors(nominal_runs) -> None:
+    """The simulator's wheels: radii 1 % apart, a wheel base 2 % off (its meta says by how much). The
+    plain model's heading lags by a steady 3-5 deg; the calibrated one finds kappa and the turn
+    scale within three of its standard deviations and 0.01 of the truth, and the lag goes. (Its NEES
+    lies below the band more often than the plain model's: the errors shrink, the range sigma stays.)"""
+    for rec in nominal_runs:
+        o = rec.meta["odometry_truth"]
+        r, left, base = o["scale_right"], o["scale_left"], o["wheel_base"]
+        # turn_true = turn_odo (1 + e) + kappa d_odo, solved from how the simulator scales the wheels.
+        kappa = -4 * (r - left) / (base * (r + left) ** 2)
+        scale = 2 * rec.odometry.wheel_base[0] / (base * (r + left)) - 1
+        plain = localize(rec, "gating", config=Config(motion="odometry+offset"))
+        res = localize(rec, "gating", config=Config(motion="odometry+calib+offset"))
+        k = res.motion.kappa
+        for i, truth in ((k, kappa), (k + 1, scale)):
+            assert abs(res.x[-1, i] - truth) < min(0.01, 3 * np.sqrt(res.P[-1, i, i])), (i, res.x[-1, i], truth)
+        late = plain.t > 20.0
+        yaw = np.interp(plain.t, rec.ground_truth.t, np.unwrap(rec.ground_truth.yaw))
+        lag = [np.sqrt(np.mean(np.angle(np.exp(1j * (run.heading - yaw)))[late] ** 2)) for run in (plain, res)]
+        assert lag[0] > np.radians(3) and lag[1] < 0.4 * lag[0], np.degrees(lag)
+        e = position_errors(rec, res)
+        assert np.sqrt(np.mean(np.sum(e**2, axis=1))) < np.sqrt(
+            np.mean(np.sum(position_errors(rec, plain) ** 2, axis=1))
+        )
+        # P claims no more than it has (NEES over the 97.5 % point of chi^2(2) = 7.38 at most as often).
+        assert np.mean(nees(e, res.P[:, :2, :2]) > 7.38) < 0.025
 
 
 def test_initialisation_does_not_use_ground_truth(nominal_runs) -> None:
@@ -438,7 +466,7 @@ def _slipping(rec: Recording) -> Recording:
 
 @pytest.mark.parametrize(
     "case",
-    ["policies", "offset", "two-tags", "no-odometry", "radio-map", "restart", "labyrinth"],
+    ["policies", "offset", "calibration", "two-tags", "no-odometry", "radio-map", "restart", "labyrinth"],
 )
 def test_the_interpreted_loop_gives_the_compiled_loops_bits(case: str, monkeypatch, request) -> None:
     """The loop's two ways of running (``localization.jit``) agree bit for bit - states,
@@ -457,6 +485,10 @@ def test_the_interpreted_loop_gives_the_compiled_loops_bits(case: str, monkeypat
     elif case == "offset":
         longer = replace(rec, ranges=rec.ranges.with_columns(range=rec.ranges.range + 0.15))
         runs.append(_both_ways(monkeypatch, longer, "gating"))
+        assert kernel.OFFSET_OPENED in runs[0][0].diagnostics["offset"]
+    elif case == "calibration":  # with the offset opening too (state 3 before the two of calibration)
+        longer = replace(rec, ranges=rec.ranges.with_columns(range=rec.ranges.range + 0.15))
+        runs.append(_both_ways(monkeypatch, longer, "gating", config=Config(motion="odometry+calib+offset")))
         assert kernel.OFFSET_OPENED in runs[0][0].diagnostics["offset"]
     elif case == "two-tags":
         two = np.array([[0.0, 0.15, 0.35], [0.0, -0.15, 0.35]])
