@@ -264,6 +264,8 @@ def _localize(args: argparse.Namespace) -> None:
     )
     skipped = {k: v for k, v in ev.items() if isinstance(v, int) and v}
     print(msg + (f"; skipped {skipped}" if skipped else ""))
+    if s.estimated:
+        print("estimated: " + "; ".join(f"{k} {v:+.4f} (sd {sd:.4f})" for k, (v, sd) in s.estimated.items()))
     if s.ate is not None:
         smoothed = f" smoothed (filtered: {s.ate_filtered['rmse']:.3f} m)" if s.ate_filtered else ""
         print(

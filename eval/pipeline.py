@@ -6,7 +6,7 @@ Both go through ``localization.ekf.Run``; both measure ATE with :class:`TruthCur
 from __future__ import annotations
 
 from collections.abc import Iterator
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -77,6 +77,8 @@ class StreamSummary:
     ate_note: str = ""  # why there is no ATE, in one line
     result: Result | None = None  # the whole run, if it was asked for (smoothed, if smoothing)
     ate_filtered: dict | None = None  # smoothing: the filter's own ATE, beside the smoothed ``ate``
+    # The motion model's other states at the run's end, (value, sd): ``Localizer.estimates``.
+    estimated: dict[str, tuple[float, float]] = field(default_factory=dict)
 
 
 def localize_files(
@@ -146,7 +148,19 @@ def localize_files(
         filtered = ate
         cursor = TruthCursor(files.chunks(GROUND_TRUTH, chunk_rows))
         ate, note = _ate([cursor.errors(result.t, result.position[:, :2])], cursor, span)
-    return StreamSummary(Path(out), r.motion.name, states, n_ranges, n_used, r.events, ate, note, result, filtered)
+    return StreamSummary(
+        Path(out),
+        r.motion.name,
+        states,
+        n_ranges,
+        n_used,
+        r.events,
+        ate,
+        note,
+        result,
+        filtered,
+        r.localizer.estimates(),
+    )
 
 
 def _keeping(chunks: Iterator[Table], into: list[Table]) -> Iterator[Table]:

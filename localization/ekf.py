@@ -220,6 +220,16 @@ class Localizer:
                 + (" and enough motion after it" if self.motion.index.heading >= 0 else "")
             )
 
+    def estimates(self) -> dict[str, tuple[float, float]]:
+        """The motion model's other states now (``MotionModel.named_states``), value and sd: those the
+        filter estimates, so not a range offset that is closed (held at 0, no variance)."""
+        closed = self._state[compiled.S_OFFSET_OPEN] == 0
+        return {
+            name: (float(self.x[i]), float(np.sqrt(self.P[i, i])))
+            for name, i in self.motion.named_states().items()
+            if not (closed and i == self.motion.index.offset) and self.initialised_at is not None
+        }
+
     @property
     def events(self) -> dict:
         ev = self._ev

@@ -97,6 +97,10 @@ class MotionModel:
         """Return (x_pred, F, Q) for moving ``dt`` seconds with input ``u``, in numpy."""
         raise NotImplementedError
 
+    def named_states(self) -> dict[str, int]:
+        """The states beyond position, velocity and heading, by what a run reports them as."""
+        return {"range offset [m]": self.index.offset} if self.index.offset >= 0 else {}
+
     def position(self, x: np.ndarray, tag_height: float) -> np.ndarray:
         """The tag's 3-D position of a state (dim,) or of states (n, dim)."""
         x = np.asarray(x)
@@ -288,6 +292,9 @@ class CalibratedDiffDrive(DiffDrive):
 
     def params(self) -> np.ndarray:
         return np.r_[super().params(), self.q_kappa, self.q_scale]
+
+    def named_states(self) -> dict[str, int]:
+        return {**super().named_states(), "kappa [rad/m]": self.kappa, "turn scale error": self.kappa + 1}
 
     def initial_variances(self) -> np.ndarray:
         return np.r_[super().initial_variances(), self.sd_kappa**2, self.sd_scale**2]

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 from pathlib import Path
 
 import numpy as np
@@ -116,11 +117,33 @@ def test_ablation_summary_pairs_novelty_with_the_best_classical_policy() -> None
     assert "Paired by seed" not in summarize([r for r in rows if r["policy"] != "novelty"])
 
 
+def _estimated(out: str) -> dict[str, tuple[float, float]]:
+    """``localize``'s "estimated:" line as {state: (value, sd)}."""
+    line = next(x for x in out.splitlines() if x.startswith("estimated: "))
+    found = re.findall(r"([^;]+?) ([+-][0-9.]+) \(sd ([0-9.]+)\)", line[len("estimated: ") :])
+    return {k.strip(): (float(v), float(sd)) for k, v, sd in found}
+
+
+def test_localize_reports_the_states_it_estimated(tmp_path: Path, capsys, labyrinth_dir) -> None:
+    """Labyrinth's antenna delay (ranges ~10 cm long) and, with the calibration states, the wheels'
+    calibration on a simulated run, told on the command line with their sd."""
+    run_cli(capsys, "import", "labyrinth", labyrinth_dir, "--out", tmp_path / "lab")
+    rc, out, _ = run_cli(capsys, "localize", tmp_path / "lab", "--out", tmp_path / "run")
+    offset, sd = _estimated(out)["range offset [m]"]
+    assert rc == 0 and 0.05 < offset < 0.15 and 0 < sd < 0.02
+    simulate_trajectory("nominal", 2000, duration=120.0).save(tmp_path / "rec")
+    rc, out, _ = run_cli(capsys, "localize", tmp_path / "rec", "--motion", "odometry+calib", "--out", tmp_path / "cal")
+    found = _estimated(out)
+    assert rc == 0 and sorted(found) == ["kappa [rad/m]", "turn scale error"]
+    assert abs(found["kappa [rad/m]"][0] - 0.0588) < 0.01 and found["kappa [rad/m]"][1] < 0.01  # drawn: 0.0588
+
+
 def test_localize_then_evaluate_cli(tmp_path: Path, capsys) -> None:
     rec = simulate_trajectory("case-c", 4, duration=30.0)
     rec.save(tmp_path / "rec")
     rc, out, _ = run_cli(capsys, "localize", tmp_path / "rec", "--policy", "gating", "--out", tmp_path / "run")
     assert rc == 0 and "ATE RMSE" in out
+    assert "estimated:" not in out  # the default model's range offset stayed closed: nothing estimated
     assert sorted(p.name for p in (tmp_path / "run").iterdir()) == [
         "diagnostics.csv",
         "trajectory.csv",
