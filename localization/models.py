@@ -247,15 +247,20 @@ class DiffDrive(MotionModel):
         x_new = np.array([x[0] + d * c, x[1] + d * s, x[2] + turn, *x[3:]])
         F = np.eye(self.dim)
         F[:3, :3] = [[1.0, 0.0, -d * s], [0.0, 1.0, d * c], [0.0, 0.0, 1.0]]
+        return x_new, F, self._noise(u, dt, d, turn, c, s)
+
+    def _noise(self, u: OdometryInput, dt: float, d: float, turn: float, c: float, s: float) -> np.ndarray:
+        """Q of a step of distance ``d`` and ``turn`` at midpoint heading cos/sin ``c``, ``s``: the
+        noise of the distance and turn through G, and the random walks (see the class docstring)."""
         # G = d f / d (d, dtheta): the noise of the step's distance and turn.
         G = np.zeros((self.dim, 2))
         G[:3] = [[c, -0.5 * d * s], [s, 0.5 * d * c], [0.0, 1.0]]
         var_d = u.var_v * dt**2 + self.k_d * abs(d)
         var_turn = u.var_omega * dt**2 + self.k_turn * abs(turn) + self.k_drift * abs(d)
         cov_u = np.array([[var_d, u.cov_v_omega * dt**2], [u.cov_v_omega * dt**2, var_turn]])
-        walk = [self.q_position, self.q_position, self.q_heading] + [RANGE_OFFSET.q] * self.offset
-        Q = G @ cov_u @ G.T + np.diag(walk) * dt
-        return x_new, F, Q
+        walk = np.zeros(self.dim)
+        walk[: 3 + self.offset] = [self.q_position, self.q_position, self.q_heading] + [RANGE_OFFSET.q] * self.offset
+        return G @ cov_u @ G.T + np.diag(walk) * dt
 
 
 class CalibratedDiffDrive(DiffDrive):
@@ -313,13 +318,9 @@ class CalibratedDiffDrive(DiffDrive):
         for row, g in ((0, -d * s), (1, d * c)):
             F[row, [2, k, e]] = g * np.array([1.0, 0.5 * d, 0.5 * turn])
         F[2, [k, e]] = [d, turn]
-        G = np.zeros((self.dim, 2))
-        G[:3] = [[c, -0.5 * d * s], [s, 0.5 * d * c], [0.0, 1.0]]
-        var_d = u.var_v * dt**2 + self.k_d * abs(d)
-        var_turn = u.var_omega * dt**2 + self.k_turn * abs(turn) + self.k_drift * abs(d)
-        cov_u = np.array([[var_d, u.cov_v_omega * dt**2], [u.cov_v_omega * dt**2, var_turn]])
-        walk = [self.q_position, self.q_position, self.q_heading] + [RANGE_OFFSET.q] * self.offset
-        Q = G @ cov_u @ G.T + np.diag([*walk, self.q_kappa, self.q_scale]) * dt
+        Q = self._noise(u, dt, d, turn, c, s)
+        Q[k, k] += self.q_kappa * dt
+        Q[e, e] += self.q_scale * dt
         return x_new, F, Q
 
 
