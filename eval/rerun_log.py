@@ -148,8 +148,9 @@ def log_boxes(stream: rr.RecordingStream, path: str, boxes, colour: list[int]) -
 
 
 def entity(name: str) -> str:
-    """An entity-path-safe name ('novelty+gating' -> 'novelty_gating')."""
-    return name.replace("+", "_")
+    """An entity-path-safe name ('novelty+gating' -> 'novelty_gating', 'gating@cv2d smoothed' ->
+    'gating_cv2d_smoothed')."""
+    return name.replace("+", "_").replace("@", "_").replace(" ", "_")
 
 
 def anchor_colours(n: int) -> np.ndarray:

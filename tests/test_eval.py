@@ -15,6 +15,7 @@ from eval import metrics
 from eval.ablation import summarize
 from eval.association import align, associate, umeyama
 from eval.rerun_log import entity_counts
+from localization.ekf import Config, localize
 from tests.helpers import run_cli
 
 
@@ -176,6 +177,14 @@ BAD_CONFIGS = {
         "variant 'rng' has no model",
     ),
     "unknown key": ('polices = ["fixed"]\n[[scenarios]]\nname = "nominal"\n', "unknown key 'polices'"),
+    "unknown motion model": (
+        'policies = ["gating@segway"]\n[[scenarios]]\nname = "nominal"\n',
+        "policies: unknown motion model 'segway' in 'gating@segway'",
+    ),
+    "smooth not a flag": (
+        'policies = ["fixed"]\nsmooth = "yes"\n[[scenarios]]\nname = "nominal"\n',
+        "'smooth' must be true or false, not 'yes'",
+    ),
 }
 
 
@@ -212,6 +221,35 @@ def test_ablation_caches_and_is_reproducible(tmp_path: Path, capsys) -> None:
     assert strip == [line.rsplit(",", 1)[0] for line in first.splitlines()]
     rows = {line.split(",")[2]: float(line.split(",")[5]) for line in lines[1:]}
     assert rows["oracle"] <= rows["robust"] <= rows["fixed"]
+
+
+def test_ablation_runs_motion_models_and_smoothed_variants(tmp_path: Path, capsys) -> None:
+    """A policy names its motion model after '@'; ``smooth = true`` adds every filter policy's
+    smoothed run (not the baselines'): rows, figures and Rerun entities of their own, and each row
+    the run that localize and smooth give."""
+    from eval.ablation import load_config
+    from localization.smoother import smooth
+
+    cfg = tmp_path / "a.toml"
+    cfg.write_text(
+        'seeds = [0]\npolicies = ["fixed", "gating@odometry+calib+offset", "odometry-only"]\nsmooth = true\n'
+        'duration = 20.0\n[[scenarios]]\nname = "case-c"\n'
+    )
+    assert load_config(cfg).method_names()[3:] == ["fixed smoothed", "gating@odometry+calib+offset smoothed"]
+    rc, _, _ = run_cli(capsys, "ablate", cfg, "--out", tmp_path / "out", "--workers", "1")
+    lines = (tmp_path / "out" / "results.csv").read_text().splitlines()[1:]
+    ate = {line.split(",")[2]: float(line.split(",")[5]) for line in lines}
+    calibrated = "gating@odometry+calib+offset"
+    assert rc == 0 and len(ate) == 5 and ate[calibrated + " smoothed"] < ate[calibrated]
+    rec = simulate_trajectory("case-c", 0, duration=20.0)
+    res = localize(rec, "gating", config=Config(motion="odometry+calib+offset"))
+    gt = rec.ground_truth
+    for run, name in ((res, calibrated), (smooth(rec, res), calibrated + " smoothed")):
+        e = run.position[:, :2] - np.column_stack([np.interp(run.t, gt.t, gt.x), np.interp(run.t, gt.t, gt.y)])
+        assert np.sqrt(np.mean(np.sum(e**2, axis=1))) == pytest.approx(ate[name], rel=0.02), name
+    counts = entity_counts(tmp_path / "out" / "ablation.rrd")
+    assert "/case-c/gating_odometry_calib_offset_smoothed/estimate" in counts
+    assert not any("odometry_only_smoothed" in k for k in counts)
 
 
 def test_demo_writes_report_figures_and_a_complete_rrd(small_demo: Path) -> None:

@@ -2,6 +2,10 @@
 
     seeds = [0, 1, 2]                       # one simulated trajectory per scenario and seed
     policies = ["fixed", "gating", "robust", "residual", "novelty", "novelty+bias", "oracle"]
+                                            # a filter policy may name its motion model after '@'
+                                            # ("gating@odometry+calib+offset"; else auto) and end
+                                            # in " smoothed" (its Rauch-Tung-Striebel smoothing)
+    smooth = false                          # true: every filter policy also runs " smoothed"
     variants = ["rng", "ma"]                # detectors for the novelty policies
     duration = 120.0                        # simulated trajectory length [s]
     path = "lawnmower"
@@ -85,7 +89,15 @@ class AblationConfig:
     path: str = "lawnmower"
     training: TrainingSpec | None = None
     models: dict[str, str] = field(default_factory=dict)
+    smooth: bool = False  # every filter policy also smoothed (a " smoothed" policy of its own)
     source: Path = Path(".")  # the folder relative paths are read from
+
+    def method_names(self) -> list[str]:
+        """What runs: ``policies``, and with ``smooth`` each filter policy's smoothed run after them."""
+        from eval.ablation.plan import BASELINES, SMOOTHED
+
+        extra = [p + SMOOTHED for p in self.policies if p not in BASELINES and not p.endswith(SMOOTHED)]
+        return self.policies + [p for p in extra if p not in self.policies] if self.smooth else list(self.policies)
 
     def needs_detector(self) -> bool:
         from eval.ablation.plan import method
@@ -130,10 +142,15 @@ class AblationConfig:
             doc["training"] = {k: list(v) if k == "seeds" else v for k, v in vars(self.training).items() if v != ()}
         if self.models:
             doc["models"] = self.models
+        if self.smooth:
+            doc["smooth"] = True
         return tomli_w.dumps(doc)
 
 
-_KEYS = {"seeds", "policies", "variants", "scenarios", "rooms", "recordings", "duration", "path", "training", "models"}
+_KEYS = {
+    "seeds", "policies", "variants", "scenarios", "rooms", "recordings", "duration", "path", "training", "models",
+    "smooth",
+}  # fmt: skip
 
 
 def load_config(path: str | Path) -> AblationConfig:
@@ -178,8 +195,15 @@ def parse_config(doc: dict, file: str, source: Path) -> AblationConfig:
         path=str(doc.get("path", "lawnmower")),
         training=training,
         models={k: str(v) for k, v in doc.get("models", {}).items()},
+        smooth=_flag(file, "smooth", doc.get("smooth", False)),
         source=source,
     )
+
+
+def _flag(file: str, key: str, value) -> bool:
+    if not isinstance(value, bool):
+        raise UserError(f"{file}: '{key}' must be true or false, not {value!r}")
+    return value
 
 
 def _rooms(file: str, value) -> list[int]:
@@ -203,7 +227,7 @@ def check(cfg: AblationConfig, file: str = "config") -> None:
         raise UserError(f"{file}: 'seeds' must be a non-empty list of integers >= 0")
     if not 0 < cfg.duration <= 86_400:
         raise UserError(f"{file}: 'duration' must be in (0, 86400] s, not {cfg.duration:g}")
-    for pol in cfg.policies:
+    for pol in cfg.method_names():
         try:
             method(pol)
         except UserError as e:

@@ -8,16 +8,21 @@ import json
 from collections.abc import Callable, Iterator
 from dataclasses import asdict, astuple, dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 from tqdm import tqdm
 
 from data.calibration import ScoreScale
+from data.errors import UserError
 from data.recording import Recording, load_recording
 from data.sim import simulate_trajectory
 from eval.ablation.config import AblationConfig, TrainingSpec
 from eval.trajectory_io import Trajectory
 from localization.policies import make_policy
+
+if TYPE_CHECKING:
+    from localization.ekf import Result
 
 CACHE_VERSION = 8
 TRAINING_PATHS = ("lawnmower", "loop", "random")
@@ -55,13 +60,26 @@ class Outcome:
     reinitialisations: int = 0
 
 
+SMOOTHED = " smoothed"
+
+
 class FilterPolicy:
-    """A covariance policy run through the EKF (``localization.policies``)."""
+    """A covariance policy run through the EKF (``localization.policies``). Its name may give the
+    motion model after ``@`` (``gating@odometry+calib+offset``; else ``auto``) and end in
+    ``SMOOTHED``: the run then is the Rauch-Tung-Striebel smoothing of that filter's run
+    (``localization.smoother``; the forward pass's decisions, the smoothed states and covariances)."""
 
     logged = True  # drawn in Rerun
 
     def __init__(self, name: str):
-        self.chain = make_policy(name)
+        from localization.models import MOTIONS
+
+        self.smoothed = name.endswith(SMOOTHED)
+        self.policy, _, motion = name.removesuffix(SMOOTHED).partition("@")
+        self.chain = make_policy(self.policy)
+        self.motion = motion or "auto"
+        if self.motion != "auto" and self.motion not in MOTIONS:
+            raise UserError(f"unknown motion model '{self.motion}' in '{name}' (known: {', '.join(MOTIONS)})")
 
     @property
     def needs_model(self) -> bool:
@@ -79,12 +97,19 @@ class FilterPolicy:
             return []
         return list(cfg.variants) if self.needs_model else ["-"]
 
-    def run(self, rec: Recording, unit: Unit) -> Outcome:
+    def localize(self, rec: Recording, unit: Unit) -> Result:
+        """The unit's run of this policy (and motion model; smoothed, if so named)."""
         from eval.pipeline import run
+        from localization.ekf import Config
+        from localization.smoother import smooth
         from novelty.detector import EPSNoDe
 
         det = EPSNoDe.load(unit.model) if unit.model else None
-        res = run(rec, unit.policy, det, residual=unit.residual_scale)
+        res = run(rec, self.policy, det, Config(motion=self.motion), residual=unit.residual_scale)
+        return smooth(rec, res) if self.smoothed else res
+
+    def run(self, rec: Recording, unit: Unit) -> Outcome:
+        res = self.localize(rec, unit)
         nis = res.diagnostics["nis"][res.diagnostics["used"] == 1]
         trajectory = Trajectory(res.t, res.position[:, :2], res.heading, res.position_cov)
         return Outcome(trajectory, nis, len(res.events["reinitialisations"]))
@@ -271,7 +296,7 @@ def prepare(
 
     out.mkdir(parents=True, exist_ok=True)
     items = recordings(cfg, out)
-    methods = {p: method(p) for p in cfg.policies}
+    methods = {p: method(p) for p in cfg.method_names()}
     # One detector and one residual calibration per nominal map the simulated maps come from
     # (real recordings only: [training]'s map).
     nominals = sorted({it.trained_on for it in items if it.simulated}) or [(cfg.training or TrainingSpec()).scenario]

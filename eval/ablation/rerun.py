@@ -25,10 +25,8 @@ def log_runs(stream, cfg: AblationConfig, units: list[Unit]) -> Logged:
     """Log, for each scenario's first seed, its scene and every filter policy's run. Scenarios are
     read as the config gave them (a built-in name, a file or a generated room); of generated rooms,
     the first room's maps only."""
-    from eval.pipeline import run
     from eval.rerun_log import entity, has_cir, log_recording, log_run, log_scene
     from localization.baselines import dead_reckoning
-    from novelty.detector import EPSNoDe
 
     logged = Logged()
     seen: dict[str, object] = {}
@@ -46,7 +44,7 @@ def log_runs(stream, cfg: AblationConfig, units: list[Unit]) -> Logged:
         if first:
             seen[u.recording] = load_recording(u.recording)
         rec = seen[u.recording]
-        res = run(rec, u.policy, EPSNoDe.load(u.model) if u.model else None, residual=u.residual_scale)
+        res = method(u.policy).localize(rec, u)
         rec_name = entity(u.scenario)
         if first:
             scenario = cfg.scenario(u.scenario_source) if u.scenario_source else None
