@@ -297,6 +297,8 @@ def test_shipped_ablation_configs_are_valid() -> None:
     assert len(cfg.seeds) == 10 and cfg.needs_detector() and set(cfg.scenarios) == {"nominal", "case-b", "case-c"}
     assert len(held_out.seeds) == 10 and not set(held_out.seeds) & set(cfg.seeds)
     assert (held_out.policies, held_out.variants, held_out.training) == (cfg.policies, cfg.variants, cfg.training)
+    offline = load_config(configs / "offline-smoothed.toml")  # each filter policy filtered and smoothed
+    assert offline.smooth and len(offline.method_names()) == 2 * len(offline.policies) == 14
 
 
 def test_reproduce_writes_the_tables_for_plain_and_denoising(tmp_path: Path) -> None:
