@@ -8,6 +8,20 @@ from data import ANCHORS, GROUND_TRUTH, ODOMETRY, RANGES, Recording, make_table
 from eval.cli import main
 
 
+def position_errors(rec: Recording, res) -> np.ndarray:
+    """(n, 2) errors of a run's positions against the recording's ground truth interpolated to its states."""
+    gt = rec.ground_truth
+    return np.column_stack(
+        [res.position[:, 0] - np.interp(res.t, gt.t, gt.x), res.position[:, 1] - np.interp(res.t, gt.t, gt.y)]
+    )
+
+
+def heading_errors(rec: Recording, res) -> np.ndarray:
+    """(n,) heading errors [rad] in (-pi, pi] of a run's states against the ground truth's yaw."""
+    yaw = np.interp(res.t, rec.ground_truth.t, np.unwrap(rec.ground_truth.yaw))
+    return np.angle(np.exp(1j * (res.heading - yaw)))
+
+
 def tiny_recording(n: int = 12) -> Recording:
     """A valid recording with every stream: 3 anchors, n ranges, odometry and ground truth."""
     t = np.arange(n) * 0.1

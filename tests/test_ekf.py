@@ -23,18 +23,12 @@ from localization.models import MOTIONS, OdometryInput, range_model
 from localization.policies import Context, Gating, make_policy
 from localization.ranges import ResidualScorer
 from localization.reference import FilterpyEKF, filterpy_replay
+from tests.helpers import heading_errors, position_errors
 
 
 @pytest.fixture(scope="module")
 def nominal_runs():
     return [simulate_trajectory("nominal", seed, duration=120.0) for seed in (2000, 2001)]
-
-
-def position_errors(rec: Recording, res) -> np.ndarray:
-    gt = rec.ground_truth
-    return np.column_stack(
-        [res.position[:, 0] - np.interp(res.t, gt.t, gt.x), res.position[:, 1] - np.interp(res.t, gt.t, gt.y)]
-    )
 
 
 @settings(max_examples=40, deadline=None)
@@ -119,8 +113,7 @@ def test_two_tags_match_filterpy_and_make_the_heading_observable_at_a_standstill
     for name, tags in (("one", None), ("two", two)):
         rec = simulate_trajectory(sc, 5, duration=30.0, tags=tags)
         res[name] = localize(rec, policy)
-        yaw = np.interp(res[name].t, rec.ground_truth.t, np.unwrap(rec.ground_truth.yaw))
-        err[name] = np.degrees(np.abs(np.angle(np.exp(1j * (res[name].heading - yaw)))))
+        err[name] = np.degrees(np.abs(heading_errors(rec, res[name])))
         if name == "two":
             x, P = filterpy_replay(rec, res[name])
             np.testing.assert_allclose(res[name].x, x, rtol=0, atol=1e-9)
@@ -159,8 +152,7 @@ def test_calibration_states_find_the_odometrys_errors(nominal_runs) -> None:
         for i, truth in ((k, kappa), (k + 1, scale)):
             assert abs(res.x[-1, i] - truth) < min(0.01, 3 * np.sqrt(res.P[-1, i, i])), (i, res.x[-1, i], truth)
         late = plain.t > 20.0
-        yaw = np.interp(plain.t, rec.ground_truth.t, np.unwrap(rec.ground_truth.yaw))
-        lag = [np.sqrt(np.mean(np.angle(np.exp(1j * (run.heading - yaw)))[late] ** 2)) for run in (plain, res)]
+        lag = [np.sqrt(np.mean(heading_errors(rec, run)[late] ** 2)) for run in (plain, res)]
         assert lag[0] > np.radians(3) and lag[1] < 0.4 * lag[0], np.degrees(lag)
         e = position_errors(rec, res)
         assert np.sqrt(np.mean(np.sum(e**2, axis=1))) < np.sqrt(

@@ -16,7 +16,7 @@ from eval.ablation import summarize
 from eval.association import align, associate, umeyama
 from eval.rerun_log import entity_counts
 from localization.ekf import Config, localize
-from tests.helpers import run_cli
+from tests.helpers import position_errors, run_cli
 
 
 def test_shifted_trajectory_has_ate_of_the_shift() -> None:
@@ -179,7 +179,7 @@ BAD_CONFIGS = {
     "unknown key": ('polices = ["fixed"]\n[[scenarios]]\nname = "nominal"\n', "unknown key 'polices'"),
     "unknown motion model": (
         'policies = ["gating@segway"]\n[[scenarios]]\nname = "nominal"\n',
-        "policies: unknown motion model 'segway' in 'gating@segway'",
+        "policies: 'gating@segway': unknown motion model 'segway' (known: auto, odometry,",
     ),
     "smooth not a flag": (
         'policies = ["fixed"]\nsmooth = "yes"\n[[scenarios]]\nname = "nominal"\n',
@@ -243,9 +243,8 @@ def test_ablation_runs_motion_models_and_smoothed_variants(tmp_path: Path, capsy
     assert rc == 0 and len(ate) == 5 and ate[calibrated + " smoothed"] < ate[calibrated]
     rec = simulate_trajectory("case-c", 0, duration=20.0)
     res = localize(rec, "gating", config=Config(motion="odometry+calib+offset"))
-    gt = rec.ground_truth
     for run, name in ((res, calibrated), (smooth(rec, res), calibrated + " smoothed")):
-        e = run.position[:, :2] - np.column_stack([np.interp(run.t, gt.t, gt.x), np.interp(run.t, gt.t, gt.y)])
+        e = position_errors(rec, run)
         assert np.sqrt(np.mean(np.sum(e**2, axis=1))) == pytest.approx(ate[name], rel=0.02), name
     counts = entity_counts(tmp_path / "out" / "ablation.rrd")
     assert "/case-c/gating_odometry_calib_offset_smoothed/estimate" in counts

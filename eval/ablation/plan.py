@@ -72,14 +72,16 @@ class FilterPolicy:
     logged = True  # drawn in Rerun
 
     def __init__(self, name: str):
-        from localization.models import MOTIONS
+        from localization.ekf import choose_motion
 
         self.smoothed = name.endswith(SMOOTHED)
         self.policy, _, motion = name.removesuffix(SMOOTHED).partition("@")
         self.chain = make_policy(self.policy)
         self.motion = motion or "auto"
-        if self.motion != "auto" and self.motion not in MOTIONS:
-            raise UserError(f"unknown motion model '{self.motion}' in '{name}' (known: {', '.join(MOTIONS)})")
+        try:
+            choose_motion(self.motion)  # the filter's own check of the name
+        except UserError as e:
+            raise UserError(f"'{name}': {e}") from None
 
     @property
     def needs_model(self) -> bool:
