@@ -86,6 +86,7 @@ def _row(out, n, x, P):
 
 
 _update = K.update.native
+_innovation_variance = K.innovation_variance.native
 _range_model = K.range_model.native
 
 
@@ -99,8 +100,8 @@ def model_loop(odo, rng, anchors, tags, index, predict, mp, x, P, u, r_var, out)
     n_o, n_r = odo.shape[0], rng.shape[0]
     t_now = odo[0, K.O_T] if n_o else 0.0
     dim = x.shape[0]
-    H = np.zeros(dim)
-    work = np.zeros((dim + 3, dim))
+    H, PHt = np.zeros(dim), np.zeros(dim)
+    work = K.new_work.native(dim)
     n_out = 0
     while i < n_o or j < n_r:
         is_odo = j >= n_r or (i < n_o and odo[i, K.O_T] <= rng[j, K.R_T])
@@ -114,7 +115,8 @@ def model_loop(odo, rng, anchors, tags, index, predict, mp, x, P, u, r_var, out)
         else:
             slot, tag = int(rng[j, K.R_SLOT]), int(rng[j, K.R_TAG])
             h = _range_model(x, anchors[slot], index, tags[tag], H)
-            _update(x, P, rng[j, K.R_RANGE] - h, H, r_var, work, -1)
+            S = _innovation_variance(P, H, PHt) + r_var
+            _update(x, P, rng[j, K.R_RANGE] - h, H, PHt, S, r_var, work, -1)
             j += 1
         out[n_out, 0] = t
         for k in range(dim):

@@ -26,11 +26,14 @@ from typing import Any
 
 class Kernel:
     """A function of the compiled loop; ``signature``, if given, builds its numba signature from the
-    ``numba`` module (compiled eagerly on first use, so a first-class function can point at it)."""
+    ``numba`` module (compiled eagerly on first use, so a first-class function can point at it).
+    ``inline``: compiled into each caller (numba's ``inline="always"``), where arguments the caller
+    passes as constants - a loop's length - become constants of the code."""
 
-    def __init__(self, fn: Callable, signature: Callable[[Any], Any] | None = None):
+    def __init__(self, fn: Callable, signature: Callable[[Any], Any] | None = None, inline: bool = False):
         self.py_func = fn
         self._signature = signature
+        self._inline = inline
         self._native = None
         self._python = None
         functools.update_wrapper(self, fn)
@@ -51,19 +54,20 @@ class Kernel:
         if self._native is None:
             numba = _numba()
             fn = _rebound(self.py_func, lambda k: k.native)
+            options = {"cache": True, "inline": "always" if self._inline else "never"}
             if self._signature is None:
-                self._native = numba.njit(cache=True)(fn)
+                self._native = numba.njit(**options)(fn)
             else:
-                self._native = numba.njit(self._signature(numba), cache=True)(fn)
+                self._native = numba.njit(self._signature(numba), **options)(fn)
         return self._native
 
     def __call__(self, *args):
         return self.native(*args)
 
 
-def kernel(signature: Callable[[Any], Any] | None = None) -> Callable[[Callable], Kernel]:
+def kernel(signature: Callable[[Any], Any] | None = None, inline: bool = False) -> Callable[[Callable], Kernel]:
     """Decorator: the function as a :class:`Kernel`."""
-    return lambda fn: Kernel(fn, signature)
+    return lambda fn: Kernel(fn, signature, inline)
 
 
 def _rebound(fn: Callable, pick: Callable[[Kernel], Callable]) -> Callable:

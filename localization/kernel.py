@@ -220,28 +220,45 @@ def map_bias(grid, geo, slot, px, py):
 
 
 @kernel()
-def innovation_variance(P, H):
-    """H P H^T for one range."""
+def innovation_variance(P, H, PHt):
+    """H P H^T for one range, with P H^T written into ``PHt`` (dim,) for :func:`update`."""
     n = H.shape[0]
+    # The models' state sizes as constants of the code, so that the loops unroll and P stays in
+    # registers (here and in update); the same operations in the same order as the general loop.
+    if n == 3:
+        return _innovation_variance(P, H, PHt, 3)
+    if n == 4:
+        return _innovation_variance(P, H, PHt, 4)
+    if n == 5:
+        return _innovation_variance(P, H, PHt, 5)
+    if n == 6:
+        return _innovation_variance(P, H, PHt, 6)
+    return _innovation_variance(P, H, PHt, n)
+
+
+@kernel(inline=True)
+def _innovation_variance(P, H, PHt, n):
     s = 0.0
     for i in range(n):
-        row = 0.0
+        acc = 0.0
         for j in range(n):
-            row += P[i, j] * H[j]
-        s += H[i] * row
+            acc += P[i, j] * H[j]
+        PHt[i] = acc
+        s += H[i] * acc
     return s
 
 
 @kernel()
 def new_work(dim):
     """Scratch space for :func:`update`, allocated once per chunk rather than once per range."""
-    return np.zeros((dim + 3, dim))
+    return np.zeros((dim + 2, dim))
 
 
 @kernel()
-def update(x, P, y, H, R, work, frozen):
+def update(x, P, y, H, PHt, S, R, work, frozen):
     """Scalar Joseph-form update (filterpy's ``ExtendedKalmanFilter.update``, dim_z = 1):
-    P = (I - K H) P (I - K H)^T + K R K^T, symmetrised.
+    P = (I - K H) P (I - K H)^T + K R K^T, symmetrised; ``PHt`` = P H^T and S = H P H^T + R
+    (:func:`innovation_variance`).
 
     ``frozen`` (a state index, or -1) gets no gain: the range moves every other state and the
     frozen one's covariance still counts in S (it is a "consider" state for this range). The Joseph
@@ -252,15 +269,22 @@ def update(x, P, y, H, R, work, frozen):
     is the same product in O(dim^2) instead of two dim^3 matrix products.
     """
     n = x.shape[0]
+    if n == 3:
+        _update(x, P, y, H, PHt, S, R, work, frozen, 3)
+    elif n == 4:
+        _update(x, P, y, H, PHt, S, R, work, frozen, 4)
+    elif n == 5:
+        _update(x, P, y, H, PHt, S, R, work, frozen, 5)
+    elif n == 6:
+        _update(x, P, y, H, PHt, S, R, work, frozen, 6)
+    else:
+        _update(x, P, y, H, PHt, S, R, work, frozen, n)
+
+
+@kernel(inline=True)
+def _update(x, P, y, H, PHt, S, R, work, frozen, n):
     T = work[:n]
-    PHt, K, TH = work[n], work[n + 1], work[n + 2]
-    S = R
-    for i in range(n):
-        acc = 0.0
-        for j in range(n):
-            acc += P[i, j] * H[j]
-        PHt[i] = acc
-        S += H[i] * acc
+    K, TH = work[n], work[n + 1]
     for i in range(n):
         K[i] = PHt[i] / S
     if frozen >= 0:
@@ -493,7 +517,7 @@ def run_chunk(
     needs_heading = index[I_HEADING] >= 0
     sigma2 = cfg[C_SIGMA] * cfg[C_SIGMA]
     window = int(cfg[C_DIV_WINDOW])
-    H = np.zeros(x.shape[0])
+    H, PHt = np.zeros(x.shape[0]), np.zeros(x.shape[0])
     work = new_work(x.shape[0])
     while True:
         if i < n_o and j < n_r:
@@ -585,7 +609,7 @@ def run_chunk(
         if index[I_OFFSET] >= 0 and st[S_OFFSET_OPEN] == 0:
             _close(P, index[I_OFFSET])
         h = range_model(x, anchors[slot], index, tags[tag], H)
-        S0 = innovation_variance(P, H)
+        S0 = innovation_variance(P, H, PHt)
         y0 = z - h
         bias = rng[k, R_BIAS]
         if radio_map.shape[1] > 0:
@@ -608,7 +632,7 @@ def run_chunk(
         offset = OFFSET_NONE if index[I_OFFSET] < 0 else (OFFSET_HELD if st[S_OFFSET_OPEN] > 0 else OFFSET_CLOSED)
         if use:
             offset = _offset_range(P, index, st, offset_sums, slot, cfg, t, y, S0, sigma2)
-            update(x, P, y, H, R, work, index[I_OFFSET] if offset != OFFSET_MOVED else -1)
+            update(x, P, y, H, PHt, S, R, work, index[I_OFFSET] if offset != OFFSET_MOVED else -1)
             if offset == OFFSET_OPENED:
                 _open_offset(x, P, index[I_OFFSET], st, cfg[C_OFFSET_PRIOR])
         # Divergence is judged on every range, used or gated (a lost filter gates everything

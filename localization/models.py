@@ -115,14 +115,23 @@ class MotionModel:
 
 @kernel(predict_signature)
 def _predict_odometry(x, P, u, dt, mp):
+    # The state's size as a constant of the code (3, or 4 with a range offset): fixed loops unroll.
+    if x.shape[0] == 3:
+        _odometry_step(x, P, u, dt, mp, 3)
+    else:
+        _odometry_step(x, P, u, dt, mp, 4)
+
+
+@kernel(inline=True)
+def _odometry_step(x, P, u, dt, mp, n):
     # DiffDrive.predict written out so that nothing is allocated: F = I except F[0, 2] = a,
     # F[1, 2] = b, so F P F^T is two row updates then two column updates, in place; Q = G cov_u G^T.
+    # A range offset (n = 4) walks with mp[5] [m^2/s].
     v, w = u[0], u[1]
     th = x[2] + 0.5 * w * dt
     c, s = math.cos(th), math.sin(th)
     d = v * dt
     turn = w * dt
-    n = x.shape[0]  # 3, or 4 with a range offset (a random walk of mp[5] [m^2/s])
     a, b = -d * s, d * c
     for j in range(n):
         P[0, j] += a * P[2, j]
@@ -138,7 +147,7 @@ def _predict_odometry(x, P, u, dt, mp):
     x[2] += turn
 
 
-@kernel()
+@kernel(inline=True)
 def _add_odometry_noise(P, u, dt, d, turn, c, s, mp):
     # Q = G cov_u G^T + the random walks, added to the (x, y, theta) block; cov_u is the row's
     # wheel-speed (co)variances plus the parts that grow with the distance d and the turn.
@@ -164,11 +173,19 @@ def _add_odometry_noise(P, u, dt, d, turn, c, s, mp):
 
 @kernel(predict_signature)
 def _predict_odometry_calibrated(x, P, u, dt, mp):
+    # The state's size as a constant of the code (5, or 6 with a range offset at 3).
+    if x.shape[0] == 5:
+        _calibrated_step(x, P, u, dt, mp, 5)
+    else:
+        _calibrated_step(x, P, u, dt, mp, 6)
+
+
+@kernel(inline=True)
+def _calibrated_step(x, P, u, dt, mp, n):
     # CalibratedDiffDrive.predict, in place as _predict_odometry: the turn is
     # turn (1 + e) + kappa d with kappa, e the last two states, so F = I plus
     # rows 0, 1: a (e2 + d/2 ek + turn/2 ee) and b (...), row 2: d ek + turn ee (k, e = n - 2, n - 1).
     v, w = u[0], u[1]
-    n = x.shape[0]  # 5, or 6 with a range offset (state 3)
     k, e = n - 2, n - 1
     d = v * dt
     turn = w * dt

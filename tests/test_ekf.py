@@ -63,7 +63,9 @@ def test_compiled_steps_match_the_numpy_models_and_filterpy(seed: int, steps: in
         y, R = rng.normal(0, 0.3), rng.uniform(1e-4, 1.0)
         held = motion.index.offset if rng.uniform() < 0.3 else -1  # the offset given no gain
         before = x.copy()
-        kernel.update(x, P, y, H[0], R, kernel.new_work(dim), held)
+        PHt = np.full(dim, np.nan)
+        S = kernel.innovation_variance(P, H[0], PHt) + R
+        kernel.update(x, P, y, H[0], PHt, S, R, kernel.new_work(dim), held)
         if held >= 0:
             ref.update_holding(y, H, R, held)
             assert x[held] == before[held]  # not moved
