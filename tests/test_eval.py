@@ -251,6 +251,25 @@ def test_ablation_runs_motion_models_and_smoothed_variants(tmp_path: Path, capsy
     assert not any("odometry_only_smoothed" in k for k in counts)
 
 
+def test_ablation_leaves_out_and_names_what_a_recording_cannot_run(tmp_path: Path, capsys) -> None:
+    """A recording without odometry (as the outdoor Hanyang runs): an odometry motion model,
+    odometry-only and the oracle are not run on it - before any work, and said in summary.md -
+    while the policies the filter can run there (its constant-velocity model) are."""
+    rec = tmp_path / "no-odometry"
+    simulate_trajectory("case-c", 0, duration=20.0).save(rec)
+    (rec / "odometry.csv").unlink()
+    cfg = tmp_path / "a.toml"
+    cfg.write_text(
+        'seeds = [0]\npolicies = ["fixed", "gating@odometry+calib+offset", "odometry-only", "oracle"]\n'
+        f'[[recordings]]\nname = "outdoor"\npath = "{rec}"\n'
+    )
+    rc, _, _ = run_cli(capsys, "ablate", cfg, "--out", tmp_path / "out", "--workers", "1")
+    rows = (tmp_path / "out" / "results.csv").read_text().splitlines()[1:]
+    assert rc == 0 and [r.split(",")[2] for r in rows] == ["fixed"]
+    summary = (tmp_path / "out" / "summary.md").read_text()
+    assert "gating@odometry+calib+offset on outdoor, odometry-only on outdoor, oracle on outdoor" in summary
+
+
 def test_demo_writes_report_figures_and_a_complete_rrd(small_demo: Path) -> None:
     out = small_demo
     table = (out / "summary.md").read_text()

@@ -15,7 +15,7 @@ from tqdm import tqdm
 
 from data.calibration import ScoreScale
 from data.errors import UserError
-from data.recording import Recording, load_recording
+from data.recording import ODOMETRY, Recording, RecordingFiles, load_recording
 from data.sim import simulate_trajectory
 from eval.ablation.config import AblationConfig, TrainingSpec
 from eval.trajectory_io import Trajectory
@@ -92,11 +92,19 @@ class FilterPolicy:
     def reads_residual(self) -> bool:
         return "residual" in self.chain.reads
 
-    def variants(self, cfg: AblationConfig, simulated: bool) -> list[str]:
+    def variants(self, cfg: AblationConfig, item: Item) -> list[str]:
         """The detector variants it runs with on a recording; [] where it cannot run: the oracles
-        need the simulator's truth, and a real recording's room has no nominal map to train on."""
-        if (self.chain.needs_truth or self.needs_model) and not simulated:
+        need the simulator's truth, a real recording's room has no nominal map to train on, and a
+        motion model that reads odometry needs the recording's (the filter's own rule says)."""
+        from localization.ekf import choose_motion
+
+        if (self.chain.needs_truth or self.needs_model) and not item.simulated:
             return []
+        if not item.has_odometry:
+            try:
+                choose_motion(self.motion, has_odometry=False)
+            except UserError:
+                return []
         return list(cfg.variants) if self.needs_model else ["-"]
 
     def localize(self, rec: Recording, unit: Unit) -> Result:
@@ -122,7 +130,7 @@ class Baseline:
 
     needs_model = reads_residual = logged = False
 
-    def variants(self, cfg: AblationConfig, simulated: bool) -> list[str]:
+    def variants(self, cfg: AblationConfig, item: Item) -> list[str]:
         return ["-"]
 
     def run(self, rec: Recording, unit: Unit) -> Outcome:
@@ -132,6 +140,9 @@ class Baseline:
 
 class DeadReckoning(Baseline):
     """Odometry alone, from where the plain filter initialised (its first estimate)."""
+
+    def variants(self, cfg: AblationConfig, item: Item) -> list[str]:
+        return ["-"] if item.has_odometry else []
 
     def track(self, rec: Recording) -> tuple[np.ndarray, np.ndarray]:
         from eval.pipeline import run
@@ -177,6 +188,7 @@ class Item:
     simulated: bool
     source: str = ""
     trained_on: str = ""  # the nominal scenario of its detector and calibration ('' if real)
+    has_odometry: bool = True
 
 
 def recordings(cfg: AblationConfig, out: Path) -> list[Item]:
@@ -199,7 +211,7 @@ def recordings(cfg: AblationConfig, out: Path) -> list[Item]:
             d = out / "recordings" / f"{name}-imported"
             if not (d / "meta.json").is_file():
                 IMPORTERS[r.importer](src).save(d)
-        items.append(Item(name, 0, d, False))
+        items.append(Item(name, 0, d, False, has_odometry=RecordingFiles(d).has(ODOMETRY)))
     return items
 
 
@@ -324,7 +336,7 @@ def prepare(
     for it in items:
         nominal = it.trained_on or nominals[0]
         for pol, m in methods.items():
-            for v in _labels(cfg, m.variants(cfg, it.simulated)):
+            for v in _labels(cfg, m.variants(cfg, it)):
                 model = models.get(nominal, {}).get(v)
                 units.append(
                     Unit(
@@ -343,6 +355,7 @@ def prepare(
                     )  # fmt: skip
                 )
     made = {
+        "not_run": [f"{pol} on {it.scenario}" for it in items for pol, m in methods.items() if not m.variants(cfg, it)],
         "models": {n: {v: str(p) for v, p in ms.items()} for n, ms in models.items()},
         "residual_calibration": {n: asdict(r) for n, r in residual.items()},
     }

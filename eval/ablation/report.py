@@ -177,7 +177,7 @@ def write_outputs(out: Path, rows: list[dict], cfg_text: str, extra: dict) -> No
     with atomic_file(out / "summary.md") as f:
         f.write(
             "# Ablation\n\n" + (rooms + "\n\n## Every map\n\n" if rooms else "") + summarize(ran) + "\n"
-            + _never_started(rows)
+            + _never_started(rows) + _not_run(extra.get("not_run", []))
         )  # fmt: skip
     figures.save(figures.box_plots(ran, order=POLICY_ORDER), out / "ate_boxplots.png")
     if rooms:
@@ -195,6 +195,16 @@ def _never_started(rows: list[dict]) -> str:
     return (
         f"\nLeft out of every table and ratio: {len(failed)} recording(s) on which the filter never started "
         f"(no self-consistent fix from three or more anchors): {listed}.\n"
+    )
+
+
+def _not_run(pairs: list[str]) -> str:
+    """The methods a recording cannot run (``plan`` leaves them out), so that no row goes missing unsaid."""
+    if not pairs:
+        return ""
+    return (
+        f"\nNot run, as the recording cannot give what the method needs (the oracles and the detector's "
+        f"policies a simulated map, odometry models and odometry-only the recording's odometry): {', '.join(pairs)}.\n"
     )
 
 
