@@ -87,6 +87,7 @@ def _row(out, n, x, P):
 
 _update = K.update.native
 _innovation_variance = K.innovation_variance.native
+_new_work = K.new_work.native
 _range_model = K.range_model.native
 
 
@@ -101,7 +102,7 @@ def model_loop(odo, rng, anchors, tags, index, predict, mp, x, P, u, r_var, out)
     t_now = odo[0, K.O_T] if n_o else 0.0
     dim = x.shape[0]
     H, PHt = np.zeros(dim), np.zeros(dim)
-    work = K.new_work.native(dim)
+    work = _new_work(dim)
     n_out = 0
     while i < n_o or j < n_r:
         is_odo = j >= n_r or (i < n_o and odo[i, K.O_T] <= rng[j, K.R_T])
