@@ -436,6 +436,19 @@ def _offset_range(P, index, st, sums, slot, cfg, t, y, S0, sigma2):
     sums[slot, 2] += y * y
     if t - st[S_OFFSET_T0] < cfg[C_OFFSET_SPAN]:
         return OFFSET_CLOSED
+    # The offset's value is one anchor's mean innovation or 0, so while no anchor's mean comes near
+    # the opening bound the offset stays closed whatever the standard errors: the usual case, told
+    # without a division or square root per anchor (the margin is far wider than their rounding).
+    bound = cfg[C_OFFSET_OPEN] * math.sqrt(sigma2)
+    k = 0
+    near = False
+    for a in range(sums.shape[0]):
+        n = sums[a, 0]
+        if n >= OFFSET_MIN_RANGES:
+            k += 1
+            near = near or abs(sums[a, 1]) > (1.0 - 1e-9) * bound * n
+    if k < OFFSET_MIN_ANCHORS or not near:
+        return OFFSET_CLOSED
     # Each anchor's mean and standard error into the scratch columns 3 and 4, sorted in place (a
     # handful of anchors; nothing is allocated per range).
     k = 0
@@ -445,15 +458,13 @@ def _offset_range(P, index, st, sums, slot, cfg, t, y, S0, sigma2):
             mean = sums[a, 1] / n
             sums[k, 3], sums[k, 4] = mean, math.sqrt(max(sums[a, 2] / n - mean * mean, 0.0) / n)
             k += 1
-    if k < OFFSET_MIN_ANCHORS:
-        return OFFSET_CLOSED
     _sort_column(sums, 3, k)
     _sort_column(sums, 4, k)
     # The middle anchor, the one nearer zero where k is even: half the anchors long is not enough.
     lower, upper = sums[(k - 1) // 2, 3], sums[k // 2, 3]
     value = lower if lower > 0 else (upper if upper < 0 else 0.0)
     se = 0.5 * (sums[(k - 1) // 2, 4] + sums[k // 2, 4])  # the anchors' median standard error
-    if abs(value) <= max(cfg[C_OFFSET_OPEN] * math.sqrt(sigma2), 3.0 * se):
+    if abs(value) <= max(bound, 3.0 * se):
         return OFFSET_CLOSED
     st[S_OFFSET_OPEN], st[S_OFFSET_VALUE] = 1.0, value
     return OFFSET_OPENED
@@ -644,7 +655,7 @@ def run_chunk(
         ring[head] = nis
         if nis > cfg[C_NIS_BOUND]:
             st[S_NIS_ABOVE] += 1
-        st[S_NIS_HEAD] = (head + 1) % window
+        st[S_NIS_HEAD] = head + 1 if head + 1 < window else 0  # (a ring; no integer division per range)
         st[S_NIS_COUNT] = min(st[S_NIS_COUNT] + 1, window)
         # The second sign of a lost filter: self-consistent fixes that keep disagreeing with it. A
         # policy that down-weights (robust) keeps its NIS small however far off it is, and after a
