@@ -16,7 +16,8 @@ in columns, and the few values in neither form go through ``repr`` itself.
 Small files: pyarrow takes 0.2-0.4 s to import here, longer than Python's ``csv`` and ``repr`` take
 for a file under SMALL_FILE bytes or a write of fewer than SMALL_ROWS rows (a 30 s log's whole
 run). Those go through the plain reader and ``repr`` (the form pyarrow's text is rewritten to:
-the same bytes, tested), and a run on a short log never imports pyarrow.
+the same bytes, tested), and a run on a short log never imports pyarrow. Once it is imported, only
+writes under LOADED_SMALL_ROWS rows (where its calls cost more than ``repr``) go that way.
 """
 
 from __future__ import annotations
@@ -40,7 +41,8 @@ if TYPE_CHECKING:
 WRITE_CHUNK = 1 << 13  # rows formatted at a time: memory stays small whatever the length of the log
 READ_BLOCK = 1 << 16  # bytes pyarrow parses at a time; it reads ~32 blocks ahead, so this bounds its memory
 SMALL_FILE = 1 << 20  # [bytes] files read without pyarrow
-SMALL_ROWS = 4096  # writes formatted without pyarrow
+SMALL_ROWS = 4096  # writes formatted without pyarrow while it is not imported
+LOADED_SMALL_ROWS = 1024  # and once it is (1 000 rows of ten numbers: ~13 ms either way here)
 _NEEDS_QUOTES = re.compile('[,"\r\n]')  # a text cell with one of these is quoted
 
 
@@ -153,7 +155,7 @@ def append_files(targets: list[tuple[BinaryIO, list[np.ndarray], str]]) -> None:
     one length; a column that two files share (the same array object) is formatted once."""
     distinct = {id(c): c for _, columns, _ in targets for c in columns}
     n = len(next(iter(distinct.values()))) if distinct else 0
-    if n < SMALL_ROWS:
+    if n < (LOADED_SMALL_ROWS if _arrow.cache_info().currsize else SMALL_ROWS):
         text = {k: _plain_cells(c) for k, c in distinct.items()}
         for f, columns, sep in targets:
             rows = zip(*(text[id(c)] for c in columns), strict=True)

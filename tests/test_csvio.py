@@ -35,19 +35,21 @@ def test_numbers_are_written_as_repr_writes_them(values: np.ndarray) -> None:
     words=st.lists(st.text(st.sampled_from('ab ,"\r\n'), max_size=4), min_size=30, max_size=30),
 )
 def test_a_small_write_is_the_bytes_pyarrow_writes(numbers: np.ndarray, words: list[str]) -> None:
-    """Under SMALL_ROWS rows the cells are written by repr and str, without pyarrow: the same bytes."""
+    """Under SMALL_ROWS rows (LOADED_SMALL_ROWS once pyarrow is imported) the cells are written by
+    repr and str, without pyarrow: the same bytes."""
     import io
 
     n = len(numbers)
     columns = [numbers, np.arange(n) - 3, np.array(words[:n], dtype=str), numbers[::-1].copy()]
     written = {}
-    for small in (csvio.SMALL_ROWS, 0):
+    for small in (n + 1, 0):  # every write plain, then none
         f = io.BytesIO()
         with pytest.MonkeyPatch.context() as m:
             m.setattr(csvio, "SMALL_ROWS", small)
+            m.setattr(csvio, "LOADED_SMALL_ROWS", small)
             csvio.append_files([(f, columns, ","), (f, columns[:2], " ")])
         written[small] = f.getvalue()
-    assert written[csvio.SMALL_ROWS] == written[0]
+    assert written[n + 1] == written[0]
 
 
 def test_a_small_file_reads_as_pyarrow_reads_it(tmp_path: Path, monkeypatch) -> None:
