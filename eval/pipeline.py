@@ -62,7 +62,7 @@ def radio_map(detector: EPSNoDe | None) -> RadioMap | None:
     return None if detector is None else detector.radio_map_
 
 
-CHUNK_ROWS = 10_000  # rows of ranges.csv / odometry.csv read at a time by the streaming localiser
+CHUNK_ROWS = 2_500  # rows of ranges.csv / odometry.csv read at a time by the streaming localiser (its peak memory)
 
 
 @dataclass
@@ -117,8 +117,7 @@ def localize_files(
     states = n_ranges = n_used = 0
     span = (np.inf, -np.inf)  # of the states
     with atomic_dir(out) as tmp:
-        writer = RunWriter(tmp, r.motion)
-        try:
+        with RunWriter(tmp, r.motion) as writer:
             for chunk in r.chunks(odometry, files.chunks(RANGES, chunk_rows)):
                 pos = r.motion.position(chunk.x, head.tag_height)
                 if not smooth:
@@ -140,8 +139,6 @@ def localize_files(
                 odo = Table.concat(odometry_read) if odometry_read else None
                 result = rts(replace(head, odometry=odo), result)
                 writer.write(result.t, result.position, result.heading, result.P, result.diagnostics)
-        finally:
-            writer.close()
     ate, note = _ate(errors, truth, span)
     filtered = None
     if smooth and files.has(GROUND_TRUTH):

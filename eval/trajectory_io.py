@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
-from data.csvio import append_columns, append_files, read_header, read_numbers, write_header
+from data.csvio import WRITE_CHUNK, append_columns, append_files, read_header, read_numbers, write_header
 from data.errors import RecordingError
 from localization.ekf import DIAGNOSTIC_COLUMNS
 from localization.models import MotionModel
@@ -39,13 +39,22 @@ class Trajectory:
 
 
 class RunWriter:
-    """Writes a run's three files chunk by chunk, so a long run streams to disk."""
+    """Writes a run's three files as its states come, so that a long run streams to disk; a context
+    manager, whose clean exit writes what is held.
+
+    The filter hands over what each of its chunks gave, pieces often of a few hundred rows, and
+    formatting costs per call as well as per number: rows are held until ``FLUSH_ROWS`` have come.
+    """
+
+    FLUSH_ROWS = WRITE_CHUNK
 
     def __init__(self, out: Path, motion: MotionModel):
         self.heading = motion.index.heading
         self._files = [open(out / name, "wb") for name in ("trajectory.csv", "diagnostics.csv", "trajectory.tum")]
         write_header(self._files[0], TRAJECTORY_COLUMNS)
         write_header(self._files[1], DIAGNOSTIC_COLUMNS)
+        self._states: list[list[np.ndarray]] = []  # pieces held: the columns of _STATE_COLUMNS
+        self._diagnostics: list[list[np.ndarray]] = []  # and of DIAGNOSTIC_COLUMNS
 
     def write(self, t: np.ndarray, position: np.ndarray, heading: np.ndarray, P: np.ndarray, diagnostics: dict) -> None:
         """States (t, position (n, 3), heading, P (n, dim, dim)) and the diagnostics of their updates."""
@@ -55,16 +64,32 @@ class RunWriter:
         else:  # no heading state (constant velocity: the heading is the velocity's direction)
             nan = np.full(len(P), np.nan)
             cov = [P[:, 0, 0], P[:, 0, 1], P[:, 1, 1], nan, nan, nan]
-        half = heading / 2
-        zero = np.zeros(len(t))
-        x, y = position[:, 0], position[:, 1]
-        tum = [t, x, y, position[:, 2], zero, zero, np.sin(half), np.cos(half)]
-        append_files([(self._files[0], [t, x, y, heading, *cov], ","), (self._files[2], tum, " ")])
-        append_columns(self._files[1], [diagnostics[k] for k in DIAGNOSTIC_COLUMNS])
+        self._states.append([t, position[:, 0], position[:, 1], heading, *cov, position[:, 2]])
+        self._diagnostics.append([np.asarray(diagnostics[k]) for k in DIAGNOSTIC_COLUMNS])
+        self._flush(self.FLUSH_ROWS)
 
-    def close(self) -> None:
-        for f in self._files:
-            f.close()
+    def _flush(self, at_least: int) -> None:
+        if self._states and sum(len(p[0]) for p in self._states) >= max(at_least, 1):
+            t, x, y, heading, *cov, z = (np.concatenate(c) for c in zip(*self._states, strict=True))
+            half = heading / 2
+            zero = np.zeros(len(t))
+            tum = [t, x, y, z, zero, zero, np.sin(half), np.cos(half)]
+            append_files([(self._files[0], [t, x, y, heading, *cov], ","), (self._files[2], tum, " ")])
+            self._states = []
+        if self._diagnostics and sum(len(p[0]) for p in self._diagnostics) >= max(at_least, 1):
+            append_columns(self._files[1], [np.concatenate(c) for c in zip(*self._diagnostics, strict=True)])
+            self._diagnostics = []
+
+    def __enter__(self) -> RunWriter:
+        return self
+
+    def __exit__(self, kind, *_) -> None:
+        try:
+            if kind is None:  # (a run that failed leaves its files to the caller's clean-up)
+                self._flush(0)
+        finally:
+            for f in self._files:
+                f.close()
 
 
 def read_trajectory(path: str | Path) -> Trajectory:

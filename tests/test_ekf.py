@@ -347,7 +347,10 @@ def test_oracles_know_only_what_the_map_change_did(nominal_runs) -> None:
         ("generate:8", "map+novelty+gating"),  # and the radio map read in the streamed loop
     ],
 )
-def test_streaming_from_files_equals_the_in_memory_run(tmp_path, scenario: str, policy: str) -> None:
+def test_streaming_from_files_equals_the_in_memory_run(tmp_path, monkeypatch, scenario: str, policy: str) -> None:
+    from eval.trajectory_io import RunWriter
+
+    monkeypatch.setattr(RunWriter, "FLUSH_ROWS", 1000)  # the writer's held rows go out mid-run too
     rec = simulate_trajectory(scenario, 5, duration=60.0)
     rec.save(tmp_path / "rec")
     det = None
