@@ -53,8 +53,8 @@ class RunWriter:
         self._files = [open(out / name, "wb") for name in ("trajectory.csv", "diagnostics.csv", "trajectory.tum")]
         write_header(self._files[0], TRAJECTORY_COLUMNS)
         write_header(self._files[1], DIAGNOSTIC_COLUMNS)
-        self._states: list[list[np.ndarray]] = []  # pieces held: the columns of _STATE_COLUMNS
-        self._diagnostics: list[list[np.ndarray]] = []  # and of DIAGNOSTIC_COLUMNS
+        self._states: list[list[np.ndarray]] = []  # pieces held: t, x, y, theta, the six covariances, z
+        self._diagnostics: list[list[np.ndarray]] = []  # and DIAGNOSTIC_COLUMNS
 
     def write(self, t: np.ndarray, position: np.ndarray, heading: np.ndarray, P: np.ndarray, diagnostics: dict) -> None:
         """States (t, position (n, 3), heading, P (n, dim, dim)) and the diagnostics of their updates."""
