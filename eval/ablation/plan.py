@@ -82,6 +82,11 @@ class FilterPolicy:
             choose_motion(self.motion)  # the filter's own check of the name
         except UserError as e:
             raise UserError(f"'{name}': {e}") from None
+        try:
+            choose_motion(self.motion, has_odometry=False)  # and its rule of what runs without odometry
+            self.needs_odometry = False
+        except UserError:
+            self.needs_odometry = True
 
     @property
     def needs_model(self) -> bool:
@@ -95,16 +100,11 @@ class FilterPolicy:
     def variants(self, cfg: AblationConfig, item: Item) -> list[str]:
         """The detector variants it runs with on a recording; [] where it cannot run: the oracles
         need the simulator's truth, a real recording's room has no nominal map to train on, and a
-        motion model that reads odometry needs the recording's (the filter's own rule says)."""
-        from localization.ekf import choose_motion
-
+        motion model that reads odometry needs the recording's."""
         if (self.chain.needs_truth or self.needs_model) and not item.simulated:
             return []
-        if not item.has_odometry:
-            try:
-                choose_motion(self.motion, has_odometry=False)
-            except UserError:
-                return []
+        if self.needs_odometry and not item.has_odometry:
+            return []
         return list(cfg.variants) if self.needs_model else ["-"]
 
     def localize(self, rec: Recording, unit: Unit) -> Result:
@@ -128,10 +128,10 @@ class FilterPolicy:
 class Baseline:
     """A method without the filter; its ``track`` gives times and positions."""
 
-    needs_model = reads_residual = logged = False
+    needs_model = reads_residual = logged = needs_odometry = False
 
     def variants(self, cfg: AblationConfig, item: Item) -> list[str]:
-        return ["-"]
+        return [] if self.needs_odometry and not item.has_odometry else ["-"]
 
     def run(self, rec: Recording, unit: Unit) -> Outcome:
         t, p = self.track(rec)
@@ -141,8 +141,7 @@ class Baseline:
 class DeadReckoning(Baseline):
     """Odometry alone, from where the plain filter initialised (its first estimate)."""
 
-    def variants(self, cfg: AblationConfig, item: Item) -> list[str]:
-        return ["-"] if item.has_odometry else []
+    needs_odometry = True
 
     def track(self, rec: Recording) -> tuple[np.ndarray, np.ndarray]:
         from eval.pipeline import run
@@ -332,11 +331,14 @@ def prepare(
     model_digest = {
         (n, v): hashlib.sha256(p.read_bytes()).hexdigest()[:16] for n, ms in models.items() for v, p in ms.items()
     }
-    units = []
+    units, not_run = [], []
     for it in items:
         nominal = it.trained_on or nominals[0]
         for pol, m in methods.items():
-            for v in _labels(cfg, m.variants(cfg, it)):
+            variants = m.variants(cfg, it)
+            if not variants:
+                not_run.append(f"{pol} on {it.scenario}")
+            for v in _labels(cfg, variants):
                 model = models.get(nominal, {}).get(v)
                 units.append(
                     Unit(
@@ -355,7 +357,7 @@ def prepare(
                     )  # fmt: skip
                 )
     made = {
-        "not_run": [f"{pol} on {it.scenario}" for it in items for pol, m in methods.items() if not m.variants(cfg, it)],
+        "not_run": not_run,
         "models": {n: {v: str(p) for v, p in ms.items()} for n, ms in models.items()},
         "residual_calibration": {n: asdict(r) for n, r in residual.items()},
     }
