@@ -34,45 +34,60 @@ from eval.arguments import (
 # -- data --------------------------------------------------------------------------------------------
 
 
-def _importers() -> dict:
-    from data.importers import IMPORTERS  # here: every command builds this parser; only `import` needs them
-
-    return IMPORTERS
+# The options an importer may take, by its parameter's name: (flag, argparse keywords).
+IMPORT_OPTIONS = {
+    "time_offset": (
+        "--time-offset",
+        {"type": real(-3600.0, 3600.0), "help": "add this to the range stamps [s] instead of the offset measured"},
+    ),
+    "map": ("--map", {"type": Path, "help": "the import map (TOML): files or topics, columns or fields, units"}),
+}
 
 
 def _import_args(s: argparse.ArgumentParser) -> None:
-    s.add_argument("dataset", choices=Registry(_importers), metavar="DATASET", help="one of: %(choices)s")
-    s.add_argument("src", type=Path, help="the dataset's folder")
-    s.add_argument("--out", type=Path, required=True, help="recording directory to write")
-    s.add_argument(
-        "--time-offset",
-        type=real(-3600.0, 3600.0),
-        help="hanyang: add this to the range stamps [s] instead of the offset measured against the reference",
-    )
-    s.add_argument(
-        "--map", type=Path, help="rosbag, csv: the import map (TOML: topics or files, fields, units, anchors)"
-    )
+    import inspect
+
+    from data.importers import IMPORTERS
+
+    datasets = s.add_subparsers(dest="dataset", required=True, metavar="DATASET")
+    for name, importer in IMPORTERS.items():
+        doc = sys.modules[importer.__module__].__doc__ or importer.__doc__ or ""
+        d = datasets.add_parser(
+            name,
+            help=doc.strip().splitlines()[0],
+            description=doc,
+            formatter_class=argparse.RawDescriptionHelpFormatter,
+        )
+        d.add_argument("src", type=Path, help="the dataset's folder (or file)")
+        d.add_argument("--out", type=Path, required=True, help="recording directory to write")
+        d.add_argument("--force", action="store_true", help="replace --out if it exists")
+        for k, p in inspect.signature(importer).parameters.items():
+            if k in IMPORT_OPTIONS:
+                flag, options = IMPORT_OPTIONS[k]
+                d.add_argument(flag, required=p.default is inspect.Parameter.empty, **options)
 
 
-@command("import", "convert a public dataset into a recording", _import_args)
+@command(
+    "import", "convert a dataset or your own logs into a recording (import DATASET --help: its options)", _import_args
+)
 def _import(args: argparse.Namespace) -> None:
     import inspect
 
     from data.importers import IMPORTERS
 
+    if args.out.exists() and not args.force:
+        raise UserError(f"{args.out} exists: give another --out, or --force to replace it")
     importer = IMPORTERS[args.dataset]
-    takes = inspect.signature(importer).parameters
-    options = {k: v for k, v in (("time_offset", args.time_offset), ("map", args.map)) if v is not None}
-    for k in options:
-        if k not in takes:
-            raise UserError(f"import {args.dataset}: --{k.replace('_', '-')} is not an option of this importer")
-    for k, p in takes.items():
-        if k != "src" and p.default is inspect.Parameter.empty and k not in options:
-            raise UserError(f"import {args.dataset} needs --{k.replace('_', '-')}")
-    rec = importer(args.src, **options)
+    options = {k: getattr(args, k) for k in inspect.signature(importer).parameters if k in IMPORT_OPTIONS}
+    rec = importer(args.src, **{k: v for k, v in options.items() if v is not None})
     rec.save(args.out)
     extra = f"; range clock offset {rec.meta['time_offset_s']:+.4f} s" if "time_offset_s" in rec.meta else ""
     print(f"wrote {args.out}: {len(rec.ranges)} ranges, {len(rec.anchors)} anchors{extra}")
+    for stream, reasons in rec.meta.get("dropped_rows", {}).items():
+        counts = ", ".join(f"{n} {reason}" for reason, n in reasons.items())
+        print(f"dropped {sum(reasons.values())} {stream} rows that break the format: {counts}")
+    for note in rec.meta.get("import_notes", []):
+        print(f"note: {note}")
 
 
 def _info_args(s: argparse.ArgumentParser) -> None:
@@ -237,6 +252,13 @@ def _localize_args(s: argparse.ArgumentParser) -> None:
     s.add_argument(
         "--smooth", action="store_true", help="also smooth the run (Rauch-Tung-Striebel): the best offline trajectory"
     )
+    s.add_argument(
+        "--output-rate",
+        type=real(0.0, 1e6, open_lo=True),
+        metavar="HZ",
+        help="write the first state of every 1/HZ s and those states' updates (default: every state); "
+        "the filter and the ATE are the whole run's",
+    )
     s.add_argument("--out", type=Path, required=True)
     rerun_args(s)
 
@@ -255,7 +277,10 @@ def _localize(args: argparse.Namespace) -> None:
     config = Config(sigma=args.sigma, motion=args.motion)
     mode, target = _rerun_mode(args)
     # The run streams from the files to the files; only the Rerun view keeps it all in memory.
-    s = localize_files(args.recording, policy, args.out, det, config, keep=mode is not None, smooth=args.smooth)
+    s = localize_files(
+        args.recording, policy, args.out, det, config, keep=mode is not None, smooth=args.smooth,
+        output_rate=args.output_rate,
+    )  # fmt: skip
     used = f"{s.used} of {s.ranges} ranges used"
     ev = s.events
     msg = (
@@ -351,17 +376,23 @@ def _demo(args: argparse.Namespace) -> None:
     print(f"wrote {args.out}: report.md, ate_boxplots.png, results.csv" + (", demo.rrd" if not mode else ""))
 
 
-def build_parser() -> argparse.ArgumentParser:
+def build_parser(command: str | None = None) -> argparse.ArgumentParser:
+    """The parser of every command, or with the options of ``command`` alone (a run builds only its
+    own: the options of ``import`` come from the importers, which another command does not load)."""
     p = Parser(prog="epsnode", description="UWB robot localisation that knows when its radio map has changed.")
     p.add_argument("--debug", action="store_true", help="show tracebacks instead of one-line errors")
     sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
     for name, (help_, arguments, _) in COMMANDS.items():
-        arguments(sub.add_parser(name, help=help_))
+        parser = sub.add_parser(name, help=help_)
+        if command is None or name == command:
+            arguments(parser)
     return p
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = build_parser()
+    words = sys.argv[1:] if argv is None else argv
+    command = next((w for w in words if not w.startswith("-")), None)
+    parser = build_parser(command if command in COMMANDS else None)
     try:
         args = parser.parse_args(argv)
     except SystemExit as e:  # --help (0), or a bad argument already said in one line (2)

@@ -23,7 +23,11 @@ def numeric_options() -> list[tuple[str, str]]:
     parser = build_parser()
     sub = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
     for name, cmd in sub.choices.items():
-        for action in cmd._actions:
+        # A command's own options, and those of its sub-commands (import DATASET): base_args picks one.
+        parsers = [cmd] + [
+            p for a in cmd._actions if isinstance(a, argparse._SubParsersAction) for p in a.choices.values()
+        ]
+        for action in (a for p in parsers for a in p._actions):
             # Our domains are closures named 'parse' (eval.arguments.integer / real).
             if action.option_strings and getattr(action.type, "__name__", "") == "parse":
                 out.append((name, action.option_strings[0]))
@@ -41,7 +45,7 @@ def files(tmp_path_factory) -> dict[str, Path]:
 def base_args(command: str, f: dict[str, Path], out: Path) -> list[str]:
     rec, run = str(f["rec"]), str(f["run"])
     return {
-        "import": ["labyrinth", str(f["root"] / "no-such-dataset"), "--out", str(out)],
+        "import": ["hanyang", str(f["root"] / "no-such-dataset"), "--out", str(out)],
         "simulate": ["nominal", "--kind", "trajectory", "--duration", "2", "--out", str(out)],
         "simulate-paper": ["--out", str(out)],
         "train": [rec, "--epochs", "1", "--out", str(out / "m.pt")],

@@ -141,4 +141,4 @@ def test_a_bad_map_is_one_line(tmp_path: Path, capsys) -> None:
     )
     assert rc == 2 and err.count("\n") == 1 and "[ranges] needs topic, anchor_id and range" in err
     rc, _, err = run_cli(capsys, "import", "rosbag", tmp_path / "x.bag", "--out", tmp_path / "o")
-    assert rc == 2 and "needs --map" in err
+    assert rc == 2 and err.count("\n") == 1 and "the following arguments are required: --map" in err

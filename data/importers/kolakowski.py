@@ -22,7 +22,6 @@ import re
 from pathlib import Path
 
 import numpy as np
-from tqdm import tqdm
 
 from data.errors import RecordingError
 from data.recording import ANCHORS, GRID, RANGES, Recording, make_table
@@ -130,6 +129,8 @@ def import_kolakowski(src: str | Path, progress: bool = True) -> Recording:
 
     cols: dict[str, list[np.ndarray]] = {}
     cirs, t_offset = [], 0.0
+    from tqdm import tqdm  # here: the command line lists the importers without loading it
+
     for log in tqdm(logs, desc="kolakowski logs", disable=None if progress else True, unit="log"):
         number = log.stem
         if number not in pairs or number not in labels:
