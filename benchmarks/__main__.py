@@ -157,18 +157,22 @@ def bench_scaling(quick: bool) -> dict:
     return out
 
 
-def _simulate_in_child(path: Path, duration: float, n_anchors: int) -> None:
+def _simulate_in_child(path: Path, duration: float, n_anchors: int, rate: float | None = None) -> None:
     """Simulate in a child process, so that this process stays small for the measurements after it."""
     code = (
         "import pathlib; from benchmarks.__main__ import _simulate_long; "
-        f"_simulate_long(pathlib.Path({str(path)!r}), {duration}, {n_anchors})"
+        f"_simulate_long(pathlib.Path({str(path)!r}), {duration}, {n_anchors}, {rate})"
     )
     subprocess.run([sys.executable, "-c", code], check=True)
 
 
-def _simulate_long(path: Path, duration: float, n_anchors: int) -> None:
+def _simulate_long(path: Path, duration: float, n_anchors: int, rate: float | None = None) -> None:
+    """The nominal office with ``n_anchors`` on an ellipse, ranges at ``rate`` Hz in all (10 Hz per
+    anchor by default); a high rate's recording is made in blocks and saved without its CIRs (a
+    range-only run does not read them)."""
     import dataclasses
 
+    from data.recording import RANGES, Table
     from data.sim import load_scenario, simulate_trajectory
 
     sc = load_scenario("nominal")
@@ -177,7 +181,14 @@ def _simulate_long(path: Path, duration: float, n_anchors: int) -> None:
         c = np.array(sc.size[:2]) / 2
         pos = np.column_stack([c[0] + 2.6 * np.cos(ang), c[1] + 2.3 * np.sin(ang), np.full(n_anchors, 2.0)])
         sc = dataclasses.replace(sc, anchors=pos, anchor_ids=np.arange(1, n_anchors + 1))
-    simulate_trajectory(sc, 0, duration=duration, twr_rate_hz=10.0 * n_anchors).save(path)
+    if rate is None:
+        simulate_trajectory(sc, 0, duration=duration, twr_rate_hz=10.0 * n_anchors).save(path)
+        return
+    rec = simulate_trajectory(sc, 0, duration=duration, twr_rate_hz=rate, measure_block=50_000)
+    r = rec.ranges
+    ranges = Table(RANGES, {k: v for k, v in r.columns.items() if k not in ("cir_row", "fp_index")}, r.extra)
+    meta = {k: v for k, v in rec.meta.items() if k != "cir_length"}
+    dataclasses.replace(rec, ranges=ranges, cir=None, meta=meta).save(path)
 
 
 def _event_buffers(rec):
@@ -254,10 +265,10 @@ def bench_kernel(quick: bool) -> dict:
 BASELINE_COMMIT = "37bf2e9"
 
 
-def _baseline_worktree(where: Path) -> Path | None:
+def _baseline_worktree(where: Path, commit: str = BASELINE_COMMIT) -> Path | None:
     root = Path(__file__).resolve().parents[1]
     done = subprocess.run(
-        ["git", "-C", str(root), "worktree", "add", "--detach", str(where), BASELINE_COMMIT], capture_output=True
+        ["git", "-C", str(root), "worktree", "add", "--detach", str(where), commit], capture_output=True
     )
     return where if done.returncode == 0 else None
 
@@ -314,6 +325,71 @@ def bench_localize_long(quick: bool) -> dict:
         f"localize_{minutes}min_max_state_difference": diff,
         f"localize_{minutes}min_outputs_rewritten_byte_identical": float(same_bytes),
     }
+
+
+# The code before the high-rate work (compiled fixes and writer, --output-rate, larger chunks).
+HIGH_RATE_BASELINE = "cd3e6ad"
+
+
+def bench_high_rate(quick: bool) -> dict:
+    """``epsnode localize`` (gating) on a simulated 2 kHz, 8-anchor log of 10 minutes (1 with
+    --quick): today's code against HIGH_RATE_BASELINE's, alternating, every state written; then
+    today's with ``--output-rate 100`` (ranges a second, end to end); and, without --quick, the peak
+    memory of an hour of the same rate (the log six times over, each copy 10 minutes later)."""
+    minutes = 1 if quick else 10
+    with tempfile.TemporaryDirectory() as d:
+        d = Path(d)
+        _simulate_in_child(d / "rec", 60.0 * minutes, 8, 2000.0)
+        n_ranges = sum(1 for _ in open(d / "rec" / "ranges.csv")) - 1
+        old = _baseline_worktree(d / "baseline", HIGH_RATE_BASELINE)
+        if old is None:
+            return {"skipped": f"no git worktree of {HIGH_RATE_BASELINE} (not a git checkout?)"}
+        try:
+            best = _alternating(3, d, {"old": old, "new": None}, "localize", str(d / "rec"))
+        finally:
+            _remove_worktree(old)
+        same = all(
+            (d / "old" / f).read_bytes() == (d / "new" / f).read_bytes()
+            for f in ("trajectory.csv", "diagnostics.csv", "trajectory.tum")
+        )
+        thin = _alternating(3, d, {"thin": None}, "localize", str(d / "rec"), "--output-rate", "100")["thin"]
+        out = {
+            "high_rate_ranges": n_ranges,
+            f"high_rate_{minutes}min_baseline_s": best["old"][0],
+            f"high_rate_{minutes}min_s": best["new"][0],
+            "high_rate_speedup": best["old"][0] / best["new"][0],
+            "high_rate_outputs_byte_identical": float(same),
+            "high_rate_output_rate_100_s": thin[0],
+            "high_rate_output_rate_100_ranges_per_s": n_ranges / thin[0],
+            "high_rate_output_rate_100_peak_rss_mb": thin[1],
+        }
+        if not quick:
+            _repeat_recording(d / "rec", d / "hour", 6, 60.0 * minutes)
+            hour = _alternating(1, d, {"hour": None}, "localize", str(d / "hour"), "--output-rate", "100")["hour"]
+            out["high_rate_1h_output_rate_100_s"] = hour[0]
+            out["high_rate_1h_peak_rss_mb"] = hour[1]
+            out["high_rate_1h_peak_rss_over_10min"] = hour[1] / thin[1]
+    return out
+
+
+def _repeat_recording(src: Path, dst: Path, times: int, period: float) -> None:
+    """``src`` ``times`` over, copy k shifted by k * period [s] (the robot jumps back to its start)."""
+    import dataclasses
+
+    from data import load_recording
+    from data.recording import Table
+
+    rec = load_recording(src)
+
+    def repeated(table: Table) -> Table:
+        cols = {
+            k: np.concatenate([v + i * period if k == "t" else v for i in range(times)])
+            for k, v in table.columns.items()
+        }
+        return Table(table.schema, cols, {k: np.concatenate([v] * times) for k, v in table.extra.items()})
+
+    parts = {name: repeated(getattr(rec, name)) for name in ("ranges", "odometry", "ground_truth")}
+    dataclasses.replace(rec, **parts).save(dst)
 
 
 def bench_labyrinth() -> dict:
@@ -411,6 +487,10 @@ TARGETS = {
     "localize_labyrinth_wall_s": ("<=", 0.5),
     "ablation_speedup_2_workers": (">=", 1.7),
     "ablation_results_equal_across_executors": (">=", 1.0),
+    "high_rate_speedup": (">=", 3.0),
+    "high_rate_output_rate_100_ranges_per_s": (">=", 300_000.0),
+    "high_rate_outputs_byte_identical": (">=", 1.0),
+    "high_rate_1h_peak_rss_over_10min": ("<=", 1.25),
 }
 
 
@@ -418,7 +498,7 @@ def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m benchmarks", description=__doc__.splitlines()[0])
     p.add_argument("--out", type=Path, default=Path("benchmarks/results.json"))
     p.add_argument("--quick", action="store_true", help="shorter logs, no 16x scaling (a smoke run)")
-    names = ["ekf", "kernel", "novelty", "simulator", "demo", "scaling", "long", "labyrinth", "ablation"]
+    names = ["ekf", "kernel", "novelty", "simulator", "demo", "scaling", "long", "high-rate", "labyrinth", "ablation"]
     p.add_argument("--skip", nargs="*", default=[], choices=names)
     p.add_argument("--only", nargs="*", default=[], choices=names, help="run just these")
     args = p.parse_args(argv)
@@ -433,6 +513,7 @@ def main(argv: list[str] | None = None) -> int:
         ("demo", bench_demo),
         ("scaling", lambda: bench_scaling(args.quick)),
         ("long", lambda: bench_localize_long(args.quick)),
+        ("high-rate", lambda: bench_high_rate(args.quick)),
         ("labyrinth", bench_labyrinth),
         ("ablation", lambda: bench_ablation(args.quick)),
     ):

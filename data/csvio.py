@@ -1,4 +1,4 @@
-"""CSV files in columns, read and written with pyarrow.
+"""CSV files in columns: read with pyarrow, written by compiled code.
 
 Reading: pyarrow's streaming CSV reader parses the numbers (correctly rounded) and text, a block at
 a time, into columns of exactly ``chunk_rows`` rows. It is strict - no blank line, no stray space
@@ -9,25 +9,22 @@ column of the first error. Files that are well formed never reach it.
 
 Writing: numbers in their shortest exact form, as Python's ``repr`` writes them (``0.1``, ``1.0``,
 ``2.5e-05``), so that a value read back is the value written and the same values give the same
-bytes. pyarrow casts the numbers to text (the same shortest digits); where its notation differs
-from ``repr`` (no ``.0`` on an integral value, exponents below 1e-4 and from 1e16) it is rewritten
-in columns, and the few values in neither form go through ``repr`` itself.
+bytes. ``data.shortest`` (numba) writes whole lines at 50-150 ns a number here.
 
-Small files: pyarrow takes 0.2-0.4 s to import here, longer than Python's ``csv`` and ``repr`` take
-for a file under SMALL_FILE bytes or a write of fewer than SMALL_ROWS rows (a 30 s log's whole
-run). Those go through the plain reader and ``repr`` (the form pyarrow's text is rewritten to:
-the same bytes, tested), and a run on a short log never imports pyarrow. Once it is imported, only
-writes under LOADED_SMALL_ROWS rows (where its calls cost more than ``repr``) go that way.
+Small files: pyarrow takes 0.2-0.4 s to import here, numba and the formatter's cached code 0.5 s,
+longer than Python's ``csv`` and ``repr`` take for a file under SMALL_FILE bytes or a write of fewer
+than SMALL_ROWS rows (a 30 s log's whole run). Those go through the plain reader and ``repr`` (the
+same bytes, tested), and a run on a short log imports neither. Once the formatter is loaded, only
+writes under LOADED_SMALL_ROWS rows go that way.
 """
 
 from __future__ import annotations
 
 import csv
 import functools
-import os
 import re
+import sys
 from collections.abc import Iterator
-from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import TYPE_CHECKING, BinaryIO
 
@@ -41,8 +38,8 @@ if TYPE_CHECKING:
 WRITE_CHUNK = 1 << 13  # rows formatted at a time: memory stays small whatever the length of the log
 READ_BLOCK = 1 << 16  # bytes pyarrow parses at a time; it reads ~32 blocks ahead, so this bounds its memory
 SMALL_FILE = 1 << 20  # [bytes] files read without pyarrow
-SMALL_ROWS = 4096  # writes formatted without pyarrow while it is not imported
-LOADED_SMALL_ROWS = 1024  # and once it is (1 000 rows of ten numbers: ~13 ms either way here)
+SMALL_ROWS = 4096  # writes formatted by repr while the compiled formatter is not loaded
+LOADED_SMALL_ROWS = 64  # and once it is
 _NEEDS_QUOTES = re.compile('[,"\r\n]')  # a text cell with one of these is quoted
 
 
@@ -60,77 +57,6 @@ def _arrow():
 
 
 # -- writing -------------------------------------------------------------------------------------------
-
-
-def format_numbers(values: np.ndarray) -> pa.Array:
-    """Numbers as text in their shortest exact form, exactly as ``repr`` (and numpy's ``str``) write them."""
-    pa, pc, _ = _arrow()
-    values = np.asarray(values)
-    if values.dtype.kind in "iub":
-        return pc.cast(pa.array(values.astype(np.int64)), pa.string())
-    v = values.astype(np.float64)
-    if len(v) > 1 and np.all(v.view(np.int64) == v[:1].view(np.int64)):  # one value (bit for bit): once
-        return pc.take(format_numbers(v[:1]), pa.array(np.zeros(len(v), np.int64)))
-    text = pc.cast(pa.array(v), pa.string())  # the shortest digits, in pyarrow's notation
-    # Where the notations differ, the values are picked out by magnitude (a double's decimal
-    # exponent grows with it) and rewritten on their own, with plain string kernels.
-    magnitude = np.abs(v)
-    finite = np.isfinite(v)
-    has_exponent = np.asarray(pc.match_substring(text, "e"))
-    with np.errstate(invalid="ignore"):
-        plain = finite & (((magnitude >= 1e-4) & (magnitude < 1e16)) | (v == 0))  # repr writes no exponent
-        integral = plain & ~has_exponent & (v == np.trunc(v))  # repr "1.0", pyarrow "1"
-    if integral.any():
-        text = _rewrite(text, integral, lambda t: pc.binary_join_element_wise(t, ".0", ""))
-    for low, lead, exponent in ((1e-5, 6, "e-05"), (1e-6, 7, "e-06")):  # repr "1.5e-05", pyarrow "0.000015"
-        picked = finite & (magnitude >= low) & (magnitude < 10 * low)
-        if picked.any():
-            rewritten = _to_exponent(magnitude[picked], lead, exponent)
-            negative = v[picked] < 0
-            if negative.any():
-                signed = pc.binary_join_element_wise("-", rewritten, "")
-                rewritten = pc.if_else(pa.array(negative), signed, rewritten)
-            text = pc.replace_with_mask(text, pa.array(picked), rewritten)
-    one_digit = finite & (magnitude >= 1e-9) & (magnitude < 1e-6)  # repr "1.5e-07", pyarrow "1.5e-7"
-    if one_digit.any():
-        text = _rewrite(
-            text, one_digit, lambda t: pc.binary_join_element_wise(pc.utf8_slice_codeunits(t, 0, -1), "0",
-                                                                   pc.utf8_slice_codeunits(t, -1), "")
-        )  # fmt: skip
-    # The rest - pyarrow's exponent form where repr has none (1e+14, 5.6e+14), nan, inf - as repr writes it.
-    odd = (plain & has_exponent) | ~finite
-    if odd.any():
-        text = pc.replace_with_mask(text, pa.array(odd), pa.array([repr(x) for x in v[odd].tolist()], pa.string()))
-    return text
-
-
-def _rewrite(text: pa.Array, mask: np.ndarray, fn) -> pa.Array:
-    pa, pc, _ = _arrow()
-    selected = pa.array(mask)
-    return pc.replace_with_mask(text, selected, fn(pc.filter(text, selected)))
-
-
-def _to_exponent(magnitude: np.ndarray, lead: int, exponent: str) -> pa.Array:
-    """Positive numbers of one decimal exponent that pyarrow writes "0.000015" (the first digit at
-    index ``lead``) as "1.5e-05"."""
-    pa, pc, _ = _arrow()
-    text = pc.cast(pa.array(magnitude), pa.string())
-    first, rest = pc.utf8_slice_codeunits(text, lead, lead + 1), pc.utf8_slice_codeunits(text, lead + 1)
-    return pc.replace_substring(pc.binary_join_element_wise(first, ".", rest, exponent, ""), ".e", "e")
-
-
-def format_text(values: np.ndarray) -> pa.Array:
-    """Text cells (a column the format does not know), quoted where CSV needs it."""
-    pa, pc, _ = _arrow()
-    text = pa.array(np.asarray(values, dtype=str).tolist(), pa.string())
-    needs = pc.match_substring_regex(text, _NEEDS_QUOTES.pattern)
-    quoted = pc.binary_join_element_wise('"', pc.replace_substring(text, '"', '""'), '"', "")
-    return pc.if_else(needs, quoted, text)
-
-
-def format_cells(values: np.ndarray) -> pa.Array:
-    values = np.asarray(values)
-    return format_text(values) if values.dtype.kind in "US" else format_numbers(values)
 
 
 def write_header(f: BinaryIO, names: list[str] | tuple[str, ...], sep: str = ",") -> None:
@@ -152,42 +78,33 @@ def append_columns(f: BinaryIO, columns: list[np.ndarray], sep: str = ",") -> No
 
 def append_files(targets: list[tuple[BinaryIO, list[np.ndarray], str]]) -> None:
     """Rows appended to several files at once, each ``(file, columns, separator)``, all columns of
-    one length; a column that two files share (the same array object) is formatted once."""
-    distinct = {id(c): c for _, columns, _ in targets for c in columns}
-    n = len(next(iter(distinct.values()))) if distinct else 0
-    if n < (LOADED_SMALL_ROWS if _arrow.cache_info().currsize else SMALL_ROWS):
-        text = {k: _plain_cells(c) for k, c in distinct.items()}
+    one length."""
+    n = len(targets[0][1][0]) if targets and targets[0][1] else 0
+    if n < (LOADED_SMALL_ROWS if "data.shortest" in sys.modules else SMALL_ROWS):
         for f, columns, sep in targets:
-            rows = zip(*(text[id(c)] for c in columns), strict=True)
+            rows = zip(*(_plain_cells(c) for c in columns), strict=True)
             f.write("".join(sep.join(row) + "\n" for row in rows).encode())
         return
-    pc = _arrow()[1]
+    from data.shortest import rows_text  # (numba: loaded by the first write this large)
+
     for lo in range(0, n, WRITE_CHUNK):
-        # pyarrow's kernels release the GIL: the columns are formatted side by side.
-        chunks = [c[lo : lo + WRITE_CHUNK] for c in distinct.values()]
-        text = dict(zip(distinct, _pool().map(format_cells, chunks), strict=True))
         for f, columns, sep in targets:
-            cells = [text[id(c)] for c in columns]
-            lines = pc.binary_join_element_wise(pc.binary_join_element_wise(*cells, sep), "", "\n")
-            offsets, data = lines.buffers()[1], lines.buffers()[2]
-            bounds = np.frombuffer(offsets, dtype=np.int32)[lines.offset : lines.offset + len(lines) + 1]
-            f.write(data[int(bounds[0]) : int(bounds[-1])])
+            f.write(rows_text([c[lo : lo + WRITE_CHUNK] for c in columns], sep, quote))
+
+
+def quote(text: str) -> str:
+    """A text cell as CSV writes it: in double quotes (doubled inside) where it holds , " or a line end."""
+    return '"' + text.replace('"', '""') + '"' if _NEEDS_QUOTES.search(text) else text
 
 
 def _plain_cells(values: np.ndarray) -> list[str]:
-    """One column's cells as :func:`format_cells` writes them, by ``repr`` and ``str``."""
+    """One column's cells as ``data.shortest.rows_text`` writes them, by ``repr`` and ``str``."""
     values = np.asarray(values)
     if values.dtype.kind in "US":
-        cells = np.asarray(values, dtype=str).tolist()
-        return ['"' + s.replace('"', '""') + '"' if _NEEDS_QUOTES.search(s) else s for s in cells]
+        return [quote(s) for s in np.asarray(values, dtype=str).tolist()]
     if values.dtype.kind in "iub":
         return [str(v) for v in values.astype(np.int64).tolist()]
     return [repr(v) for v in values.astype(np.float64).tolist()]
-
-
-@functools.cache
-def _pool() -> ThreadPoolExecutor:
-    return ThreadPoolExecutor(max_workers=os.cpu_count() or 1, thread_name_prefix="csvio")
 
 
 # -- reading -------------------------------------------------------------------------------------------

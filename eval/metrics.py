@@ -25,6 +25,72 @@ def error_statistics(e: np.ndarray) -> dict:
     }
 
 
+class ErrorAccumulator:
+    """:func:`error_statistics` of error norms that come chunk by chunk, in bounded memory: exact
+    while at most ``exact`` have come (every log here but hours at kHz rates); past that, the count,
+    mean, RMS and maximum stay exact sums and the median and p95 come from a histogram of bins
+    0.01 % wide (from 1 um to 10 km), interpolated within their bin."""
+
+    BIN_LO, BIN_HI, BIN_WIDTH = 1e-6, 1e4, 1e-4  # [m], and the bins' relative width
+
+    def __init__(self, exact: int = 1 << 21):
+        self.exact = exact
+        self._held: list[np.ndarray] = []
+        self._n = 0
+        self._sum = self._sum2 = 0.0
+        self._max = -np.inf
+        self._counts: np.ndarray | None = None
+
+    @property
+    def n(self) -> int:
+        return self._n
+
+    def add(self, e: np.ndarray) -> None:
+        e = np.asarray(e, float)
+        if not len(e):
+            return
+        self._n += len(e)
+        self._sum += float(np.sum(e))
+        self._sum2 += float(np.sum(e * e))
+        self._max = max(self._max, float(np.max(e)))
+        if self._counts is None and self._n <= self.exact:
+            self._held.append(e)
+            return
+        if self._counts is None:  # past the exact limit: what was held goes into the histogram
+            n_bins = int(np.ceil(np.log(self.BIN_HI / self.BIN_LO) / np.log1p(self.BIN_WIDTH))) + 2
+            self._counts = np.zeros(n_bins, np.int64)
+            held, self._held = self._held, []
+            for h in held:
+                self._bin(h)
+        self._bin(e)
+
+    def _bin(self, e: np.ndarray) -> None:
+        k = np.floor(np.log(np.maximum(e, self.BIN_LO) / self.BIN_LO) / np.log1p(self.BIN_WIDTH)) + 1
+        k[e < self.BIN_LO] = 0
+        self._counts += np.bincount(np.minimum(k, len(self._counts) - 1).astype(np.int64), minlength=len(self._counts))
+
+    def statistics(self) -> dict:
+        if self._counts is None:
+            return error_statistics(np.concatenate(self._held) if self._held else np.zeros(0))
+        return {
+            "rmse": float(np.sqrt(self._sum2 / self._n)),
+            "mean": self._sum / self._n,
+            "median": self._quantile(0.5),
+            "p95": self._quantile(0.95),
+            "max": self._max,
+            "n": self._n,
+        }
+
+    def _quantile(self, q: float) -> float:
+        rank = q * (self._n - 1)  # numpy's linear rule, on the histogram
+        cum = np.cumsum(self._counts)
+        k = int(np.searchsorted(cum, rank, side="right"))
+        below = cum[k - 1] if k else 0
+        lo = 0.0 if k == 0 else self.BIN_LO * (1 + self.BIN_WIDTH) ** (k - 1)
+        hi = self.BIN_LO * (1 + self.BIN_WIDTH) ** k
+        return float(min(lo + (hi - lo) * (rank - below) / max(self._counts[k], 1), self._max))
+
+
 def rpe(estimate: np.ndarray, truth: np.ndarray, delta: float = 1.0) -> dict:
     """Relative position error over travelled distances of ``delta`` metres (of the ground truth).
 

@@ -14,10 +14,11 @@ import numpy as np
 
 from data.atomic import atomic_dir
 from data.calibration import ScoreScale
+from data.prefetch import prefetch
 from data.radiomap import RadioMap
 from data.recording import GROUND_TRUTH, ODOMETRY, RANGES, Recording, RecordingFiles, Table
 from eval.association import associate, default_max_gap, no_pairs_reason
-from eval.metrics import error_statistics
+from eval.metrics import ErrorAccumulator
 from eval.trajectory_io import RunWriter
 from localization.ekf import Config, Result, Run, localize
 from localization.ranges import RangeRows, ResidualScorer, Scorer
@@ -62,7 +63,7 @@ def radio_map(detector: EPSNoDe | None) -> RadioMap | None:
     return None if detector is None else detector.radio_map_
 
 
-CHUNK_ROWS = 2_500  # rows of ranges.csv / odometry.csv read at a time by the streaming localiser (its peak memory)
+CHUNK_ROWS = 10_000  # rows of ranges.csv / odometry.csv read at a time by the streaming localiser (its peak memory)
 
 
 @dataclass
@@ -90,6 +91,7 @@ def localize_files(
     chunk_rows: int = CHUNK_ROWS,
     keep: bool = False,
     smooth: bool = False,
+    output_rate: float | None = None,
 ) -> StreamSummary:
     """``epsnode localize``: stream a recording directory through the filter into ``out``.
 
@@ -99,7 +101,9 @@ def localize_files(
     ``keep`` also keeps the whole run in memory (``StreamSummary.result``, for the Rerun view).
     ``smooth`` keeps it to smooth it (``localization.smoother``): trajectory.csv and .tum then hold
     the smoothed states and covariances, diagnostics.csv the forward pass's decisions, and ``ate`` is
-    the smoothed trajectory's (``ate_filtered`` the filter's).
+    the smoothed trajectory's (``ate_filtered`` the filter's). ``output_rate`` [Hz]: the files hold
+    the first state of every 1/rate s and those states' updates (``RunWriter``); the ATE and the
+    counts are the whole run's.
     """
     files = RecordingFiles(recording)
     head = files.head()
@@ -112,23 +116,24 @@ def localize_files(
     if smooth:
         odometry = _keeping(odometry, odometry_read)
     truth = TruthCursor(files.chunks(GROUND_TRUTH, chunk_rows)) if files.has(GROUND_TRUTH) else None
-    errors: list[np.ndarray] = []
+    errors = ErrorAccumulator()  # of the states' positions against the truth: the ATE, in bounded memory
     kept = []
     states = n_ranges = n_used = 0
     span = (np.inf, -np.inf)  # of the states
     with atomic_dir(out) as tmp:
-        with RunWriter(tmp, r.motion) as writer:
-            for chunk in r.chunks(odometry, files.chunks(RANGES, chunk_rows)):
+        with RunWriter(tmp, r.motion, output_rate) as writer:
+            # The range file is parsed a chunk or two ahead, beside the filter (data.prefetch).
+            for chunk in r.chunks(odometry, prefetch(files.chunks(RANGES, chunk_rows))):
                 pos = r.motion.position(chunk.x, head.tag_height)
                 if not smooth:
-                    writer.write(chunk.t, pos, r.motion.heading(chunk.x), chunk.P, chunk.diagnostics)
+                    writer.write(chunk.t, pos, r.motion.heading(chunk.x), chunk.P, chunk.diagnostics, chunk.kind)
                 states += len(chunk.t)
                 if len(chunk.t):
                     span = (min(span[0], chunk.t[0]), max(span[1], chunk.t[-1]))
                 n_ranges += len(chunk.diagnostics["used"])
                 n_used += int(np.sum(chunk.diagnostics["used"]))
                 if truth is not None:
-                    errors.append(truth.errors(chunk.t, pos[:, :2]))
+                    errors.add(truth.errors(chunk.t, pos[:, :2]))
                 if keep or smooth:
                     kept.append(chunk)
             r.localizer.require_initialised()
@@ -138,13 +143,15 @@ def localize_files(
 
                 odo = Table.concat(odometry_read) if odometry_read else None
                 result = rts(replace(head, odometry=odo), result)
-                writer.write(result.t, result.position, result.heading, result.P, result.diagnostics)
+                writer.write(result.t, result.position, result.heading, result.P, result.diagnostics, result.kind)
     ate, note = _ate(errors, truth, span)
     filtered = None
     if smooth and files.has(GROUND_TRUTH):
         filtered = ate
         cursor = TruthCursor(files.chunks(GROUND_TRUTH, chunk_rows))
-        ate, note = _ate([cursor.errors(result.t, result.position[:, :2])], cursor, span)
+        smoothed = ErrorAccumulator()
+        smoothed.add(cursor.errors(result.t, result.position[:, :2]))
+        ate, note = _ate(smoothed, cursor, span)
     return StreamSummary(
         Path(out),
         r.motion.name,
@@ -167,13 +174,12 @@ def _keeping(chunks: Iterator[Table], into: list[Table]) -> Iterator[Table]:
         yield chunk
 
 
-def _ate(errors: list[np.ndarray], truth: TruthCursor | None, span: tuple) -> tuple[dict | None, str]:
+def _ate(errors: ErrorAccumulator, truth: TruthCursor | None, span: tuple) -> tuple[dict | None, str]:
     """ATE statistics of the paired error norms, or None and why not (one line)."""
     if truth is None:
         return None, "no ATE: the recording has no ground truth"
-    paired = np.concatenate(errors) if errors else np.zeros(0)
-    if len(paired):
-        return error_statistics(paired), ""
+    if errors.n:
+        return errors.statistics(), ""
     return None, no_pairs_reason(np.array(span), np.array(truth.span), truth.max_gap)
 
 

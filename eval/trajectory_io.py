@@ -6,12 +6,14 @@ stamp keeps its milliseconds.
 
 from __future__ import annotations
 
+from collections import deque
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from data.csvio import WRITE_CHUNK, append_columns, append_files, read_header, read_numbers, write_header
+from data.csvio import WRITE_CHUNK, append_files, read_header, read_numbers, write_header
 from data.errors import RecordingError
 from localization.ekf import DIAGNOSTIC_COLUMNS
 from localization.models import MotionModel
@@ -44,20 +46,49 @@ class RunWriter:
 
     The filter hands over what each of its chunks gave, pieces often of a few hundred rows, and
     formatting costs per call as well as per number: rows are held until ``FLUSH_ROWS`` have come.
+    They are formatted and written by a thread of the writer's own (the formatter releases the
+    GIL), beside the filter's next chunks; at most ``PENDING`` flushes wait for it, so memory stays
+    bounded, and an error there comes back at the next write or at the exit.
+
+    ``rate`` [Hz]: write only the first state of every 1/rate s (counted from t = 0) and the
+    diagnostics of those that are range updates - a 2 kHz log's files at the rate a user reads them;
+    the filter and what is computed from its states (the ATE) are unchanged. None: every state.
     """
 
     FLUSH_ROWS = WRITE_CHUNK
+    PENDING = 2
 
-    def __init__(self, out: Path, motion: MotionModel):
+    def __init__(self, out: Path, motion: MotionModel, rate: float | None = None):
+        self.rate = rate
+        self._tick = -np.inf  # the 1/rate period of the last state written
         self.heading = motion.index.heading
         self._files = [open(out / name, "wb") for name in ("trajectory.csv", "diagnostics.csv", "trajectory.tum")]
         write_header(self._files[0], TRAJECTORY_COLUMNS)
         write_header(self._files[1], DIAGNOSTIC_COLUMNS)
         self._states: list[list[np.ndarray]] = []  # pieces held: t, x, y, theta, the six covariances, z
         self._diagnostics: list[list[np.ndarray]] = []  # and DIAGNOSTIC_COLUMNS
+        self._thread = ThreadPoolExecutor(max_workers=1, thread_name_prefix="run-writer")
+        self._pending: deque[Future] = deque()
 
-    def write(self, t: np.ndarray, position: np.ndarray, heading: np.ndarray, P: np.ndarray, diagnostics: dict) -> None:
-        """States (t, position (n, 3), heading, P (n, dim, dim)) and the diagnostics of their updates."""
+    def write(
+        self,
+        t: np.ndarray,
+        position: np.ndarray,
+        heading: np.ndarray,
+        P: np.ndarray,
+        diagnostics: dict,
+        kind: np.ndarray,
+    ) -> None:
+        """States (t, position (n, 3), heading, P (n, dim, dim)), their kinds (1: a range update) and
+        the diagnostics of their range updates, in order."""
+        if self.rate is not None:
+            tick = np.floor(t * self.rate)
+            keep = tick != np.r_[self._tick, tick[:-1]]
+            if len(t):
+                self._tick = tick[-1]
+            update = kind == 1
+            diagnostics = {k: np.asarray(v)[keep[update]] for k, v in diagnostics.items()}
+            t, position, heading, P = t[keep], position[keep], heading[keep], P[keep]
         h = self.heading
         if h >= 0:
             cov = [P[:, 0, 0], P[:, 0, 1], P[:, 1, 1], P[:, 0, h], P[:, 1, h], P[:, h, h]]
@@ -74,11 +105,16 @@ class RunWriter:
             half = heading / 2
             zero = np.zeros(len(t))
             tum = [t, x, y, z, zero, zero, np.sin(half), np.cos(half)]
-            append_files([(self._files[0], [t, x, y, heading, *cov], ","), (self._files[2], tum, " ")])
+            self._submit([(self._files[0], [t, x, y, heading, *cov], ","), (self._files[2], tum, " ")])
             self._states = []
         if self._diagnostics and sum(len(p[0]) for p in self._diagnostics) >= max(at_least, 1):
-            append_columns(self._files[1], [np.concatenate(c) for c in zip(*self._diagnostics, strict=True)])
+            self._submit([(self._files[1], [np.concatenate(c) for c in zip(*self._diagnostics, strict=True)], ",")])
             self._diagnostics = []
+
+    def _submit(self, targets: list) -> None:
+        self._pending.append(self._thread.submit(append_files, targets))
+        while len(self._pending) > self.PENDING:
+            self._pending.popleft().result()
 
     def __enter__(self) -> RunWriter:
         return self
@@ -87,7 +123,10 @@ class RunWriter:
         try:
             if kind is None:  # (a run that failed leaves its files to the caller's clean-up)
                 self._flush(0)
+            while self._pending:
+                self._pending.popleft().result()
         finally:
+            self._thread.shutdown(wait=True, cancel_futures=True)
             for f in self._files:
                 f.close()
 

@@ -30,10 +30,17 @@ class Kernel:
     ``inline``: compiled into each caller (numba's ``inline="always"``), where arguments the caller
     passes as constants - a loop's length - become constants of the code."""
 
-    def __init__(self, fn: Callable, signature: Callable[[Any], Any] | None = None, inline: bool = False):
+    def __init__(
+        self,
+        fn: Callable,
+        signature: Callable[[Any], Any] | None = None,
+        inline: bool = False,
+        error_model: str = "python",
+    ):
         self.py_func = fn
         self._signature = signature
         self._inline = inline
+        self._error_model = error_model
         self._native = None
         self._python = None
         functools.update_wrapper(self, fn)
@@ -54,7 +61,7 @@ class Kernel:
         if self._native is None:
             numba = _numba()
             fn = _rebound(self.py_func, lambda k: k.native)
-            options = {"cache": True, "inline": "always" if self._inline else "never"}
+            options = {"cache": True, "inline": "always" if self._inline else "never", "error_model": self._error_model}
             if self._signature is None:
                 self._native = numba.njit(**options)(fn)
             else:
@@ -65,9 +72,12 @@ class Kernel:
         return self.native(*args)
 
 
-def kernel(signature: Callable[[Any], Any] | None = None, inline: bool = False) -> Callable[[Callable], Kernel]:
-    """Decorator: the function as a :class:`Kernel`."""
-    return lambda fn: Kernel(fn, signature, inline)
+def kernel(
+    signature: Callable[[Any], Any] | None = None, inline: bool = False, error_model: str = "python"
+) -> Callable[[Callable], Kernel]:
+    """Decorator: the function as a :class:`Kernel`; ``error_model="numpy"``: a division by zero gives
+    inf or NaN as numpy's does, with no test before each division (numba's own model raises)."""
+    return lambda fn: Kernel(fn, signature, inline, error_model)
 
 
 def _rebound(fn: Callable, pick: Callable[[Kernel], Callable]) -> Callable:

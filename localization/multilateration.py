@@ -6,9 +6,11 @@ classical ``residual`` score: the leave-one-anchor-out residual of each range.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
-from data.epochs import latest_rows
+from localization.jit import kernel
 
 
 def gauss_newton(
@@ -22,32 +24,131 @@ def gauss_newton(
     """Least-squares positions for E epochs.
 
     anchors (n, 3); ranges (E, n) with NaN for missing; x0 (E, 2) start points; ``mask`` (E, n)
-    excludes anchors. Returns positions (E, 2) and the RMS residual per epoch.
+    excludes anchors. Returns positions (E, 2) and the RMS residual per epoch. Compiled where the
+    filter's loop is (:func:`localization.ekf.runs_compiled`), interpreted for a few epochs.
     """
-    use = np.isfinite(ranges) if mask is None else (mask & np.isfinite(ranges))
-    r = np.where(use, ranges, 0.0)
-    w = use.astype(float)
-    x = np.array(x0, float, copy=True)
-    ax, ay = anchors[:, 0], anchors[:, 1]
-    dz2 = (tag_height - anchors[:, 2]) ** 2
-    for _ in range(iterations):
-        dx, dy = x[:, :1] - ax, x[:, 1:] - ay  # (E, n)
-        pred = np.sqrt(dx * dx + dy * dy + dz2)
-        inv = w / np.maximum(pred, 1e-6)
-        jx, jy = dx * inv, dy * inv  # rows of the Jacobian, zero for unused anchors
-        res = (r - pred) * w
-        # The 2x2 normal equations, solved in closed form (a tiny ridge keeps them regular).
-        a = np.sum(jx * jx, axis=1) + 1e-9
-        b = np.sum(jx * jy, axis=1)
-        c = np.sum(jy * jy, axis=1) + 1e-9
-        gx, gy = np.sum(jx * res, axis=1), np.sum(jy * res, axis=1)
-        det = a * c - b * b
-        x[:, 0] += (c * gx - b * gy) / det
-        x[:, 1] += (a * gy - b * gx) / det
-    dx, dy = x[:, :1] - ax, x[:, 1:] - ay
-    pred = np.sqrt(dx * dx + dy * dy + dz2)
-    rms = np.sqrt(np.sum(np.where(use, (r - pred) ** 2, 0.0), axis=1) / np.maximum(use.sum(axis=1), 1))
+    x = np.array(x0, float, copy=True, order="C").reshape(-1, 2)
+    rms = np.empty(len(x))
+    r = np.asarray(ranges, float) if mask is None else np.where(mask, ranges, np.nan)  # NaN: not used
+    from localization.ekf import runs_compiled  # (ekf imports this module)
+
+    run = _gauss_newton.native if runs_compiled(len(x)) else _gauss_newton.python
+    run(np.ascontiguousarray(anchors, float), np.ascontiguousarray(r).reshape(len(x), -1), float(tag_height),
+        x, int(iterations), rms)  # fmt: skip
     return x, rms
+
+
+@kernel(inline=True)
+def _pairwise_sum(terms, k, lo, n):
+    """sum(terms[lo : lo + n, k]) as numpy's ``np.sum`` adds a row - one by one below 8 terms, in
+    eight partial sums up to 128, by halves past that - so that the compiled fixes are numpy's to
+    the bit."""
+    return _pairwise_block(terms, k, lo, n) if n <= 128 else _pairwise_halves(terms, k, lo, n)
+
+
+@kernel(error_model="numpy")
+def _pairwise_halves(terms, k, lo, n):
+    """numpy's split of a long sum into halves (a multiple of 8 first), walked with a stack of its
+    own: numba's cache does not keep a function that calls itself."""
+    los, ns, stage = np.empty(64, np.int64), np.empty(64, np.int64), np.zeros(64, np.int64)
+    left = np.empty(64)
+    top, los[0], ns[0] = 0, lo, n
+    value = 0.0  # what the last finished part summed to
+    while top >= 0:
+        m = ns[top]
+        half = m // 2 - (m // 2) % 8
+        if stage[top] == 0 and m <= 128:
+            value = _pairwise_block(terms, k, los[top], m)
+            top -= 1
+        elif stage[top] == 0:  # the left half first
+            stage[top] = 1
+            top += 1
+            los[top], ns[top], stage[top] = los[top - 1], half, 0
+        elif stage[top] == 1:  # the left half done: the right one
+            left[top], stage[top] = value, 2
+            top += 1
+            los[top], ns[top], stage[top] = los[top - 1] + half, m - half, 0
+        else:
+            value = left[top] + value
+            top -= 1
+    return value
+
+
+@kernel(inline=True)
+def _pairwise_block(terms, k, lo, n):
+    if n < 8:
+        s = 0.0
+        for i in range(lo, lo + n):
+            s += terms[i, k]
+        return s
+    r0, r1, r2, r3 = terms[lo, k], terms[lo + 1, k], terms[lo + 2, k], terms[lo + 3, k]
+    r4, r5, r6, r7 = terms[lo + 4, k], terms[lo + 5, k], terms[lo + 6, k], terms[lo + 7, k]
+    i = 8
+    while i < n - n % 8:
+        r0 += terms[lo + i, k]
+        r1 += terms[lo + i + 1, k]
+        r2 += terms[lo + i + 2, k]
+        r3 += terms[lo + i + 3, k]
+        r4 += terms[lo + i + 4, k]
+        r5 += terms[lo + i + 5, k]
+        r6 += terms[lo + i + 6, k]
+        r7 += terms[lo + i + 7, k]
+        i += 8
+    s = ((r0 + r1) + (r2 + r3)) + ((r4 + r5) + (r6 + r7))
+    while i < n:
+        s += terms[lo + i, k]
+        i += 1
+    return s
+
+
+@kernel(error_model="numpy")
+def _gauss_newton(anchors, ranges, tag_height, x, iterations, rms):
+    """In place: x (E, 2) moved ``iterations`` Gauss-Newton steps from where it is, rms (E,) the
+    RMS residual at the end; ranges (E, n), NaN where an anchor is not used.
+
+    Below eight anchors numpy's sums add one term after the other, as the registers do here; from
+    eight on the terms are kept and added in numpy's order (:func:`_pairwise_sum`)."""
+    n = anchors.shape[0]
+    dz2, r, w = np.empty(n), np.empty(n), np.empty(n)
+    for i in range(n):
+        d = tag_height - anchors[i, 2]
+        dz2[i] = d * d
+    terms = np.empty((n, 5))  # per anchor: jx^2, jx jy, jy^2, jx res, jy res
+    for e in range(x.shape[0]):
+        for i in range(n):
+            used = math.isfinite(ranges[e, i])
+            r[i], w[i] = (ranges[e, i], 1.0) if used else (0.0, 0.0)
+        x0, x1 = x[e, 0], x[e, 1]
+        for _ in range(iterations):
+            a = b = c = gx = gy = 0.0
+            for i in range(n):
+                dx, dy = x0 - anchors[i, 0], x1 - anchors[i, 1]
+                pred = math.sqrt(dx * dx + dy * dy + dz2[i])
+                inv = w[i] / max(pred, 1e-6)
+                jx, jy = dx * inv, dy * inv  # the Jacobian's row, zero for an unused anchor
+                res = (r[i] - pred) * w[i]
+                if n < 8:
+                    a, b, c, gx, gy = a + jx * jx, b + jx * jy, c + jy * jy, gx + jx * res, gy + jy * res
+                else:
+                    terms[i, 0], terms[i, 1], terms[i, 2] = jx * jx, jx * jy, jy * jy
+                    terms[i, 3], terms[i, 4] = jx * res, jy * res
+            if n >= 8:
+                a, b, c = _pairwise_sum(terms, 0, 0, n), _pairwise_sum(terms, 1, 0, n), _pairwise_sum(terms, 2, 0, n)
+                gx, gy = _pairwise_sum(terms, 3, 0, n), _pairwise_sum(terms, 4, 0, n)
+            # The 2x2 normal equations, solved in closed form (a tiny ridge keeps them regular).
+            a += 1e-9
+            c += 1e-9
+            det = a * c - b * b
+            x0 += (c * gx - b * gy) / det
+            x1 += (a * gy - b * gx) / det
+        x[e, 0], x[e, 1] = x0, x1
+        used = 0
+        for i in range(n):
+            dx, dy = x0 - anchors[i, 0], x1 - anchors[i, 1]
+            d = r[i] - math.sqrt(dx * dx + dy * dy + dz2[i])
+            terms[i, 0] = d * d if w[i] > 0 else 0.0
+            used += w[i] > 0
+        rms[e] = math.sqrt(_pairwise_sum(terms, 0, 0, n) / max(used, 1))
 
 
 # Two fixes more than MIRROR_DISTANCE apart are told apart by one epoch's ranges when their sums of
@@ -121,9 +222,25 @@ def multistart_fix(
 
 
 def epoch_matrix(t: np.ndarray, slot: np.ndarray, values: np.ndarray, n_slots: int, window: float) -> np.ndarray:
-    """For each row: the latest value of every slot at most ``window`` s old (NaN otherwise), (n, n_slots)."""
-    rows, _ = latest_rows(t, slot, n_slots, window)
-    return np.where(rows >= 0, values[np.maximum(rows, 0)], np.nan)
+    """For each row (rows in time order): the latest value of every slot at or before it, at most
+    ``window`` s old (NaN otherwise), (n, n_slots) - ``data.epochs.latest_rows``' rows, in one pass."""
+    from localization.ekf import runs_compiled  # (ekf imports this module)
+
+    out = np.empty((len(t), n_slots))
+    run = _epoch_matrix.native if runs_compiled(len(t)) else _epoch_matrix.python
+    run(np.ascontiguousarray(t, float), np.ascontiguousarray(slot, np.int64), np.ascontiguousarray(values, float),
+        float(window), out)  # fmt: skip
+    return out
+
+
+@kernel()
+def _epoch_matrix(t, slot, values, window, out):
+    last = np.full(out.shape[1], -1)
+    for i in range(len(t)):
+        last[slot[i]] = i
+        for s in range(out.shape[1]):
+            j = last[s]
+            out[i, s] = values[j] if j >= 0 and t[i] - t[j] <= window else np.nan
 
 
 def leave_one_out_residuals(anchors: np.ndarray, ranges: np.ndarray, tag_height: float, x0: np.ndarray) -> np.ndarray:

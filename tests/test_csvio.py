@@ -12,21 +12,40 @@ from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 
 from data import RANGES, RecordingError, csvio
-from data.csvio import format_numbers, read_numbers, write_columns
+from data.csvio import read_numbers, write_columns
 from data.recording import iter_table, read_table
+from data.shortest import rows_text
 from eval.trajectory_io import read_trajectory
 
-# Every float64, and the magnitudes where pyarrow's notation and repr's part (1e-4, 1e-5, 1e-6,
-# 1e-9, 1e14-1e16), dense.
-edges = st.sampled_from([1e-10, 1e-9, 1e-7, 1e-6, 1e-5, 1e-4, 1.0, 1e10, 1e14, 1e15, 1e16, 1e17]).flatmap(
+# Every float64, and the magnitudes where repr's notation changes (1e-4, 1e16) or Ryu's arithmetic
+# has its special cases (subnormals, 2^53, powers of five and ten), dense.
+edges = st.sampled_from([5e-324, 1e-310, 1e-10, 1e-5, 1e-4, 1.0, 1e10, 1e15, 1e16, 1e17, 2.0**53, 1e300]).flatmap(
     lambda m: st.floats(-3 * m, 3 * m, width=64)
 )
 
 
+def written(values: np.ndarray) -> list[str]:
+    """What the compiled writer writes for one column, cell by cell."""
+    return bytes(rows_text([values], ",", csvio.quote)).decode().splitlines()
+
+
 @settings(max_examples=300, deadline=None)
-@given(values=hnp.arrays(np.float64, st.integers(0, 40), elements=st.floats(width=64) | edges))
+@given(values=hnp.arrays(np.float64, st.integers(1, 40), elements=st.floats(width=64) | edges))
 def test_numbers_are_written_as_repr_writes_them(values: np.ndarray) -> None:
-    assert format_numbers(values).to_pylist() == [repr(float(v)) for v in values]
+    assert written(values) == [repr(float(v)) for v in values]
+
+
+def test_many_doubles_are_written_as_repr_writes_them() -> None:
+    """Every bit pattern is a double: half a million drawn at random, and values of every magnitude
+    with few digits (the cases where the shortest digits are short)."""
+    rng = np.random.default_rng(7)
+    v = np.r_[
+        rng.integers(0, 2**64, 500_000, dtype=np.uint64).view(np.float64),
+        rng.integers(1, 10, 100_000) * 10.0 ** rng.integers(-320, 308, 100_000),
+        np.round(rng.normal(size=100_000) * 1000, 3),
+    ]
+    for part in np.array_split(v, 4):
+        assert written(part) == [repr(float(x)) for x in part]
 
 
 @settings(max_examples=150, deadline=None)
@@ -34,22 +53,22 @@ def test_numbers_are_written_as_repr_writes_them(values: np.ndarray) -> None:
     numbers=hnp.arrays(np.float64, st.integers(0, 30), elements=st.floats(width=64) | edges),
     words=st.lists(st.text(st.sampled_from('ab ,"\r\n'), max_size=4), min_size=30, max_size=30),
 )
-def test_a_small_write_is_the_bytes_pyarrow_writes(numbers: np.ndarray, words: list[str]) -> None:
-    """Under SMALL_ROWS rows (LOADED_SMALL_ROWS once pyarrow is imported) the cells are written by
-    repr and str, without pyarrow: the same bytes."""
+def test_a_small_write_is_the_bytes_the_compiled_writer_writes(numbers: np.ndarray, words: list[str]) -> None:
+    """Under SMALL_ROWS rows (LOADED_SMALL_ROWS once the formatter is loaded) the cells are written by
+    repr and str, without it: the same bytes."""
     import io
 
     n = len(numbers)
     columns = [numbers, np.arange(n) - 3, np.array(words[:n], dtype=str), numbers[::-1].copy()]
-    written = {}
+    out = {}
     for small in (n + 1, 0):  # every write plain, then none
         f = io.BytesIO()
         with pytest.MonkeyPatch.context() as m:
             m.setattr(csvio, "SMALL_ROWS", small)
             m.setattr(csvio, "LOADED_SMALL_ROWS", small)
             csvio.append_files([(f, columns, ","), (f, columns[:2], " ")])
-        written[small] = f.getvalue()
-    assert written[n + 1] == written[0]
+        out[small] = f.getvalue()
+    assert out[n + 1] == out[0]
 
 
 def test_a_small_file_reads_as_pyarrow_reads_it(tmp_path: Path, monkeypatch) -> None:
@@ -66,8 +85,9 @@ def test_a_small_file_reads_as_pyarrow_reads_it(tmp_path: Path, monkeypatch) -> 
 def test_known_forms() -> None:
     v = np.array([0.0, -0.0, 1.0, 0.1, 2.5e-05, -1.5e-06, 1e-07, 1e16, 1e15, 1700000000.123, np.nan, -np.inf])
     expected = ["0.0", "-0.0", "1.0", "0.1", "2.5e-05", "-1.5e-06", "1e-07", "1e+16", "1000000000000000.0"]
-    assert format_numbers(v).to_pylist() == [*expected, "1700000000.123", "nan", "-inf"]
-    assert format_numbers(np.array([3, -7], np.int64)).to_pylist() == ["3", "-7"]
+    assert written(v) == [*expected, "1700000000.123", "nan", "-inf"]
+    assert written(np.array([3, -7, np.iinfo(np.int64).min], np.int64)) == ["3", "-7", str(np.iinfo(np.int64).min)]
+    assert written(np.array(["a,b", "", 'say "hi"'])) == ['"a,b"', "", '"say ""hi"""']
 
 
 @pytest.mark.parametrize("chunk", [1, 3, 1000])

@@ -370,6 +370,72 @@ def test_streaming_from_files_equals_the_in_memory_run(tmp_path, monkeypatch, sc
     assert s.ate == run_metrics(rec, tr)["ate"]
 
 
+def test_an_output_rate_writes_the_first_state_of_each_period_and_the_run_is_the_same(tmp_path) -> None:
+    """--output-rate thins the files, not the filter: the states written are the full run's rows at
+    the first stamp of each 1/rate s, the diagnostics those of the updates among them, the ATE the
+    whole run's."""
+    from data.csvio import iter_columns, read_header, read_numbers
+
+    simulate_trajectory("case-c", 4, duration=30.0).save(tmp_path / "rec")
+    full = localize_files(tmp_path / "rec", "gating", tmp_path / "full", chunk_rows=500)
+    thin = localize_files(tmp_path / "rec", "gating", tmp_path / "thin", chunk_rows=500, output_rate=5.0)
+    assert thin.ate == full.ate and thin.states == full.states and thin.used == full.used
+    a, b = read_numbers(tmp_path / "full" / "trajectory.csv"), read_numbers(tmp_path / "thin" / "trajectory.csv")
+    tick = np.floor(a["t"] * 5.0)
+    first = np.r_[True, tick[1:] != tick[:-1]]
+    assert abs(first.sum() - 5 * (a["t"][-1] - a["t"][0])) <= 2  # five a second over the run
+    for k in a:
+        np.testing.assert_array_equal(b[k], a[k][first])
+    def diagnostics(run: str) -> dict:
+        path = tmp_path / run / "diagnostics.csv"
+        return next(iter_columns(path, read_header(path), {"gate"}, 1 << 62))[0]
+
+    da, db = diagnostics("full"), diagnostics("thin")
+    np.testing.assert_array_equal(db["t"], a["t"][first][np.isin(a["t"][first], da["t"])])
+    np.testing.assert_array_equal(db["nis"], da["nis"][np.isin(da["t"], db["t"])])
+    tum = np.loadtxt(tmp_path / "thin" / "trajectory.tum", ndmin=2)
+    np.testing.assert_array_equal(tum[:, 0], b["t"])
+
+
+def test_the_compiled_gauss_newton_is_numpys_to_the_bit() -> None:
+    """The fixes' Gauss-Newton, compiled, against the numpy formula it replaced (numpy's pairwise
+    sums from eight anchors up, one term after another below): the same bits, 3 to 150 anchors."""
+    from localization.multilateration import _gauss_newton, gauss_newton
+
+    def numpy_fix(anchors, ranges, tag_height, x0):
+        use = np.isfinite(ranges)
+        r, w, x = np.where(use, ranges, 0.0), use.astype(float), np.array(x0, float)
+        ax, ay, dz2 = anchors[:, 0], anchors[:, 1], (tag_height - anchors[:, 2]) ** 2
+        for _ in range(10):
+            dx, dy = x[:, :1] - ax, x[:, 1:] - ay
+            pred = np.sqrt(dx * dx + dy * dy + dz2)
+            inv = w / np.maximum(pred, 1e-6)
+            jx, jy, res = dx * inv, dy * inv, (r - pred) * w
+            a, b = np.sum(jx * jx, axis=1) + 1e-9, np.sum(jx * jy, axis=1)
+            c, gx, gy = np.sum(jy * jy, axis=1) + 1e-9, np.sum(jx * res, axis=1), np.sum(jy * res, axis=1)
+            det = a * c - b * b
+            x[:, 0] += (c * gx - b * gy) / det
+            x[:, 1] += (a * gy - b * gx) / det
+        pred = np.sqrt((x[:, :1] - ax) ** 2 + (x[:, 1:] - ay) ** 2 + dz2)
+        return x, np.sqrt(np.sum(np.where(use, (r - pred) ** 2, 0.0), axis=1) / np.maximum(use.sum(axis=1), 1))
+
+    rng = np.random.default_rng(3)
+    for n in (3, 5, 7, 8, 9, 12, 16, 23, 150):
+        anchors = np.column_stack([rng.uniform(0, 12, n), rng.uniform(0, 9, n), rng.uniform(1.5, 2.8, n)])
+        tags = np.column_stack([rng.uniform(-2, 14, 400), rng.uniform(-2, 11, 400)])
+        d = np.linalg.norm(np.c_[tags, np.full(400, 0.3)][:, None] - anchors[None], axis=2)
+        d = d + rng.normal(0, 0.05, d.shape) + (rng.random(d.shape) < 0.1) * rng.uniform(0, 2, d.shape)
+        d[rng.random(d.shape) < 0.2] = np.nan
+        x0 = np.tile(anchors[:, :2].mean(axis=0), (400, 1))
+        want = numpy_fix(anchors, d, 0.3, x0)
+        got = gauss_newton(anchors, d, 0.3, x0)
+        x, rms = x0.copy(), np.empty(400)
+        _gauss_newton.python(anchors, d, 0.3, x, 10, rms)  # the body interpreted: the same bits too
+        for g in (got, (x, rms)):
+            np.testing.assert_array_equal(g[0], want[0])
+            np.testing.assert_array_equal(g[1], want[1])
+
+
 def test_a_bad_row_deep_in_a_streamed_file_names_its_line_and_writes_nothing(tmp_path) -> None:
     simulate_trajectory("nominal", 3, duration=30.0).save(tmp_path / "rec")
     path = tmp_path / "rec" / "ranges.csv"

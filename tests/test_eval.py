@@ -462,3 +462,23 @@ def test_localize_imports_only_what_it_uses(tmp_path: Path) -> None:
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
     assert out.split()[-1] == "0", out  # it ran, and nothing heavy came with it
     assert (tmp_path / "out" / "trajectory.csv").is_file()
+
+
+def test_the_streamed_ate_is_exact_up_to_its_limit_and_within_a_bin_past_it() -> None:
+    """The ATE of a streamed run holds its error norms up to a limit (numpy's statistics, to the
+    bit), and past it sums and a histogram: bounded memory for an hour at 2 kHz."""
+    from eval.metrics import ErrorAccumulator, error_statistics
+
+    rng = np.random.default_rng(4)
+    e = np.abs(rng.normal(0.02, 0.01, 50_000)) + rng.exponential(0.01, 50_000)
+    e[::997] = 0.0  # a state exactly on the truth
+    exact, binned = ErrorAccumulator(), ErrorAccumulator(exact=10_000)
+    for part in np.array_split(e, 37):
+        exact.add(part)
+        binned.add(part)
+    assert exact.statistics() == error_statistics(e)
+    got, want = binned.statistics(), error_statistics(e)
+    assert got["n"] == want["n"] and got["max"] == want["max"]
+    for k in ("rmse", "mean", "median", "p95"):
+        assert got[k] == pytest.approx(want[k], rel=2e-4), k
+    assert binned._held == [] and binned._counts is not None  # (the errors themselves are gone)

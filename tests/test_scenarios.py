@@ -112,6 +112,24 @@ def test_trajectory_streams_and_drifting_odometry() -> None:
     assert np.std(gt.z - load_scenario("nominal").robot.tag_height) < 0.002
 
 
+def test_a_high_rate_log_simulated_in_blocks_is_seeded_and_has_the_same_channel() -> None:
+    """measure_block bounds the simulator's memory: other draws than one pass (each block its own
+    stream) but the same for the same seed, the same streams and the same range errors' law."""
+    whole = simulate_trajectory("case-c", 3, duration=20.0, twr_rate_hz=400.0)
+    a = simulate_trajectory("case-c", 3, duration=20.0, twr_rate_hz=400.0, measure_block=1000)
+    b = simulate_trajectory("case-c", 3, duration=20.0, twr_rate_hz=400.0, measure_block=1000)
+    assert a.ranges == b.ranges and np.array_equal(a.cir, b.cir)
+    assert not np.array_equal(a.ranges.range, whole.ranges.range)
+    np.testing.assert_array_equal(a.ranges.true_range, whole.ranges.true_range)  # the same geometry
+    assert a.odometry == whole.odometry and a.ground_truth == whole.ground_truth
+    for rec in (a, whole):  # the same blocked lines of sight, biased as much
+        assert abs(np.median(rec.ranges.bias[rec.ranges.los == 1])) < 0.03
+    np.testing.assert_array_equal(a.ranges.los, whole.ranges.los)
+    nlos = whole.ranges.los == 0
+    assert nlos.sum() > 100
+    assert abs(np.median(a.ranges.bias[nlos]) - np.median(whole.ranges.bias[nlos])) < 0.05
+
+
 BAD = {
     "missing key": (
         '[room]\nsize=[5,5,3]\nwalls="concrete"\nfloor="concrete"\nceiling="drywall"\n'

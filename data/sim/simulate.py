@@ -282,8 +282,13 @@ def simulate_trajectory(
     mocap_hz: float = 100.0,
     full_cir: bool = False,
     tags: Table | np.ndarray | None = None,
+    measure_block: int | None = None,
 ) -> Recording:
     """A robot drives ``path``; ranges round-robin at ``twr_rate_hz``, odometry, motion capture.
+
+    ``measure_block``: simulate the ranges this many at a time, each block with its own random
+    stream (other numbers than in one pass, the same for the same seed), so that a long log at a high
+    rate fits in memory: the channel of a measurement takes some kB while it is made.
 
     ``tags``: several tags on the robot (a ``tags.csv`` table, or an (n, 3) array of body-frame
     x forward, y left and height z, named "1" ... "n"); the round robin then runs over every anchor
@@ -343,7 +348,17 @@ def simulate_trajectory(
         ]
     )
     sim = Simulator(sc, make_day(sc, int(np.random.default_rng(s_day).integers(2**31))))
-    m = sim.measure(aidx, positions, np.random.default_rng(s_meas), full_cir)
+    if measure_block is None or len(t_twr) <= measure_block:
+        m = sim.measure(aidx, positions, np.random.default_rng(s_meas), full_cir)
+    else:
+        starts = range(0, len(t_twr), measure_block)
+        parts = [
+            sim.measure(
+                aidx[a : a + measure_block], positions[a : a + measure_block], np.random.default_rng(s), full_cir
+            )
+            for a, s in zip(starts, s_meas.spawn(len(starts)), strict=True)
+        ]
+        m = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
     ranges, cir, lost = _range_table(t_twr, aidx, sc, m, None if tags is None else {"tag_id": tags.tag_id[tidx]})
 
     # Motion capture: millimetre position noise, a fraction of a degree in yaw.
