@@ -45,15 +45,14 @@ _NEEDS_QUOTES = re.compile('[,"\r\n]')  # a text cell with one of these is quote
 
 @functools.cache
 def _arrow():
-    """pyarrow, its compute and csv modules, imported on first use."""
+    """pyarrow and its csv module, imported on first use."""
     import pyarrow as pa
-    import pyarrow.compute as pc
     import pyarrow.csv as pacsv
 
     # pyarrow's default allocator (mimalloc) keeps the pages a streaming read frees: the peak of a
     # long log's run grows by a third with it. The system allocator gives them back as fast here.
     pa.set_memory_pool(pa.system_memory_pool())
-    return pa, pc, pacsv
+    return pa, pacsv
 
 
 # -- writing -------------------------------------------------------------------------------------------
@@ -129,7 +128,7 @@ def iter_columns(path: Path, header: list[str], text: set[str], chunk_rows: int)
     empty; every error names the file, line and column."""
     done = 0  # rows yielded so far
     if path.stat().st_size >= SMALL_FILE:
-        pa = _arrow()[0]
+        pa, _ = _arrow()
         try:
             for columns in _arrow_chunks(path, header, text, chunk_rows):
                 yield columns, done + 2
@@ -143,7 +142,7 @@ def iter_columns(path: Path, header: list[str], text: set[str], chunk_rows: int)
 
 
 def _arrow_chunks(path: Path, header: list[str], text: set[str], chunk_rows: int) -> Iterator[Columns]:
-    pa, _, pacsv = _arrow()
+    pa, pacsv = _arrow()
     types = {h: pa.string() if h in text else pa.float64() for h in header}
     reader = pacsv.open_csv(
         path,

@@ -297,11 +297,16 @@ def rows_text(columns: list[np.ndarray], sep: str, quote) -> memoryview:
     width = len(columns) + 1
     for j, c in enumerate(columns):
         c = np.asarray(c)
-        if c.dtype.kind in "US":  # each distinct cell quoted and encoded once; rows point at theirs
-            distinct, row_cell = np.unique(c.astype(str), return_inverse=True)
-            encoded = [quote(s).encode() for s in distinct.tolist()]
+        constant = c.dtype.kind not in "US" and n > 1 and _constant(c)
+        if c.dtype.kind in "US" or constant:  # each distinct cell written once; rows point at theirs
+            if constant:  # one value, bit for bit (a policy's fixed R, a closed offset's 0)
+                distinct, row_cell = [repr(float(c[0])) if c.dtype.kind == "f" else str(int(c[0]))], 0
+            else:
+                distinct, row_cell = np.unique(c.astype(str), return_inverse=True)
+                distinct = distinct.tolist()
+            encoded = [quote(s).encode() for s in distinct]
             kinds[j] = 2 + len(texts)
-            cells[j] = row_cell.astype(np.uint64)
+            cells[j] = np.asarray(row_cell, np.uint64)
             texts.append(b"".join(encoded))
             offsets.append(np.r_[0, np.cumsum([len(e) for e in encoded], dtype=np.int64)])
             width += max((len(e) for e in encoded), default=0)
@@ -320,6 +325,11 @@ def rows_text(columns: list[np.ndarray], sep: str, quote) -> memoryview:
     out = np.empty(n * width, np.uint8)
     length = format_rows(cells, kinds, text, text_offsets, ord(sep), out, INV_TABLE, POS_TABLE)
     return memoryview(out)[:length]
+
+
+def _constant(c: np.ndarray) -> bool:
+    bits = c.view(np.int64) if c.dtype.itemsize == 8 else c
+    return bool(np.all(bits == bits[0]))
 
 
 def format_doubles(values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

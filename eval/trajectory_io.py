@@ -46,9 +46,10 @@ class RunWriter:
 
     The filter hands over what each of its chunks gave, pieces often of a few hundred rows, and
     formatting costs per call as well as per number: rows are held until ``FLUSH_ROWS`` have come.
-    They are formatted and written by a thread of the writer's own (the formatter releases the
-    GIL), beside the filter's next chunks; at most ``PENDING`` flushes wait for it, so memory stays
-    bounded, and an error there comes back at the next write or at the exit.
+    They are formatted and written by two threads of the writer's own, one for the states' two files
+    and one for the diagnostics (the formatter releases the GIL), beside the filter's next chunks;
+    at most ``PENDING`` flushes wait for each, so memory stays bounded, and an error there comes
+    back at the next write or at the exit.
 
     ``rate`` [Hz]: write only the first state of every 1/rate s (counted from t = 0) and the
     diagnostics of those that are range updates - a 2 kHz log's files at the rate a user reads them;
@@ -67,8 +68,9 @@ class RunWriter:
         write_header(self._files[1], DIAGNOSTIC_COLUMNS)
         self._states: list[list[np.ndarray]] = []  # pieces held: t, x, y, theta, the six covariances, z
         self._diagnostics: list[list[np.ndarray]] = []  # and DIAGNOSTIC_COLUMNS
-        self._thread = ThreadPoolExecutor(max_workers=1, thread_name_prefix="run-writer")
-        self._pending: deque[Future] = deque()
+        # One thread a file group: each file's pieces stay in order.
+        self._threads = [ThreadPoolExecutor(max_workers=1, thread_name_prefix="run-writer") for _ in range(2)]
+        self._pending: list[deque[Future]] = [deque(), deque()]
 
     def write(
         self,
@@ -105,16 +107,17 @@ class RunWriter:
             half = heading / 2
             zero = np.zeros(len(t))
             tum = [t, x, y, z, zero, zero, np.sin(half), np.cos(half)]
-            self._submit([(self._files[0], [t, x, y, heading, *cov], ","), (self._files[2], tum, " ")])
+            self._submit(0, [(self._files[0], [t, x, y, heading, *cov], ","), (self._files[2], tum, " ")])
             self._states = []
         if self._diagnostics and sum(len(p[0]) for p in self._diagnostics) >= max(at_least, 1):
-            self._submit([(self._files[1], [np.concatenate(c) for c in zip(*self._diagnostics, strict=True)], ",")])
+            self._submit(1, [(self._files[1], [np.concatenate(c) for c in zip(*self._diagnostics, strict=True)], ",")])
             self._diagnostics = []
 
-    def _submit(self, targets: list) -> None:
-        self._pending.append(self._thread.submit(append_files, targets))
-        while len(self._pending) > self.PENDING:
-            self._pending.popleft().result()
+    def _submit(self, group: int, targets: list) -> None:
+        pending = self._pending[group]
+        pending.append(self._threads[group].submit(append_files, targets))
+        while len(pending) > self.PENDING:
+            pending.popleft().result()
 
     def __enter__(self) -> RunWriter:
         return self
@@ -123,10 +126,12 @@ class RunWriter:
         try:
             if kind is None:  # (a run that failed leaves its files to the caller's clean-up)
                 self._flush(0)
-            while self._pending:
-                self._pending.popleft().result()
+            for pending in self._pending:
+                while pending:
+                    pending.popleft().result()
         finally:
-            self._thread.shutdown(wait=True, cancel_futures=True)
+            for thread in self._threads:
+                thread.shutdown(wait=True, cancel_futures=True)
             for f in self._files:
                 f.close()
 

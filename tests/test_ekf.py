@@ -386,6 +386,7 @@ def test_an_output_rate_writes_the_first_state_of_each_period_and_the_run_is_the
     assert abs(first.sum() - 5 * (a["t"][-1] - a["t"][0])) <= 2  # five a second over the run
     for k in a:
         np.testing.assert_array_equal(b[k], a[k][first])
+
     def diagnostics(run: str) -> dict:
         path = tmp_path / run / "diagnostics.csv"
         return next(iter_columns(path, read_header(path), {"gate"}, 1 << 62))[0]

@@ -113,6 +113,13 @@ def _import(capsys, src: Path, map_text: str, *more: str) -> tuple[int, str, str
     return run_cli(capsys, "import", "csv", src, "--map", src / "map.toml", "--out", src / "rec", *more)
 
 
+def _imported(capsys, src: Path, map_text: str):
+    """The recording the map imports (the import must succeed)."""
+    rc, _, err = _import(capsys, src, map_text)
+    assert rc == 0, err
+    return load_recording(src / "rec")
+
+
 def test_per_anchor_files_with_date_times_and_yaml_anchors(tmp_path: Path, capsys) -> None:
     rec = _nominal()
     r, a, gt = rec.ranges, rec.anchors, rec.ground_truth
@@ -179,7 +186,7 @@ def test_a_list_of_files_and_json_anchors_keyed_by_id(tmp_path: Path, capsys) ->
     anchors = {str(i): {"pose": {"x": x, "y": y, "z": z}} for i, x, y, z in zip(
         a.anchor_id.tolist(), a.x.tolist(), a.y.tolist(), a.z.tolist(), strict=True)}  # fmt: skip
     (tmp_path / "anchors.json").write_text(json.dumps(anchors))
-    rc, _, err = _import(
+    got = _imported(
         capsys,
         tmp_path,
         """[anchors]
@@ -194,8 +201,6 @@ anchor_id = "id"
 range = "d"
 """,
     )
-    assert rc == 0, err
-    got = load_recording(tmp_path / "rec")
     np.testing.assert_array_equal(got.ranges.range, r.range)
     np.testing.assert_array_equal(got.anchors.anchor_id, a.anchor_id)
 
@@ -213,7 +218,7 @@ def test_one_wide_file_with_a_column_per_anchor_and_tag(tmp_path: Path, capsys) 
     (tmp_path / "wide.csv").write_text(head + "\n" + "\n".join(lines) + "\n")
     (tmp_path / "tags.csv").write_text("tag_id,x,y,z\n1,0.15,0.0,0.35\n2,-0.15,0.0,0.35\n")
     write_columns(tmp_path / "anchors.csv", ["anchor_id", "x", "y", "z"], [a.anchor_id, a.x, a.y, a.z])
-    rc, _, err = _import(
+    got = _imported(
         capsys,
         tmp_path,
         """anchors = "anchors.csv"
@@ -224,8 +229,6 @@ t = "time"
 wide = 'dist_a(?P<anchor_id>\\d+)_t(?P<tag_id>\\w+)'
 """,
     )
-    assert rc == 0, err
-    got = load_recording(tmp_path / "rec")
     np.testing.assert_array_equal(got.ranges.range, r.range)
     np.testing.assert_array_equal(got.ranges.anchor_id, r.anchor_id)
     np.testing.assert_array_equal(got.ranges.tag_id, r.tag_id)
@@ -249,7 +252,7 @@ def test_ros_sec_nsec_stamps_word_booleans_and_a_cir_for_some_ranges(tmp_path: P
     head = "sec,nsec,anchor,range,los,fp," + ",".join(f"cir_{j}" for j in range(width))
     (tmp_path / "uwb.csv").write_text(head + "\n" + "\n".join(rows) + "\n")
     write_columns(tmp_path / "anchors.csv", ["anchor_id", "x", "y", "z"], [a.anchor_id, a.x, a.y, a.z])
-    rc, _, err = _import(
+    got = _imported(
         capsys,
         tmp_path,
         """anchors = "anchors.csv"
@@ -263,8 +266,6 @@ cir = 'cir_(\\d+)'
 fp_index = "fp"
 """,
     )
-    assert rc == 0, err
-    got = load_recording(tmp_path / "rec")
     np.testing.assert_allclose(got.ranges.t, (ns - ns[0]) / 1e9, rtol=0, atol=1e-12)
     np.testing.assert_array_equal(got.ranges.los, r.los)
     assert np.array_equal(got.ranges.cir_row >= 0, has_cir) and got.cir.shape == (has_cir.sum(), width)
