@@ -321,6 +321,12 @@ def test_a_mistake_in_the_map_is_one_line_naming_the_key(tmp_path: Path, capsys,
     assert not (tmp_path / "rec").exists() and not list(tmp_path.glob(".rec*"))
 
 
+def test_an_epoch_as_a_toml_date_time_under_unix_ns_stamps(tmp_path: Path, capsys) -> None:
+    rec = _small_log(tmp_path)
+    got = _imported(capsys, tmp_path, 'anchors = "anchors.csv"\n' + RANGES_NS + "epoch = 2024-04-05T19:34:38Z\n")
+    np.testing.assert_allclose(got.ranges.t, rec.ranges.t + 0.123456789, rtol=0, atol=1e-9)  # T0_NS's fraction
+
+
 def test_truth_in_mm_beside_ranges_in_m_is_refused(tmp_path: Path, capsys) -> None:
     rec = _small_log(tmp_path, ns_stamps=False)
     gt = rec.ground_truth

@@ -124,6 +124,8 @@ def epoch_ns(epoch: object, unit: str, tz: tzinfo, where: str) -> int | None:
     """The map's ``epoch`` as ns: None for "first" (the first stamp of any stream)."""
     if epoch == "first":
         return None
+    if isinstance(epoch, datetime):  # a TOML date-time: epoch = 2024-06-09T19:39:13Z
+        epoch = epoch.isoformat()
     if isinstance(epoch, bool) or not isinstance(epoch, int | float | str):
         epoch = repr(epoch)
     if isinstance(epoch, str):
