@@ -9,7 +9,7 @@ column of the first error. Files that are well formed never reach it.
 
 Writing: numbers in their shortest exact form, as Python's ``repr`` writes them (``0.1``, ``1.0``,
 ``2.5e-05``), so that a value read back is the value written and the same values give the same
-bytes. ``data.shortest`` (numba) writes whole lines at 50-150 ns a number here.
+bytes. ``data.shortest`` (numba) writes whole lines at 70-110 ns a number here.
 
 Small files: pyarrow takes 0.2-0.4 s to import here, numba and the formatter's cached code 0.5 s,
 longer than Python's ``csv`` and ``repr`` take for a file under SMALL_FILE bytes or a write of fewer
@@ -39,7 +39,7 @@ WRITE_CHUNK = 1 << 13  # rows formatted at a time: memory stays small whatever t
 READ_BLOCK = 1 << 16  # bytes pyarrow parses at a time; it reads ~32 blocks ahead, so this bounds its memory
 SMALL_FILE = 1 << 20  # [bytes] files read without pyarrow
 SMALL_ROWS = 4096  # writes formatted by repr while the compiled formatter is not loaded
-LOADED_SMALL_ROWS = 64  # and once it is
+LOADED_SMALL_ROWS = 64  # and once it is (ten numbers a row, here: 64 rows 0.12 ms compiled, 0.5 ms by repr)
 _NEEDS_QUOTES = re.compile('[,"\r\n]')  # a text cell with one of these is quoted
 
 

@@ -6,11 +6,11 @@ full tables, which this module computes from their definition with Python's inte
 shortest digits that round to the double and, among them, the nearest - the digits Python's
 ``repr`` (David Gay's dtoa, mode 0) writes; the notation is ``repr``'s: positional from 1e-4 up to
 1e16, otherwise an exponent of at least two digits. ``tests/test_csvio.py`` holds the two equal on
-millions of doubles, special and random.
+700 000 doubles (random bit patterns, every magnitude) and on hypothesis' edge cases.
 
 Why: the CSV outputs of a run write every number this way, and a high-rate log's run writes tens
-of millions of them: here 40-80 ns each, where ``repr`` takes ~1 us and pyarrow's cast with the
-rewrites its notation needs 0.1-0.4 us.
+of millions of them: here 70-110 ns each (AMD EPYC VM), where ``repr`` takes ~1 us and pyarrow's
+cast with the rewrites its notation needs 0.1-0.4 us.
 """
 
 from __future__ import annotations
@@ -277,15 +277,6 @@ def write_one(bits, out, at, inv_t, pos_t):
     return at + n + 1
 
 
-@numba.njit(cache=True)
-def format_column(values, data, offsets, inv_t, pos_t):
-    at = 0
-    offsets[0] = 0
-    for i in range(len(values)):
-        at = write_one(values[i], data, at, inv_t, pos_t)
-        offsets[i + 1] = at
-
-
 def rows_text(columns: list[np.ndarray], sep: str, quote) -> memoryview:
     """CSV lines of equal-length columns - numbers as ``repr`` writes them, integers and text as
     they are (``quote`` makes a text cell CSV-safe) - as bytes."""
@@ -330,15 +321,6 @@ def rows_text(columns: list[np.ndarray], sep: str, quote) -> memoryview:
 def _constant(c: np.ndarray) -> bool:
     bits = c.view(np.int64) if c.dtype.itemsize == 8 else c
     return bool(np.all(bits == bits[0]))
-
-
-def format_doubles(values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """``repr`` of every double of ``values``: (text bytes, offsets (n + 1,) into them, int32)."""
-    bits = np.ascontiguousarray(values, np.float64).view(np.uint64)
-    data = np.empty(len(bits) * MAX_CHARS, np.uint8)
-    offsets = np.empty(len(bits) + 1, np.int32)
-    format_column(bits, data, offsets, INV_TABLE, POS_TABLE)
-    return data[: offsets[-1]], offsets
 
 
 @numba.njit(cache=True, inline="always")

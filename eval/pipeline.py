@@ -63,7 +63,9 @@ def radio_map(detector: EPSNoDe | None) -> RadioMap | None:
     return None if detector is None else detector.radio_map_
 
 
-CHUNK_ROWS = 10_000  # rows of ranges.csv / odometry.csv read at a time by the streaming localiser (its peak memory)
+# Rows of ranges.csv / odometry.csv read at a time by the streaming localiser (its peak memory): on
+# the high-rate benchmark's 2 kHz log 10 000 took 0.79x the time of 2 500, for 15 MB more peak.
+CHUNK_ROWS = 10_000
 
 
 @dataclass

@@ -116,8 +116,8 @@ def _gauss_newton(anchors, ranges, tag_height, x, iterations, rms):
     terms = np.empty((n, 5))  # per anchor: jx^2, jx jy, jy^2, jx res, jy res
     for e in range(x.shape[0]):
         for i in range(n):
-            used = math.isfinite(ranges[e, i])
-            r[i], w[i] = (ranges[e, i], 1.0) if used else (0.0, 0.0)
+            heard = math.isfinite(ranges[e, i])
+            r[i], w[i] = (ranges[e, i], 1.0) if heard else (0.0, 0.0)
         x0, x1 = x[e, 0], x[e, 1]
         for _ in range(iterations):
             a = b = c = gx = gy = 0.0

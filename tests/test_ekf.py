@@ -437,6 +437,29 @@ def test_the_compiled_gauss_newton_is_numpys_to_the_bit() -> None:
             np.testing.assert_array_equal(g[1], want[1])
 
 
+@settings(max_examples=60, deadline=None)
+@given(
+    gaps=st.lists(st.floats(0.0, 0.4), min_size=1, max_size=60),
+    slots=st.lists(st.integers(0, 4), min_size=60, max_size=60),
+    window=st.floats(0.0, 1.0),
+)
+def test_the_compiled_epoch_matrix_reads_the_rows_latest_rows_finds(gaps, slots, window) -> None:
+    """epoch_matrix, compiled, against data.epochs.latest_rows (the novelty vectors' epochs): each
+    row's latest value of every slot within the window, ties of time included."""
+    from data.epochs import latest_rows
+    from localization.multilateration import _epoch_matrix, epoch_matrix
+
+    t = np.cumsum(np.round(gaps, 2))  # rounded: equal stamps happen
+    slot = np.array(slots[: len(t)], np.int64)
+    values = np.arange(len(t), dtype=float) * 1.5
+    rows, _ = latest_rows(t, slot, 5, window)
+    want = np.where(rows >= 0, values[np.maximum(rows, 0)], np.nan)
+    np.testing.assert_array_equal(epoch_matrix(t, slot, values, 5, window), want)
+    out = np.empty((len(t), 5))
+    _epoch_matrix.python(t, slot, values, window, out)
+    np.testing.assert_array_equal(out, want)
+
+
 def test_a_bad_row_deep_in_a_streamed_file_names_its_line_and_writes_nothing(tmp_path) -> None:
     simulate_trajectory("nominal", 3, duration=30.0).save(tmp_path / "rec")
     path = tmp_path / "rec" / "ranges.csv"

@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 
 from data.errors import RecordingError
+from data.importers.cells import id_text
 from data.importers.csvtext import read_csv
 from data.recording import ANCHORS, Table, check_anchors, make_table
 
@@ -153,12 +154,11 @@ def _lookup(record, key: str):
 
 
 def _anchor_id(value, pattern: re.Pattern | None, file: str, where: str) -> int:
-    text = str(value).strip()
-    if pattern is not None:
-        m = pattern.search(text)
-        if m is None:
-            raise RecordingError(f"{file}: anchor id '{text}' does not match {where} id_pattern '{pattern.pattern}'")
-        text = m.group(1) if m.groups() else m.group(0)
+    text = id_text(str(value), pattern)
+    if text is None:
+        raise RecordingError(
+            f"{file}: anchor id '{str(value).strip()}' does not match {where} id_pattern '{pattern.pattern}'"
+        )
     if isinstance(value, int) and not isinstance(value, bool) and pattern is None:
         return value
     try:

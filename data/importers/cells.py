@@ -132,13 +132,20 @@ def _float(cell: str) -> float | None:
         return None
 
 
-def _integer(cell: str, rx: re.Pattern | None) -> int | None:
+def id_text(cell: str, rx: re.Pattern | None) -> str | None:
+    """An id's text in ``cell``: the first group of ``rx`` (or its whole match), else the cell; None
+    where ``rx`` does not match."""
     text = cell.strip()
-    if rx is not None:
-        m = rx.search(text)
-        if m is None:
-            return None
-        text = m.group(1) if m.groups() else m.group(0)
+    if rx is None:
+        return text
+    m = rx.search(text)
+    return None if m is None else (m.group(1) if m.groups() else m.group(0))
+
+
+def _integer(cell: str, rx: re.Pattern | None) -> int | None:
+    text = id_text(cell, rx)
+    if text is None:
+        return None
     try:
         return int(text)
     except ValueError:

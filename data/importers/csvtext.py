@@ -21,8 +21,7 @@ class CsvText:
 
     def column(self, name: str, integer: bool = False) -> np.ndarray:
         """One column as floats, or as exact Python integers (``integer``: ns stamps overflow floats)."""
-        if name not in self.head:
-            raise RecordingError(f"{self.path.name} line 1: no column '{name}' (it has: {', '.join(self.head)})")
+        self._require(name)
         j = self.head.index(name)
         out = []
         for line, r in zip(self.lines, self.rows, strict=True):
@@ -35,11 +34,17 @@ class CsvText:
                 ) from None
         return np.array(out, dtype=object if integer else float)
 
+    def _require(self, name: str) -> None:
+        if name not in self.head:
+            raise RecordingError(f"{self.path.name} line 1: no column '{name}' (it has: {', '.join(self.head)})")
+
     def numbers(self, names: tuple[str, ...]) -> np.ndarray:
         """Several columns as floats, (rows, len(names))."""
         return np.column_stack([self.column(n) for n in names]) if names else np.zeros((len(self.rows), 0))
 
     def text(self, name: str) -> np.ndarray:
+        """One column's cells as text."""
+        self._require(name)
         j = self.head.index(name)
         return np.array([r[j] if j < len(r) else "" for r in self.rows], dtype=str)
 

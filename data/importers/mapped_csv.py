@@ -99,6 +99,7 @@ LENGTH_UNITS = {"m": 1.0, "cm": 0.01, "mm": 0.001}
 ANGLE_UNITS = {"rad": 1.0, "deg": np.pi / 180}
 TOP_KEYS = {"anchors", "tags", "tag_height", "length_unit", "timezone", "ranges", "odometry", "ground_truth", "invalid"}
 OPTIONS = {"file", "file_pattern", "t", "time_unit", "epoch", "length_unit"}
+SETTINGS = OPTIONS | {"id_pattern", "wide", "cir", "angle_unit"}  # keys that name no column (t is read apart)
 NAME_FIELDS = {"anchor_id", "tag_id"}  # what file_pattern and wide may take from a name
 
 
@@ -188,7 +189,7 @@ def import_csv(src: str | Path, map: str | Path) -> Recording:  # noqa: A002 - t
         odometry=tables.get("odometry"),
         ground_truth=tables.get("ground_truth"),
         meta=meta,
-        cir=read["ranges"].cir,
+        cir=read["ranges"].cir(),
         tags=read_tags(src / doc["tags"]) if "tags" in doc else None,
     )
     check_imported(rec, lambda stream, key: f"{name} [{stream}] {key}")
@@ -221,7 +222,6 @@ class ReadStream:
         self._stamps = read_stamps(cells, ["t"] if len(fields) == 1 else ["t_sec", "t_nsec"], unit, tz,
                                    f"{where} time_unit")  # fmt: skip
         self.epoch = epoch_ns(spec.get("epoch", "first"), unit, tz, f"{where} epoch")
-        self.unit = unit
         angle = _unit(spec.get("angle_unit", "rad"), ANGLE_UNITS, f"{where} angle_unit")
         scale = {f: length for f in self.stream.lengths} | {f: length**2 for f in self.stream.squared_lengths}
         scale |= {f: angle for f in self.stream.angles} | {f: angle**2 for f in self.stream.squared_angles}
@@ -236,7 +236,6 @@ class ReadStream:
                     self.values[f] = cells.numbers(f) * scale.get(f, 1.0)
         if "anchor_id" in cells:
             self.values["anchor_id"] = cells.integers("anchor_id", spec.get("id_pattern"), f"{where} id_pattern")
-        self.cir = None
         self._cir_rows: np.ndarray | None = None
         if "cir" in spec:
             self._read_cir()
@@ -262,42 +261,52 @@ class ReadStream:
             width = max((len(s) for s in split), default=0)
             cells.reject(has & np.array([len(s) != width for s in split], bool), f, "CIR of another length",
                          lambda i: f"a CIR of {len(split[i])} samples, not {width}")  # fmt: skip
-            columns = [np.array([s[j] if len(s) == width else "0" for s in split]) for j in range(width)]
+            for j in range(width):  # each sample a field of its own, named after the one column
+                cells.cells[f"{f}#{j}"] = np.array([s[j] if len(s) == width else "0" for s in split])
+                cells.column[f"{f}#{j}"] = cells.column[f]
+            samples = [f"{f}#{j}" for j in range(width)]
         else:
-            columns = [cells.cells[f] for f in samples]
-            filled = np.column_stack([np.char.strip(c).astype(str) != "" for c in columns])
+            filled = np.column_stack([np.char.strip(cells.cells[f]).astype(str) != "" for f in samples])
             has = filled.all(axis=1)
             cells.reject(filled.any(axis=1) & ~has, samples[0], "CIR with empty samples",
                          lambda i: "some of the row's CIR cells are empty, not all")  # fmt: skip
-        matrix = np.zeros((len(cells), len(columns)))
-        for j, c in enumerate(columns):
-            cells.cells["_cir"], cells.column["_cir"] = c, cells.column[samples[min(j, len(samples) - 1)]]
-            matrix[:, j] = cells.numbers("_cir", has)
-        cells.cells.pop("_cir", None)
+        matrix = np.zeros((len(cells), len(samples)))
+        for j, f in enumerate(samples):
+            matrix[:, j] = cells.numbers(f, has)
         self._cir_rows, self._cir_matrix = has, matrix
         if "fp_index" in cells:
             self.values["fp_index"] = cells.numbers("fp_index", has)
 
+    def _rows(self) -> np.ndarray:
+        """The rows that did not break the format, in time order (a stable sort: ties keep the files')."""
+        kept = np.flatnonzero(self.cells.keep())
+        return kept[np.argsort(self._stamps.ns[kept], kind="stable")]
+
+    def cir(self) -> np.ndarray | None:
+        """The CIRs of the table's rows that have one, in its order (cir.npy); None without any."""
+        if self._cir_rows is None:
+            return None
+        rows = self._rows()
+        has = self._cir_rows[rows]
+        return self._cir_matrix[rows[has]].astype(np.float32) if has.any() else None
+
     def table(self, first: int) -> Table:
-        keep = self.cells.keep()
-        ns = self._stamps.ns[keep]
+        rows = self._rows()
         zero = first if self.epoch is None else self.epoch
-        order = np.argsort(ns, kind="stable")
-        t = ((ns - zero) / 1e9)[order]
-        cols = {f: v[keep][order] for f, v in self.values.items()}
+        t = (self._stamps.ns[rows] - zero) / 1e9
+        cols = {f: v[rows] for f, v in self.values.items()}
         labels = {}
         if "tag_id" in self.cells:
-            labels["tag_id"] = np.char.strip(self.cells.cells["tag_id"][keep][order]).astype(str)
+            labels["tag_id"] = np.char.strip(self.cells.cells["tag_id"][rows]).astype(str)
         if self._cir_rows is not None:
-            has = self._cir_rows[keep][order]
-            cir_row = np.full(len(t), -1, np.int64)
-            cir_row[has] = np.arange(int(has.sum()))
-            cols["cir_row"] = cir_row
-            self.cir = self._cir_matrix[keep][order][has].astype(np.float32) if has.any() else None
-            if self.cir is None:
-                del cols["cir_row"]
+            has = self._cir_rows[rows]
+            if has.any():
+                cir_row = np.full(len(t), -1, np.int64)
+                cir_row[has] = np.arange(int(has.sum()))
+                cols["cir_row"] = cir_row
+            else:
                 cols.pop("fp_index", None)
-        extra = {k[len("extra:") :]: v[keep][order] for k, v in self.cells.cells.items() if k.startswith("extra:")}
+        extra = {k[len("extra:") :]: v[rows] for k, v in self.cells.cells.items() if k.startswith("extra:")}
         # A column under a name the format knows as a label (tag_id) is that column, not an extra one.
         schema = self.stream.schema
         labels |= {h: extra.pop(h) for h in list(extra) if (c := schema.column(h)) is not None and c.dtype is str}
@@ -305,10 +314,9 @@ class ReadStream:
         return Table(self.stream.schema, make_table(self.stream.schema, t=t, **cols, **labels).columns, extra)
 
     def _check_fields(self, cols: dict) -> None:
-        if self.kind == "odometry":
-            forms = [("v", "omega"), ("v_right", "v_left", "wheel_base")]
-            if not any(all(f in cols for f in form) for form in forms):
-                raise RecordingError(f"{self.where}: needs v and omega, or v_right, v_left and wheel_base")
+        forms = self.stream.schema.alternatives  # (odometry's two)
+        if forms and not any(all(f in cols for f in form) for form in forms):
+            raise RecordingError(f"{self.where}: needs " + ", or ".join(" and ".join(form) for form in forms))
 
 
 def _reject_ranges(read: ReadStream, anchor_ids: np.ndarray, anchor_file: str) -> None:
@@ -402,15 +410,9 @@ def _name_fields(text: CsvText, rx: re.Pattern | None, where: str) -> dict[str, 
     return {k: v for k, v in m.groupdict().items() if v is not None}
 
 
-def _column(text: CsvText, name: str) -> np.ndarray:
-    if name not in text.head:
-        raise RecordingError(f"{text.path.name} line 1: no column '{name}' (it has: {', '.join(text.head)})")
-    return text.text(name)
-
-
 def _cells_of(text: CsvText, spec: dict, named: dict, wide: re.Pattern | None, where: str) -> tuple:
     """(cells by field, the user's column of each field, each row's line) of one file."""
-    stream_fields = set(spec) - OPTIONS - {"id_pattern", "wide", "cir", "angle_unit"}
+    stream_fields = set(spec) - SETTINGS
     columns: dict[str, str] = {}
     t = spec["t"]
     for f, c in (("t", t),) if isinstance(t, str) else (("t_sec", t[0]), ("t_nsec", t[1])):
@@ -421,9 +423,9 @@ def _cells_of(text: CsvText, spec: dict, named: dict, wide: re.Pattern | None, w
         columns[f] = spec[f]
     cir_columns = _cir_columns(text, spec, where) if "cir" in spec else []
     used = set(columns.values()) | set(cir_columns)
-    cells = {f: _column(text, c) for f, c in columns.items()}
+    cells = {f: text.text(c) for f, c in columns.items()}
     for c in cir_columns:
-        cells[f"cir:{c}"] = _column(text, c)
+        cells[f"cir:{c}"] = text.text(c)
         columns[f"cir:{c}"] = c
     n = len(text.rows)
     lines = np.asarray(text.lines, np.int64)
