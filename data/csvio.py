@@ -214,13 +214,13 @@ def _plain_chunks(
             except UnicodeDecodeError as e:
                 raise RecordingError(f"{name}: not a text CSV file ({e.reason})") from None
             if body or first:
-                yield _parse_cells(name, header, text, body, body_line), body_line
+                yield parse_cells(name, header, text, body, body_line), body_line
             first = False
             if len(body) < chunk_rows:
                 return
 
 
-def _parse_cells(name: str, header: list[str], text: set[str], body: list[list[str]], first_line: int) -> Columns:
+def parse_cells(name: str, header: list[str], text: set[str], body: list[list[str]], first_line: int) -> Columns:
     columns: Columns = {}
     for j, h in enumerate(header):
         if h in text:

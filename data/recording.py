@@ -23,14 +23,14 @@ from __future__ import annotations
 
 import json
 import os
-from collections.abc import Iterator
+from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
 from data.atomic import atomic_dir
-from data.csvio import iter_columns, read_header, write_columns
+from data.csvio import Columns, iter_columns, read_header, write_columns
 from data.errors import RecordingError
 
 FORMAT_VERSION = 1
@@ -318,14 +318,24 @@ def iter_table(path: Path, schema: Schema, chunk_rows: int = 1 << 62) -> Iterato
     """:func:`read_table` ``chunk_rows`` rows at a time (at least one table, maybe empty), so that a
     long log streams; errors name the line and column as for the whole file."""
     header = read_header(path)
-    _check_header(path.name, schema, header)
-    unknown = {h for h in header if schema.column(h) is None}  # columns the format does not know: kept as text
-    labels = {h for h in header if schema.column(h) is not None and schema.column(h).dtype is str}
-    for columns, first_line in iter_columns(path, header, unknown | labels, chunk_rows):
+    check_header(path.name, schema, header)
+    yield from tables(path.name, schema, header, iter_columns(path, header, text_columns(schema, header), chunk_rows))
+
+
+def text_columns(schema: Schema, header: list[str]) -> set[str]:
+    """The columns of ``header`` read as text: labels, and those the format does not know (kept)."""
+    return {h for h in header if schema.column(h) is None or schema.column(h).dtype is str}
+
+
+def tables(name: str, schema: Schema, header: list[str], chunks: Iterable[tuple[Columns, int]]) -> Iterator[Table]:
+    """Tables of a file's parsed chunks (columns, file line of the first row): integer columns
+    checked, the columns the format does not know kept as extras."""
+    unknown = {h for h in header if schema.column(h) is None}
+    for columns, first_line in chunks:
         for h, values in columns.items():
             col = schema.column(h)
             if col is not None and col.dtype is int:
-                columns[h] = _integers(path.name, h, values, first_line)
+                columns[h] = _integers(name, h, values, first_line)
         known = {h: v for h, v in columns.items() if h not in unknown}
         yield Table(schema, known, {h: columns[h] for h in header if h in unknown})
 
@@ -340,7 +350,7 @@ def _integers(name: str, column: str, values: np.ndarray, first_line: int) -> np
     return values.astype(np.int64)
 
 
-def _check_header(name: str, schema: Schema, header: list[str]) -> None:
+def check_header(name: str, schema: Schema, header: list[str]) -> None:
     if not header:
         raise RecordingError(f"{name}: empty file, expected a header line")
     if any(not h for h in header):
@@ -572,12 +582,16 @@ class RecordingFiles:
 
     def chunks(self, schema: Schema, chunk_rows: int) -> Iterator[Table]:
         """The rows of one long table, checked chunk by chunk (ranges against anchors, CIRs, grid)."""
+        return self.checked(schema, iter_table(self.root / schema.file, schema, chunk_rows))
+
+    def checked(self, schema: Schema, parts: Iterable[Table]) -> Iterator[Table]:
+        """``parts`` of one long table, in file order, each checked as :meth:`chunks` checks them."""
         if schema is RANGES:
             cir = self.cir(mmap=True)
             cir_shape = cir.shape if cir is not None else None
             grid_ids = self.grid.point_id if self.grid is not None else None
         first, previous_t = 0, None
-        for table in iter_table(self.root / schema.file, schema, chunk_rows):
+        for table in parts:
             check_rows(table, first, previous_t)
             if schema is RANGES:
                 check_ranges(table, self.anchors.anchor_id, cir_shape, grid_ids, first, self.tags)

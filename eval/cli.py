@@ -259,13 +259,39 @@ def _localize_args(s: argparse.ArgumentParser) -> None:
         help="write the first state of every 1/HZ s and those states' updates (default: every state); "
         "the filter and the ATE are the whole run's",
     )
+    live = s.add_mutually_exclusive_group()
+    live.add_argument(
+        "--follow",
+        action="store_true",
+        help="read the recording while another process appends rows to it; end when no file has grown for "
+        "--idle seconds, or on Ctrl-C (the outputs are complete either way)",
+    )
+    live.add_argument(
+        "--realtime",
+        nargs="?",
+        const=1.0,
+        type=real(0.0, 1e6, open_lo=True),
+        metavar="SPEED",
+        help="replay a finished recording at its own pace (times SPEED, default 1)",
+    )
+    s.add_argument(
+        "--idle",
+        type=real(0.0, 1e6, open_lo=True),
+        default=3.0,
+        metavar="SECONDS",
+        help="--follow: the writer has stopped when no file grew for this long (default: %(default)s)",
+    )
     s.add_argument("--out", type=Path, required=True)
     rerun_args(s)
 
 
 @command("localize", "run the EKF over a recording with a covariance policy", _localize_args)
 def _localize(args: argparse.Namespace) -> None:
-    from eval.pipeline import localize_files
+    from contextlib import nullcontext
+
+    from data.follow import Follow
+    from data.recording import RecordingFiles
+    from eval.pipeline import estimated_text, localize_files
     from localization.ekf import Config
 
     det = None
@@ -276,11 +302,22 @@ def _localize(args: argparse.Namespace) -> None:
     policy = args.policy or (det.default_policy if det is not None else "gating")
     config = Config(sigma=args.sigma, motion=args.motion)
     mode, target = _rerun_mode(args)
-    # The run streams from the files to the files; only the Rerun view keeps it all in memory.
-    s = localize_files(
-        args.recording, policy, args.out, det, config, keep=mode is not None, smooth=args.smooth,
-        output_rate=args.output_rate,
-    )  # fmt: skip
+    follow = Follow(idle_s=args.idle) if args.follow else None
+    view = None
+    if mode:
+        from eval.rerun_log import LocalizeView
+        from localization.ekf import range_sigma
+
+        sigma = range_sigma(RecordingFiles(args.recording).meta, config)
+        view = LocalizeView(mode, target, args.recording, policy, sigma, live=bool(args.follow or args.realtime))
+    # The run streams from the files to the files (and to the viewer, a chunk at a time).
+    with view or nullcontext(), follow.interruptible() if follow else nullcontext():
+        s = localize_files(
+            args.recording, policy, args.out, det, config, smooth=args.smooth, output_rate=args.output_rate,
+            observer=view.add if view else None, follow=follow, realtime=args.realtime,
+        )  # fmt: skip
+        if view:
+            view.finish(_summary_lines(args.recording, policy, s), s.ate["rmse"] if s.ate else None, s.start)
     used = f"{s.used} of {s.ranges} ranges used"
     ev = s.events
     msg = (
@@ -290,7 +327,7 @@ def _localize(args: argparse.Namespace) -> None:
     skipped = {k: v for k, v in ev.items() if isinstance(v, int) and v}
     print(msg + (f"; skipped {skipped}" if skipped else ""))
     if s.estimated:
-        print("estimated: " + "; ".join(f"{k} {v:+.4f} (sd {sd:.4f})" for k, (v, sd) in s.estimated.items()))
+        print("estimated: " + estimated_text(s.estimated))
     if s.ate is not None:
         smoothed = f" smoothed (filtered: {s.ate_filtered['rmse']:.3f} m)" if s.ate_filtered else ""
         print(
@@ -298,11 +335,26 @@ def _localize(args: argparse.Namespace) -> None:
         )
     elif "no ground truth" not in s.ate_note:
         print(s.ate_note)
-    if mode:
-        from data import load_recording
-        from eval.rerun_log import log_single_run
 
-        log_single_run(mode, target, load_recording(args.recording), Path(args.recording).name, policy, s.result)
+
+def _summary_lines(recording: Path, policy: str, s) -> dict[str, str]:
+    """The Rerun summary panel of a ``localize`` run."""
+    from data.recording import RecordingFiles
+    from eval.pipeline import estimated_text
+
+    meta = RecordingFiles(recording).meta
+    lines = {
+        "recording": f"{recording}" + (f" (scenario {meta['scenario']})" if meta.get("scenario") else ""),
+        "seed": str(meta.get("seed", "-")),
+        "policy": policy,
+        "motion model": s.motion,
+        "ATE RMSE": f"{s.ate['rmse']:.3f} m (p95 {s.ate['p95']:.3f} m)" if s.ate else s.ate_note or "-",
+        "re-initialisations": str(len(s.events["reinitialisations"])),
+        "ranges used": f"{s.used} of {s.ranges}",
+    }
+    if s.estimated:
+        lines["estimated"] = estimated_text(s.estimated)
+    return lines
 
 
 def _evaluate_args(s: argparse.ArgumentParser) -> None:

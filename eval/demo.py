@@ -33,29 +33,34 @@ def demo_config(labyrinth: Path | None, seeds: int = 2, duration: float = 60.0) 
     )
 
 
-def log_grid_maps(stream, units) -> bool:
-    """The paper's maps for case B: e_total per detector, e_i per anchor, and the true range error."""
+def log_grid_maps(stream, units):
+    """The paper's maps for case B: e_total per detector, e_i per anchor, and the true range error
+    (``eval.rerun_blueprint.MapsInfo``, or None without a detector)."""
     import numpy as np
 
     from data.sim import load_scenario, simulate_campaign
+    from eval.rerun_blueprint import MapsInfo
     from eval.rerun_log import log_map
     from novelty.detector import EPSNoDe
     from novelty.maps import grid_maps
 
     models = {u.variant: u.model for u in units if u.model}
     if not models:
-        return False
+        return None
     scenario = load_scenario("case-b")
+    root = f"maps/{scenario.name}"
     campaign = simulate_campaign(scenario, 1000, samples=10)
-    truth = None
+    truth, anchor_ids = None, []
     for variant, path in sorted(models.items()):
         m = grid_maps(campaign, EPSNoDe.load(path).score_recording(campaign))
-        log_map(stream, f"maps/e_total/{variant}", scenario, m.e_total)
+        log_map(stream, f"{root}/e_total/{variant}", scenario, m.e_total, f"{scenario.name}: e_total, {variant} [m]")
         for k, aid in enumerate(m.anchor_ids):
-            log_map(stream, f"maps/e_i/{variant}/anchor_{aid}", scenario, m.anchors[:, k])
-        truth = m.truth
-    log_map(stream, "maps/truth", scenario, np.asarray(truth))
-    return True
+            title = f"{scenario.name}: e_i of anchor {aid}, {variant} [m]"
+            log_map(stream, f"{root}/e_i/{variant}/anchor_{aid}", scenario, m.anchors[:, k], title)
+        truth, anchor_ids = m.truth, [int(a) for a in m.anchor_ids]
+    title = f"{scenario.name}: mean |range - true distance| [m]"
+    log_map(stream, f"{root}/truth", scenario, np.asarray(truth), title)
+    return MapsInfo(scenario.name, sorted(models), anchor_ids)
 
 
 def run_demo(

@@ -186,6 +186,30 @@ def bar3d(scenario: Scenario, values: np.ndarray, title: str):
     return fig
 
 
+def map_figure(scenario: Scenario, values: np.ndarray, title: str, label: str = "[m]"):
+    """One per-grid-point map over the room's outline, obstacles and anchors, with a colour bar."""
+    fig, ax = plt.subplots(figsize=(4.6, 3.8))
+    im = ax.imshow(
+        grid_image(scenario, values), origin="lower", extent=grid_extent(scenario), cmap="inferno", vmin=0, zorder=0
+    )
+    sx, sy, _ = scenario.size
+    ax.add_patch(Rectangle((0, 0), sx, sy, fill=False, lw=2, ec="k"))
+    for box in scenario.obstacles:
+        (x0, y0, _), (x1, y1, _) = box.lo, box.hi
+        ax.add_patch(Rectangle((x0, y0), x1 - x0, y1 - y0, fill=False, ec="red", lw=2))
+    a = scenario.anchors
+    ax.plot(a[:, 0], a[:, 1], "^", color="tab:cyan", ms=8, mec="k")
+    for aid, (x, y, _) in zip(scenario.anchor_ids, a, strict=True):
+        ax.annotate(str(aid), (x, y), textcoords="offset points", xytext=(4, 4), fontsize=8)
+    ax.set_xlim(-0.2, sx + 0.2)
+    ax.set_ylim(-0.2, sy + 0.2)
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+    fig.colorbar(im, ax=ax, fraction=0.04, label=label)
+    ax.set_title(title, fontsize=9)
+    return fig
+
+
 def anchor_maps(scenario: Scenario, values: np.ndarray, title: str, label: str = "e_i [m]"):
     """The paper's Fig. 7: one heat map per anchor (values: (points, anchors))."""
     n = values.shape[1]

@@ -5,7 +5,7 @@ Both go through ``localization.ekf.Run``; both measure ATE with :class:`TruthCur
 
 from __future__ import annotations
 
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -14,6 +14,7 @@ import numpy as np
 
 from data.atomic import atomic_dir
 from data.calibration import ScoreScale
+from data.follow import Follow, paced
 from data.prefetch import prefetch
 from data.radiomap import RadioMap
 from data.recording import GROUND_TRUTH, ODOMETRY, RANGES, Recording, RecordingFiles, Table
@@ -63,6 +64,8 @@ def radio_map(detector: EPSNoDe | None) -> RadioMap | None:
     return None if detector is None else detector.radio_map_
 
 
+Observer = Callable[[np.ndarray, np.ndarray, np.ndarray, dict], None]
+
 # Rows of ranges.csv / odometry.csv read at a time by the streaming localiser (its peak memory): on
 # the high-rate benchmark's 2 kHz log 10 000 took 0.79x the time of 2 500, for 15 MB more peak.
 CHUNK_ROWS = 10_000
@@ -78,10 +81,11 @@ class StreamSummary:
     events: dict
     ate: dict | None  # against the recording's ground truth, if it has one and any state pairs with it
     ate_note: str = ""  # why there is no ATE, in one line
-    result: Result | None = None  # the whole run, if it was asked for (smoothed, if smoothing)
+    result: Result | None = None  # the smoothed run, if smoothing
     ate_filtered: dict | None = None  # smoothing: the filter's own ATE, beside the smoothed ``ate``
     # The motion model's other states at the run's end, (value, sd): ``Localizer.estimates``.
     estimated: dict[str, tuple[float, float]] = field(default_factory=dict)
+    start: np.ndarray | None = None  # the first state's x, y, heading and t
 
 
 def localize_files(
@@ -91,19 +95,24 @@ def localize_files(
     detector: EPSNoDe | None = None,
     config: Config | None = None,
     chunk_rows: int = CHUNK_ROWS,
-    keep: bool = False,
     smooth: bool = False,
     output_rate: float | None = None,
+    observer: Observer | None = None,
+    follow: Follow | None = None,
+    realtime: float | None = None,
 ) -> StreamSummary:
     """``epsnode localize``: stream a recording directory through the filter into ``out``.
 
     Ranges and odometry are read, checked and filtered ``chunk_rows`` at a time, the three output
     files are written as the states come (into a temporary directory renamed at the end), and the
     ATE against ground truth is accumulated on the way, so memory does not grow with the log.
-    ``keep`` also keeps the whole run in memory (``StreamSummary.result``, for the Rerun view).
-    ``smooth`` keeps it to smooth it (``localization.smoother``): trajectory.csv and .tum then hold
-    the smoothed states and covariances, diagnostics.csv the forward pass's decisions, and ``ate`` is
-    the smoothed trajectory's (``ate_filtered`` the filter's). ``output_rate`` [Hz]: the files hold
+    ``observer(t, position, P, diagnostics)`` sees each chunk of states as it leaves the filter
+    (the Rerun view); with ``smooth``, the smoothed run once at the end. ``follow``: read the files
+    while another process appends to them, until it stops (``data.follow``); ``realtime``: hand
+    the ranges to the filter no faster than ``realtime`` times their own pace. ``smooth`` keeps the
+    run to smooth it (``localization.smoother``): trajectory.csv and .tum then hold the smoothed
+    states and covariances, diagnostics.csv the forward pass's decisions, and ``ate`` is the
+    smoothed trajectory's (``ate_filtered`` the filter's). ``output_rate`` [Hz]: the files hold
     the first state of every 1/rate s and those states' updates (``RunWriter``); the ATE and the
     counts are the whole run's.
     """
@@ -113,6 +122,8 @@ def localize_files(
     if detector is not None and "point_id" in files.columns(RANGES):
         chunk_rows = 1 << 62  # a campaign's vectors group each grid point's rows wherever they are: one chunk
     r = Run(head, files.has(ODOMETRY), policy, scorers(head, detector, None, cir), config, radio_map(detector))
+    if follow is not None:
+        files = follow.files(files)
     odometry = files.chunks(ODOMETRY, chunk_rows) if files.has(ODOMETRY) else iter(())
     odometry_read: list[Table] = []  # the smoother needs the held inputs again: keep what streams by
     if smooth:
@@ -122,30 +133,38 @@ def localize_files(
     kept = []
     states = n_ranges = n_used = 0
     span = (np.inf, -np.inf)  # of the states
+    start = None  # the first state's x, y, heading, t
     with atomic_dir(out) as tmp:
         with RunWriter(tmp, r.motion, output_rate) as writer:
             # The range file is parsed a chunk or two ahead, beside the filter (data.prefetch).
-            for chunk in r.chunks(odometry, prefetch(files.chunks(RANGES, chunk_rows))):
+            ranges = prefetch(files.chunks(RANGES, chunk_rows))
+            for chunk in r.chunks(odometry, paced(ranges, realtime) if realtime else ranges):
                 pos = r.motion.position(chunk.x, head.tag_height)
                 if not smooth:
                     writer.write(chunk.t, pos, r.motion.heading(chunk.x), chunk.P, chunk.diagnostics, chunk.kind)
+                    if observer is not None:
+                        observer(chunk.t, pos, chunk.P, chunk.diagnostics)
                 states += len(chunk.t)
+                if len(chunk.t) and start is None:
+                    start = np.array([pos[0, 0], pos[0, 1], r.motion.heading(chunk.x[:1])[0], chunk.t[0]])
                 if len(chunk.t):
                     span = (min(span[0], chunk.t[0]), max(span[1], chunk.t[-1]))
                 n_ranges += len(chunk.diagnostics["used"])
                 n_used += int(np.sum(chunk.diagnostics["used"]))
                 if truth is not None:
                     errors.add(truth.errors(chunk.t, pos[:, :2]))
-                if keep or smooth:
+                if smooth:
                     kept.append(chunk)
             r.localizer.require_initialised()
-            result = r.result(kept) if keep or smooth else None
+            result = r.result(kept) if smooth else None
             if smooth:
                 from localization.smoother import smooth as rts
 
                 odo = Table.concat(odometry_read) if odometry_read else None
                 result = rts(replace(head, odometry=odo), result)
                 writer.write(result.t, result.position, result.heading, result.P, result.diagnostics, result.kind)
+                if observer is not None:
+                    observer(result.t, result.position, result.P, result.diagnostics)
     ate, note = _ate(errors, truth, span)
     filtered = None
     if smooth and files.has(GROUND_TRUTH):
@@ -166,7 +185,13 @@ def localize_files(
         result,
         filtered,
         r.localizer.estimates(),
+        start,
     )
+
+
+def estimated_text(estimated: dict[str, tuple[float, float]]) -> str:
+    """What the filter estimated beyond the pose, as ``localize`` prints it after ``estimated:``."""
+    return "; ".join(f"{k} {v:+.4f} (sd {sd:.4f})" for k, (v, sd) in estimated.items())
 
 
 def _keeping(chunks: Iterator[Table], into: list[Table]) -> Iterator[Table]:

@@ -285,23 +285,26 @@ def test_demo_writes_report_figures_and_a_complete_rrd(small_demo: Path) -> None
         "/case-b/obstacles",
         "/case-b/ground_truth",
         "/case-b/odometry_only",
-        "/case-b/novelty-rng/estimate",
-        "/case-b/novelty-rng/estimate/covariance",
-        "/case-b/novelty-rng/ranges",
-        "/maps/e_total/rng",
-        "/maps/e_total/rng-fp",
-        "/maps/truth",
-        "/maps/e_i/rng/anchor_1",
+        "/case-b/novelty/rng/estimate",
+        "/case-b/novelty/rng/estimate/covariance",
+        "/case-b/novelty/rng/path",
+        "/case-b/novelty/rng/summary",
+        "/maps/case-b/e_total/rng",
+        "/maps/case-b/e_total/rng-fp",
+        "/maps/case-b/truth",
+        "/maps/case-b/e_i/rng/anchor_1",
     ]
     need += [
-        f"/case-b/novelty-rng/series/{s}/anchor_{a}" for s in ("residual", "nis", "R", "score") for a in range(1, 5)
+        f"/case-b/novelty/rng/series/{s}/anchor_{a}" for s in ("residual", "nis", "R", "score") for a in range(1, 5)
     ]
-    need += ["/case-b/novelty-rng/series/R/sigma2", "/case-c/gating/series/residual/gated"]  # sigma^2; gated ranges
-    need += [f"/case-b/cir/anchor_{a}" for a in range(1, 5)]
+    need += [f"/case-b/novelty/rng/ranges/anchor_{a}" for a in range(1, 5)]
+    need += ["/case-b/novelty/rng/series/R/sigma2", "/case-c/gating/series/residual/dropped"]  # sigma^2; gated
+    need += [f"/case-b/cir/anchor_{a}" for a in range(1, 5)] + [f"/case-b/range_error/anchor_{a}" for a in range(1, 5)]
     missing = [n for n in need if n not in counts]
     assert not missing, missing
-    assert counts["/case-b/novelty-rng/estimate"] > 1000  # one row per filter step
-    assert counts["/case-b/novelty-rng/ranges"] > 500
+    # 5 states a second over the run's 30 s, the ranges' lines 2 a second per anchor.
+    assert 140 <= counts["/case-b/novelty/rng/estimate"] <= 151
+    assert 55 <= counts["/case-b/novelty/rng/ranges/anchor_1"] <= 61
     import rerun.chunk as rc
 
     assert rc.RrdReader(str(out / "demo.rrd")).blueprints()  # a layout travels with the recording
@@ -364,7 +367,13 @@ def test_localize_with_rerun_writes_what_the_streamed_run_writes(tmp_path: Path,
     rc, viewed, _ = run_cli(
         capsys, "localize", tmp_path / "rec", "--policy", "gating", "--out", tmp_path / "b", "--rerun", "save", rrd
     )
-    assert rc == 0 and rrd.is_file() and entity_counts(rrd)
+    counts = entity_counts(rrd)
+    assert rc == 0 and rrd.is_file() and not Path(f"{rrd}.tmp").exists()
+    # What the demo carries for its recording: the scenario's obstacles, the odometry-only path, the
+    # run's path, errors and summary.
+    for entity in ("obstacles", "scene/furniture", "odometry_only", "ground_truth", "range_error/anchor_1",
+                   "gating/path", "gating/series/position_error/error", "gating/summary"):  # fmt: skip
+        assert f"/rec/{entity}" in counts, entity
     assert viewed.replace(str(tmp_path / "b"), "OUT") == streamed.replace(str(tmp_path / "a"), "OUT")
     for name in ("trajectory.csv", "diagnostics.csv", "trajectory.tum"):
         assert (tmp_path / "a" / name).read_bytes() == (tmp_path / "b" / name).read_bytes(), name

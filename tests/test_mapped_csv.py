@@ -343,6 +343,22 @@ def test_truth_in_mm_beside_ranges_in_m_is_refused(tmp_path: Path, capsys) -> No
     np.testing.assert_allclose(load_recording(tmp_path / "rec").ground_truth.x, gt.x, rtol=1e-12)
 
 
+def test_truth_far_from_a_small_anchor_cluster_is_no_unit_mistake() -> None:
+    """Hanyang's runs drive up to 48 m from anchors spanning 2.6-3.4 m: accepted; the same truth in
+    mm is refused, naming the key to fix."""
+    from data import GROUND_TRUTH, make_table
+    from data.errors import RecordingError
+    from data.importers.sanity import _check_truth_place
+
+    anchors = np.array([[0.0, 0.0, 1.0], [2.8, 0.0, 1.2], [0.0, 1.5, 1.1], [2.8, 1.5, 0.9]])
+    t = np.linspace(0.0, 60.0, 200)
+    x, y = 1.4 + 45.0 * np.sin(t / 20.0), 0.75 + 30.0 * np.sin(t / 10.0)
+    key = "[{}] {}".format
+    _check_truth_place(make_table(GROUND_TRUTH, t=t, x=x, y=y), anchors, key)
+    with pytest.raises(RecordingError, match=r"\[ground_truth\] length_unit"):
+        _check_truth_place(make_table(GROUND_TRUTH, t=t, x=1000 * x, y=1000 * y), anchors, key)
+
+
 def test_negative_ranges_name_the_users_file_or_are_dropped_and_counted(tmp_path: Path, capsys) -> None:
     _small_log(tmp_path)
     lines = (tmp_path / "uwb.csv").read_text().splitlines()

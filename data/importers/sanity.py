@@ -23,6 +23,9 @@ MAX_SPAN_RATIO = 100.0  # two streams of one session: their durations this far a
 # outside these, "orders of magnitude" off - a length unit, not NLoS.
 SPREAD_RATIO = (0.01, 100.0)
 TRUTH_RATIO = (0.1, 10.0)
+# Ground truth this many times the anchors' span outside them is a length unit: a robot may drive
+# far from a small cluster (Hanyang's runs reach 14-18 times their 2.6-3.4 m span), not 1000 times.
+PLACE_RATIO = 100.0
 
 Key = Callable[[str, str], str]  # (stream, key) -> how the map names it: "[ranges] time_unit"
 
@@ -76,7 +79,7 @@ def _check_truth_place(gt: Table, anchors: np.ndarray, key: Key) -> None:
     p = np.column_stack([gt.x, gt.y])
     outside = np.linalg.norm(np.maximum(np.maximum(lo - p, p - hi), 0.0), axis=1)
     far = float(outside.max())
-    if far > size:
+    if far > PLACE_RATIO * size:
         raise RecordingError(
             f"ground_truth: positions reach {far:.4g} m outside the anchors, which span {size:.3g} m: "
             f"check {key('ground_truth', 'length_unit')} (or {key('anchors', 'length_unit')})"

@@ -52,7 +52,7 @@ def ablate(
 
     ``config`` is a TOML file or a config built as data (checked all the same).
     ``extra_logging(stream, units)`` may add to the Rerun recording (the demo's grid maps) and
-    returns whether it logged maps.
+    returns the ``eval.rerun_blueprint.MapsInfo`` of the maps it logged, or None.
     """
     from eval.executors import make
 
@@ -69,12 +69,11 @@ def ablate(
     write_outputs(out, rows, text, made)
     if rerun_mode:
         from eval.ablation.rerun import log_runs
-        from eval.rerun_log import blueprint, recording
+        from eval.rerun_log import recording
 
         target = rerun_target or (str(out / "ablation.rrd") if rerun_mode == "save" else None)
         with recording(rerun_mode, target) as stream:
-            ran = [u for u, r in zip(units, rows, strict=True) if r.get("started", 1)]  # (as in the tables)
-            logged = log_runs(stream, cfg, ran)
-            has_maps = bool(extra_logging(stream, units)) if extra_logging else False
-            stream.send_blueprint(blueprint(logged.runs, logged.anchor_ids, has_maps, logged.with_cir))
+            ran = [(u, r) for u, r in zip(units, rows, strict=True) if r.get("started", 1)]  # (as in the tables)
+            maps = extra_logging(stream, units) if extra_logging else None
+            log_runs(stream, cfg, [u for u, _ in ran], [r for _, r in ran], maps)
     return rows

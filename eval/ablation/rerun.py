@@ -2,61 +2,84 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
-
 import numpy as np
 
 from data.recording import load_recording
 from eval.ablation.config import AblationConfig
 from eval.ablation.plan import Unit, method
+from eval.pipeline import estimated_text
 
 
-@dataclass
-class Logged:
-    """What :func:`log_runs` logged, for the blueprint: the runs' entity names, each recording's
-    anchor ids, and the recordings with CIRs."""
+def summary_lines(u: Unit, row: dict, estimated: dict[str, tuple[float, float]]) -> dict[str, str]:
+    """The summary panel's lines for one unit's run and its metrics row (``results.csv``'s)."""
 
-    runs: list[str] = field(default_factory=list)
-    anchor_ids: dict[str, list[int]] = field(default_factory=dict)
-    with_cir: set[str] = field(default_factory=set)
+    def number(key: str, fmt: str) -> str:
+        v = row.get(key)
+        return format(float(v), fmt) if v not in (None, "") and float(v) == float(v) else "-"
+
+    lines = {
+        "scenario": u.scenario,
+        "seed": str(u.seed),
+        "ATE RMSE": f"{number('ate_rmse', '.3f')} m (p95 {number('ate_p95', '.3f')} m)",
+        "NEES in band": number("nees_in_band", ".0%"),
+        "NIS in band": number("nis_in_band", ".0%"),
+        "re-initialisations": number("reinitialisations", ".0f"),
+    }
+    if estimated:
+        lines["estimated"] = estimated_text(estimated)
+    return lines
 
 
-def log_runs(stream, cfg: AblationConfig, units: list[Unit]) -> Logged:
-    """Log, for each scenario's first seed, its scene and every filter policy's run. Scenarios are
-    read as the config gave them (a built-in name, a file or a generated room); of generated rooms,
-    the first room's maps only."""
-    from eval.rerun_log import entity, has_cir, log_recording, log_run, log_scene
+def log_runs(stream, cfg: AblationConfig, units: list[Unit], rows: list[dict], maps=None) -> None:
+    """Log, for each scenario's first seed, its scene and every filter policy's run, with the
+    blueprint (``eval.rerun_blueprint``; ``maps``: the grid maps logged already, if any). Scenarios
+    are read as the config gave them (a built-in name, a file or a generated room); of generated
+    rooms, the first room's only.
+
+    The runs are computed first and the blueprint is sent before their data: a web viewer reads
+    the file in order, and with the layout and the time line known it draws each panel as its data
+    arrives. The recording the viewer opens on is logged first."""
+    from eval.rerun_blueprint import blueprint, opened_recording
+    from eval.rerun_log import entity, has_cir, log_recording, log_scene, run_entity
+    from eval.rerun_run import RunInfo, RunLogger, estimated_states, series_shown
     from localization.baselines import dead_reckoning
 
-    logged = Logged()
-    seen: dict[str, object] = {}
-    first_seed: dict[str, int] = {}
     # One room: generated rooms each have their own walls and anchors, and twenty rooms' runs make
-    # a recording of half a gigabyte. The first room's maps are logged, and the real recordings.
+    # a recording of half a gigabyte. The first room's runs are logged, and the real recordings.
     rooms = [u.room for u in units if u.room]
-    units = [u for u in units if not u.room or u.room == rooms[0]]
-    for u in units:
+    pairs = [(u, r) for u, r in zip(units, rows, strict=True) if not u.room or u.room == rooms[0]]
+    first_seed: dict[str, int] = {}
+    for u, _ in pairs:
         first_seed.setdefault(u.scenario, u.seed)
-    for u in units:
-        if not method(u.policy).logged or u.seed != first_seed[u.scenario]:
-            continue
-        first = u.recording not in seen
-        if first:
-            seen[u.recording] = load_recording(u.recording)
-        rec = seen[u.recording]
+    pairs = [(u, r) for u, r in pairs if method(u.policy).logged and u.seed == first_seed[u.scenario]]
+    recordings = {u.recording: load_recording(u.recording) for u, _ in pairs}
+    runs = []
+    for u, row in pairs:
+        rec = recordings[u.recording]
         res = method(u.policy).localize(rec, u)
-        rec_name = entity(u.scenario)
-        if first:
+        ate = float(row["ate_rmse"]) if row.get("ate_rmse") not in (None, "") else None
+        name = entity(u.scenario)
+        info = RunInfo(run_entity(name, u.policy, u.variant), name, u.policy, u.variant, u.seed, ate)
+        d = res.diagnostics
+        info.series = series_shown(rec.ground_truth is not None, len(d["t"]) > 0, bool(np.isfinite(d["score"]).any()))
+        runs.append((u, row, rec, res, info))
+    names = {u.recording: entity(u.scenario) for u, *_ in runs}
+    anchor_ids = {names[k]: rec.anchor_ids.tolist() for k, rec in recordings.items()}
+    seeds = {entity(u.scenario): u.seed for u, *_ in runs}
+    cir = {names[k] for k, rec in recordings.items() if has_cir(rec)}
+    truth = {names[k] for k, rec in recordings.items() if rec.ground_truth is not None or "true_range" in rec.ranges}
+    stream.send_blueprint(blueprint([r[-1] for r in runs], anchor_ids, maps, cir, truth, seeds))
+    opened = opened_recording([r[-1] for r in runs])
+    logged: set[str] = set()
+    for u, row, rec, res, info in sorted(runs, key=lambda r: r[-1].recording != opened):
+        if u.recording not in logged:
+            logged.add(u.recording)
             scenario = cfg.scenario(u.scenario_source) if u.scenario_source else None
-            log_scene(stream, rec_name, scenario, rec)
+            log_scene(stream, info.recording, scenario, rec)
             odo = None
             if rec.odometry is not None:
                 _, odo = dead_reckoning(rec, np.array([res.x[0, 0], res.x[0, 1], res.heading[0]]), res.t[0])
-            log_recording(stream, rec_name, rec, odo, scenario)
-            logged.anchor_ids[rec_name] = rec.anchor_ids.tolist()
-            if has_cir(rec):
-                logged.with_cir.add(rec_name)
-        name = entity(f"{u.scenario}/{u.policy}" + (f"-{u.variant}" if u.variant != "-" else ""))
-        log_run(stream, name, rec, res)
-        logged.runs.append(name)
-    return logged
+            log_recording(stream, info.recording, rec, odo)
+        logger = RunLogger(stream, info, rec.anchor_ids, rec.anchor_positions, res.sigma)
+        logger.add(res.t, res.position, res.P, res.diagnostics)
+        logger.finish(rec.ground_truth, summary_lines(u, row, estimated_states(res.motion, res.x[-1], res.P[-1])))
