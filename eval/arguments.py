@@ -54,6 +54,18 @@ def _bound(v: float | None) -> str:
 
 
 SEED = integer(0, 2**32 - 1)
+
+
+def seed_range(text: str) -> list[int]:
+    """Seeds as '7' or '0-19' (inclusive): the command line's and the ablation config's form."""
+    lo, _, hi = text.partition("-")
+    first = SEED(lo)
+    last = SEED(hi) if hi else first
+    if last < first:
+        raise argparse.ArgumentTypeError(f"'{text}': the range ends before it starts")
+    return list(range(first, last + 1))
+
+
 COUNT = integer(1, 10**6)
 SHARE = real(0.0, 1.0)
 DURATION = real(0.0, 86_400.0, open_lo=True)  # [s]: up to a day

@@ -29,6 +29,7 @@ from eval.arguments import (
     registered_motions,
     registered_paths,
     rerun_args,
+    seed_range,
 )
 
 # -- data --------------------------------------------------------------------------------------------
@@ -181,18 +182,8 @@ def _simulate_paper(args: argparse.Namespace) -> None:
     print(f"wrote {args.out}: {len(manifest['recordings'])} recordings (manifest.json)")
 
 
-def _seed_range(text: str) -> list[int]:
-    """'7' or '0-19' (inclusive)."""
-    lo, _, hi = text.partition("-")
-    first = SEED(lo)
-    last = SEED(hi) if hi else first
-    if last < first:
-        raise argparse.ArgumentTypeError(f"'{text}': the range ends before it starts")
-    return list(range(first, last + 1))
-
-
 def _rooms_args(s: argparse.ArgumentParser) -> None:
-    s.add_argument("seeds", type=_seed_range, help="a room's seed, or a range of them: 0-19")
+    s.add_argument("seeds", type=seed_range, help="a room's seed, or a range of them: 0-19")
     s.add_argument("--out", type=Path, required=True, help="folder for the scenario files")
     s.add_argument("--plot", action="store_true", help="also ROOM.png: the room, each change and the links it blocks")
 
@@ -444,9 +435,14 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     words = sys.argv[1:] if argv is None else argv
     command = next((w for w in words if not w.startswith("-")), None)
-    parser = build_parser(command if command in COMMANDS else None)
     try:
+        parser = build_parser(command if command in COMMANDS else None)  # reads the plugins' registries
         args = parser.parse_args(argv)
+    except UserError as e:  # a plugin that cannot load: the plugin's fault, said in one line
+        if "--debug" in words:
+            raise
+        print(f"epsnode: error: {e}", file=sys.stderr)
+        return 2
     except SystemExit as e:  # --help (0), or a bad argument already said in one line (2)
         return int(e.code or 0)
     try:

@@ -3,7 +3,7 @@
 Events (odometry rows, range rows) are processed in time order. An odometry row at t reports the
 wheel speeds over the interval that ends at t; between rows the last speeds are held. Each range is
 one scalar update whose noise R the covariance policy decides. The loop itself is compiled
-(``localization.kernel``; for a short log the same code runs interpreted, :func:`runs_compiled`)
+(``localization.kernel``; for a short log the same code runs interpreted, :func:`localization.jit.runs_compiled`)
 and runs chunk by chunk, so a log streams through constant memory.
 There is one way to run it, :class:`Run` (tables in, chunks of states out); :func:`localize` is
 that run over an in-memory recording, as one chunk. ``tests/test_ekf.py`` checks it against
@@ -29,6 +29,7 @@ import numpy as np
 from data.errors import UserError
 from data.radiomap import RadioMap
 from data.recording import Recording, Table
+from localization import jit
 from localization import kernel as compiled
 from localization.models import MOTIONS, RANGE_OFFSET, MotionModel
 from localization.policies import Chain, gate_reason, make_policy, require_map
@@ -43,18 +44,6 @@ DIAGNOSTIC_COLUMNS = tuple(
 
 class NeverStarted(UserError):
     """The log ended before the filter could start: a fact about the log, not a fault of the run."""
-
-
-# A log of fewer events runs its loop as plain Python (``localization.jit``), unless the compiled
-# loop is loaded in this process already: loading numba and its cached code costs 0.7-1 s and
-# ~150 MB here, what the interpreted loop (130 us an event) takes for ~6 000 events. Both give the
-# same bits, so this decides only how long a run takes.
-INTERPRETED_EVENTS = 3_000
-
-
-def runs_compiled(events: int) -> bool:
-    """Whether a run that has handed ``events`` events to the loop so far runs it compiled."""
-    return compiled.run_chunk.loaded or events > INTERPRETED_EVENTS
 
 
 # The NIS bound of the divergence rule: chi^2(1)'s 0.99 quantile, written out so that a run needs no
@@ -262,7 +251,7 @@ class Localizer:
             diag = np.empty(len(rng), compiled.DIAG_DTYPE)
             reinit = np.empty(len(rng))
             seen += len(odo) + len(rng)
-            native = runs_compiled(seen)
+            native = jit.runs_compiled(seen)
             run_chunk = compiled.run_chunk.native if native else compiled.run_chunk.python
             predict = self.motion.compiled.native if native else self.motion.compiled.python
             i, j, n_out, n_diag, n_reinit = run_chunk(

@@ -12,7 +12,7 @@ one body, two ways to run it -
 
 Both do the same IEEE operations in the same order on the same arrays (``math`` functions, glibc's
 in both), so they give the same bits; ``tests/test_ekf.py`` holds them equal. Calling a kernel
-directly runs ``native``. The filter picks the way (``localization.ekf.runs_compiled``).
+directly runs ``native``. The filter picks the way: :func:`runs_compiled`.
 """
 
 from __future__ import annotations
@@ -70,6 +70,25 @@ class Kernel:
 
     def __call__(self, *args):
         return self.native(*args)
+
+
+# A log of fewer events runs its loop as plain Python, unless the compiled loop is loaded in this
+# process already: loading numba and its cached code costs 0.7-1 s and ~150 MB here, what the
+# interpreted loop (130 us an event) takes for ~6 000 events. Both give the same bits, so this
+# decides only how long a run takes.
+INTERPRETED_EVENTS = 3_000
+_loop: list[Kernel] = []  # the filter's loop (localization.kernel.run_chunk), once it is defined
+
+
+def the_loop(k: Kernel) -> Kernel:
+    """Decorator: ``k`` is the filter's loop, whose being loaded makes every run compiled."""
+    _loop[:] = [k]
+    return k
+
+
+def runs_compiled(events: int) -> bool:
+    """Whether a run that has handed ``events`` events to the loop so far runs its kernels compiled."""
+    return any(k.loaded for k in _loop) or events > INTERPRETED_EVENTS
 
 
 def kernel(

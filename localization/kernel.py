@@ -3,7 +3,7 @@
 ``localization.ekf`` prepares the inputs (multilateration fixes, the policies' per-range R and bias)
 and reads the outputs; this module only does arithmetic on arrays, one chunk of events at a time,
 so that a log of any length streams through a constant amount of memory. The motion model comes
-in as its compiled prediction (``localization.models.PREDICT_SIGNATURE``) and the ``StateIndex``
+in as its compiled prediction (``localization.models.predict_signature``) and the ``StateIndex``
 of its state, so no model is named here. ``tests/test_ekf.py`` holds the compiled steps to the
 numpy models to 1e-9 and the whole run to filterpy's EKF to 1e-9.
 
@@ -31,9 +31,9 @@ import math
 
 import numpy as np
 
-from localization.jit import kernel
+from localization.jit import kernel, the_loop
 from localization.models import predict_signature
-from localization.policies import STAGE_GATING, STAGE_GEMAN_MCCLURE, STAGE_HUBER
+from localization.stages import STAGE_GATING, STAGE_GEMAN_MCCLURE, STAGE_HUBER
 
 # -- buffers -----------------------------------------------------------------------------------------
 O_T, O_V, O_W, O_VAR_V, O_VAR_W, O_COV, O_OK = range(7)
@@ -510,6 +510,7 @@ def _run_chunk_signature(numba):
     )  # fmt: skip
 
 
+@the_loop
 @kernel(_run_chunk_signature)
 def run_chunk(
     odo, odo_done, rng, rng_done, anchors, tags, predict, mp, index, init_var, stages, cfg,

@@ -18,6 +18,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from data.plugins import Registry
 from localization.jit import Kernel, kernel
 
 
@@ -415,8 +416,9 @@ class RangeOffsetPrior:
 
 RANGE_OFFSET = RangeOffsetPrior()
 
-# Every motion model by name: a factory given the constant-velocity noise q_cv [m^2/s^3].
-MOTIONS: dict[str, Callable[[float], MotionModel]] = {
+# Every motion model by name: a factory given the constant-velocity noise q_cv [m^2/s^3]; an
+# installed package adds its own (data.plugins).
+MOTIONS: Registry[Callable[[float], MotionModel]] = Registry("epsnode.motion_models", {
     "odometry": lambda q_cv: DiffDrive(),
     "odometry+offset": lambda q_cv: DiffDrive(offset=True),
     "odometry+calib": lambda q_cv: CalibratedDiffDrive(),
@@ -424,7 +426,7 @@ MOTIONS: dict[str, Callable[[float], MotionModel]] = {
     "cv2d": lambda q_cv: ConstantVelocity(2, q_cv),
     "cv2d+offset": lambda q_cv: ConstantVelocity(2, q_cv, offset=True),
     "cv3d": lambda q_cv: ConstantVelocity(3, q_cv),
-}
+})
 
 
 def range_model(

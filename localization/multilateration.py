@@ -10,6 +10,7 @@ import math
 
 import numpy as np
 
+from localization import jit
 from localization.jit import kernel
 
 
@@ -25,14 +26,13 @@ def gauss_newton(
 
     anchors (n, 3); ranges (E, n) with NaN for missing; x0 (E, 2) start points; ``mask`` (E, n)
     excludes anchors. Returns positions (E, 2) and the RMS residual per epoch. Compiled where the
-    filter's loop is (:func:`localization.ekf.runs_compiled`), interpreted for a few epochs.
+    filter's loop is (:func:`localization.jit.runs_compiled`), interpreted for a few epochs.
     """
     x = np.array(x0, float, copy=True, order="C").reshape(-1, 2)
     rms = np.empty(len(x))
     r = np.asarray(ranges, float) if mask is None else np.where(mask, ranges, np.nan)  # NaN: not used
-    from localization.ekf import runs_compiled  # (ekf imports this module)
 
-    run = _gauss_newton.native if runs_compiled(len(x)) else _gauss_newton.python
+    run = _gauss_newton.native if jit.runs_compiled(len(x)) else _gauss_newton.python
     run(np.ascontiguousarray(anchors, float), np.ascontiguousarray(r).reshape(len(x), -1), float(tag_height),
         x, int(iterations), rms)  # fmt: skip
     return x, rms
@@ -224,10 +224,9 @@ def multistart_fix(
 def epoch_matrix(t: np.ndarray, slot: np.ndarray, values: np.ndarray, n_slots: int, window: float) -> np.ndarray:
     """For each row (rows in time order): the latest value of every slot at or before it, at most
     ``window`` s old (NaN otherwise), (n, n_slots) - ``data.epochs.latest_rows``' rows, in one pass."""
-    from localization.ekf import runs_compiled  # (ekf imports this module)
 
     out = np.empty((len(t), n_slots))
-    run = _epoch_matrix.native if runs_compiled(len(t)) else _epoch_matrix.python
+    run = _epoch_matrix.native if jit.runs_compiled(len(t)) else _epoch_matrix.python
     run(np.ascontiguousarray(t, float), np.ascontiguousarray(slot, np.int64), np.ascontiguousarray(values, float),
         float(window), out)  # fmt: skip
     return out

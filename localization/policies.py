@@ -46,12 +46,9 @@ from statistics import NormalDist
 import numpy as np
 
 from data.errors import UserError
+from data.plugins import Registry
 from data.recording import Table
-
-# The compiled stages (``kernel.apply_stages``): (code, p0, p1) = gating (threshold), huber (k,
-# iterations), geman-mcclure (c, iterations). This module imports neither numba nor scipy, so the
-# command line can read ``POLICIES`` at once.
-STAGE_GATING, STAGE_HUBER, STAGE_GEMAN_MCCLURE = range(1, 4)
+from localization.stages import STAGE_GATING, STAGE_GEMAN_MCCLURE, STAGE_HUBER
 
 
 @dataclass(frozen=True)
@@ -238,8 +235,8 @@ class OracleWeight(Policy):
         return inputs.truth * inputs.truth, np.zeros(len(inputs))
 
 
-# Every policy by name; a chain composes them with '+'.
-POLICIES: dict[str, Callable[[], Policy]] = {
+# Every policy by name; a chain composes them with '+'; an installed package adds its own (data.plugins).
+POLICIES: Registry[Callable[[], Policy]] = Registry("epsnode.policies", {
     "fixed": Fixed,
     "gating": Gating,
     "robust": Robust,
@@ -250,7 +247,7 @@ POLICIES: dict[str, Callable[[], Policy]] = {
     "map": MapCorrection,
     "oracle": Oracle,
     "oracle-r": OracleWeight,
-}
+})
 
 
 @dataclass

@@ -521,12 +521,12 @@ def test_the_divergence_bound_is_the_chi2_quantile() -> None:
 
 
 def _both_ways(monkeypatch, rec: Recording, policy: str, **kw):
-    """``localize`` with the loop interpreted, then compiled (``localization.ekf.runs_compiled``)."""
-    import localization.ekf as ekf
+    """``localize`` with the kernels interpreted, then compiled (``localization.jit.runs_compiled``)."""
+    import localization.jit as jit
 
     out = []
     for compiled_loop in (False, True):
-        monkeypatch.setattr(ekf, "runs_compiled", lambda events, c=compiled_loop: c)
+        monkeypatch.setattr(jit, "runs_compiled", lambda events, c=compiled_loop: c)
         out.append(localize(rec, policy, **kw))
     return out
 

@@ -15,7 +15,8 @@ from pathlib import Path
 from tqdm import tqdm
 
 from data.atomic import atomic_dir
-from data.sim.scenario import BUILTIN, load_scenario
+from data.sim.load import load_scenario
+from data.sim.scenario import BUILTIN
 from data.sim.simulate import simulate_campaign, simulate_trajectory
 
 CASES = BUILTIN[1:]  # the paper's cases A, B and C

@@ -9,8 +9,6 @@ See the README ("Scenario files") for every key.
 
 from __future__ import annotations
 
-import hashlib
-import json
 import tomllib
 from dataclasses import dataclass, field
 from importlib import resources
@@ -146,7 +144,7 @@ def resolve(name_or_path: str | Path) -> Path:
     return p
 
 
-def _read(path: Path, seen: tuple[Path, ...] = ()) -> dict:
+def read_document(path: Path, seen: tuple[Path, ...] = ()) -> dict:
     if path.resolve() in seen:
         raise ScenarioError(f"{path.name}: 'extends' forms a cycle")
     try:
@@ -162,7 +160,7 @@ def _read(path: Path, seen: tuple[Path, ...] = ()) -> dict:
     parent_path = _builtin_path(parent_ref) if parent_ref in BUILTIN else (path.parent / parent_ref)
     if not parent_path.is_file():
         raise ScenarioError(f"{path.name}: extends '{parent_ref}', which is neither built in nor a file")
-    parent = _read(parent_path, (*seen, path.resolve()))
+    parent = read_document(parent_path, (*seen, path.resolve()))
     merged = {**parent, **{k: v for k, v in doc.items() if k != "obstacles"}}
     merged["obstacles"] = list(parent.get("obstacles", [])) + list(doc.get("obstacles", []))
     merged["materials"] = {**parent.get("materials", {}), **doc.get("materials", {})}
@@ -226,25 +224,6 @@ def _dataclass_from(cls, reader: _Reader):
             else:
                 kwargs[name] = reader.number(name)
     return cls(**kwargs)
-
-
-def load_scenario(name_or_path: str | Path) -> Scenario:
-    """Load and validate a scenario - built in, a file, or a generated room (``generate:SEED`` for
-    its nominal map, ``generate:SEED:K`` for its K-th changed map; ``data.sim.generate``); raise
-    :class:`ScenarioError` naming the file and key."""
-    if str(name_or_path).startswith(GENERATED):
-        from data.sim.generate import generated_document
-
-        name = str(name_or_path)
-        doc = generated_document(name)
-        digest = hashlib.sha256(json.dumps(doc, sort_keys=True).encode()).hexdigest()[:16]
-        return build_scenario(doc, name, name, digest=digest)
-    path = resolve(name_or_path)
-    digest = hashlib.sha256(path.read_bytes()).hexdigest()[:16]
-    return build_scenario(_read(path), path.name, str(path), path.stem, digest)
-
-
-GENERATED = "generate:"
 
 
 def build_scenario(doc: dict, file: str, source: str, default_name: str = "", digest: str = "") -> Scenario:

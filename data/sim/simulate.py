@@ -15,9 +15,10 @@ import numpy as np
 from data.recording import ANCHORS, GRID, GROUND_TRUTH, ODOMETRY, RANGES, TAGS, Recording, Table, make_table, tag_arms
 from data.sim.channel import WAVELENGTH, BoxSet, diffuse_taps, specular_paths
 from data.sim.geometry import Box, segment_box_lengths
+from data.sim.load import load_scenario
 from data.sim.materials import MATERIALS
 from data.sim.receiver import CIR_PRE, CIR_WINDOW, FULL_LENGTH, FULL_OFFSET, LEAD, WINDOW, Receiver
-from data.sim.scenario import Scenario, load_scenario
+from data.sim.scenario import Scenario
 
 SIMULATOR_VERSION = 2
 NOMINAL_RANGE_STD = 0.05  # [m]

@@ -12,7 +12,8 @@ from collections.abc import Callable
 from pathlib import Path
 
 from eval.ablation.config import AblationConfig, RecordingSpec, TrainingSpec, check, load_config
-from eval.ablation.plan import BASELINES, Unit, prepare
+from eval.ablation.methods import BASELINES
+from eval.ablation.plan import Unit, prepare
 from eval.ablation.report import CLASSICAL, POLICY_ORDER, paired_rows, summarize, summary_rows, write_outputs
 from eval.ablation.runner import RESULT_COLUMNS, execute, run_unit
 

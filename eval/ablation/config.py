@@ -34,7 +34,7 @@
     [models]                                # or: pre-trained models, one per variant
     rng = "models/rng.pt"
 
-Besides the filter's policies, ``policies`` may name the baselines of ``eval.ablation.plan.BASELINES``.
+Besides the filter's policies, ``policies`` may name the baselines of ``eval.ablation.methods.BASELINES``.
 """
 
 from __future__ import annotations
@@ -94,13 +94,13 @@ class AblationConfig:
 
     def method_names(self) -> list[str]:
         """What runs: ``policies``, and with ``smooth`` each filter policy's smoothed run after them."""
-        from eval.ablation.plan import BASELINES, SMOOTHED
+        from eval.ablation.methods import BASELINES, SMOOTHED
 
         extra = [p + SMOOTHED for p in self.policies if p not in BASELINES and not p.endswith(SMOOTHED)]
         return self.policies + [p for p in extra if p not in self.policies] if self.smooth else list(self.policies)
 
     def needs_detector(self) -> bool:
-        from eval.ablation.plan import method
+        from eval.ablation.methods import method
 
         return any(method(p).needs_model for p in self.policies)
 
@@ -207,11 +207,16 @@ def _flag(file: str, key: str, value) -> bool:
 
 
 def _rooms(file: str, value) -> list[int]:
-    """``rooms``: a list of seeds, or "A-B" (inclusive)."""
+    """``rooms``: a list of seeds, or "A-B" (inclusive; ``eval.arguments.seed_range``)."""
+    from argparse import ArgumentTypeError
+
+    from eval.arguments import seed_range
+
     if isinstance(value, str):
-        lo, _, hi = value.partition("-")
-        if lo.isdigit() and hi.isdigit() and int(lo) <= int(hi):
-            return list(range(int(lo), int(hi) + 1))
+        try:
+            return seed_range(value)
+        except ArgumentTypeError as e:
+            raise UserError(f"{file}: 'rooms' must be a list of room seeds or a range \"A-B\" ({e})") from None
     elif isinstance(value, list) and all(isinstance(v, int) and not isinstance(v, bool) and v >= 0 for v in value):
         return list(value)
     raise UserError(f"{file}: 'rooms' must be a list of room seeds or a range \"A-B\", not {value!r}")
@@ -219,7 +224,7 @@ def _rooms(file: str, value) -> list[int]:
 
 def check(cfg: AblationConfig, file: str = "config") -> None:
     """Fail before any work: unknown policies, variants without a model, missing recordings, bad scenarios."""
-    from eval.ablation.plan import method
+    from eval.ablation.methods import method
 
     if not cfg.scenarios and not cfg.rooms and not cfg.recordings:
         raise UserError(f"{file}: nothing to run: add [[scenarios]], rooms or [[recordings]]")

@@ -10,12 +10,10 @@ from pathlib import Path
 import numpy as np
 
 from data.atomic import atomic_file
-from eval.ablation.plan import BASELINES
+from eval.ablation.methods import BASELINES, CLASSICAL
 from eval.ablation.runner import RESULT_COLUMNS, started
 from eval.metrics import paired_comparison
 
-# The robust tricks that need no learning: what a novelty policy has to beat.
-CLASSICAL = ("gating", "robust", "residual")
 # The order of tables and the demo's policy list: the plain filter, the classical tricks, novelty, bounds.
 POLICY_ORDER = (
     "fixed",

@@ -6,7 +6,8 @@ import numpy as np
 
 from data.recording import load_recording
 from eval.ablation.config import AblationConfig
-from eval.ablation.plan import Unit, method
+from eval.ablation.methods import method
+from eval.ablation.plan import Unit
 from eval.pipeline import estimated_text
 
 

@@ -9,7 +9,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from eval.ablation.report import CLASSICAL
+from eval.ablation.methods import CLASSICAL
 
 
 @dataclass(frozen=True)

@@ -13,7 +13,8 @@ from tqdm import tqdm
 
 from data.atomic import atomic_file
 from data.recording import load_recording
-from eval.ablation.plan import Unit, method
+from eval.ablation.methods import method
+from eval.ablation.plan import Unit
 
 RESULT_COLUMNS = (
     "scenario",
