@@ -52,7 +52,8 @@ def _import_args(s: argparse.ArgumentParser) -> None:
 
     datasets = s.add_subparsers(dest="dataset", required=True, metavar="DATASET")
     for name, importer in IMPORTERS.items():
-        doc = sys.modules[importer.__module__].__doc__ or importer.__doc__ or ""
+        module = sys.modules.get(importer.__module__ or "")
+        doc = (module.__doc__ if module else "") or importer.__doc__ or ""
         d = datasets.add_parser(
             name,
             help=doc.strip().splitlines()[0],

@@ -110,8 +110,11 @@ class MotionModel:
         return np.stack([x[..., i.x], x[..., i.y], z], axis=-1)
 
     def heading(self, x: np.ndarray) -> np.ndarray:
-        """The heading of a state (dim,) or of states (n, dim)."""
-        return np.array(np.asarray(x)[..., self.index.heading])
+        """The heading of a state (dim,) or of states (n, dim); NaN for a model without one."""
+        x = np.asarray(x)
+        if self.index.heading < 0:
+            return np.full(x.shape[:-1], np.nan)
+        return np.array(x[..., self.index.heading])
 
 
 @kernel(predict_signature)
@@ -418,15 +421,18 @@ RANGE_OFFSET = RangeOffsetPrior()
 
 # Every motion model by name: a factory given the constant-velocity noise q_cv [m^2/s^3]; an
 # installed package adds its own (data.plugins).
-MOTIONS: Registry[Callable[[float], MotionModel]] = Registry("epsnode.motion_models", {
-    "odometry": lambda q_cv: DiffDrive(),
-    "odometry+offset": lambda q_cv: DiffDrive(offset=True),
-    "odometry+calib": lambda q_cv: CalibratedDiffDrive(),
-    "odometry+calib+offset": lambda q_cv: CalibratedDiffDrive(offset=True),
-    "cv2d": lambda q_cv: ConstantVelocity(2, q_cv),
-    "cv2d+offset": lambda q_cv: ConstantVelocity(2, q_cv, offset=True),
-    "cv3d": lambda q_cv: ConstantVelocity(3, q_cv),
-})
+MOTIONS: Registry[Callable[[float], MotionModel]] = Registry(
+    "epsnode.motion_models",
+    {
+        "odometry": lambda q_cv: DiffDrive(),
+        "odometry+offset": lambda q_cv: DiffDrive(offset=True),
+        "odometry+calib": lambda q_cv: CalibratedDiffDrive(),
+        "odometry+calib+offset": lambda q_cv: CalibratedDiffDrive(offset=True),
+        "cv2d": lambda q_cv: ConstantVelocity(2, q_cv),
+        "cv2d+offset": lambda q_cv: ConstantVelocity(2, q_cv, offset=True),
+        "cv3d": lambda q_cv: ConstantVelocity(3, q_cv),
+    },
+)
 
 
 def range_model(

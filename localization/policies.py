@@ -236,18 +236,21 @@ class OracleWeight(Policy):
 
 
 # Every policy by name; a chain composes them with '+'; an installed package adds its own (data.plugins).
-POLICIES: Registry[Callable[[], Policy]] = Registry("epsnode.policies", {
-    "fixed": Fixed,
-    "gating": Gating,
-    "robust": Robust,
-    "robust-gm": lambda: Robust(kernel="geman-mcclure"),
-    "residual": lambda: ScoreInflation("residual"),
-    "novelty": lambda: ScoreInflation("novelty"),
-    "bias": BiasFromScore,
-    "map": MapCorrection,
-    "oracle": Oracle,
-    "oracle-r": OracleWeight,
-})
+POLICIES: Registry[Callable[[], Policy]] = Registry(
+    "epsnode.policies",
+    {
+        "fixed": Fixed,
+        "gating": Gating,
+        "robust": Robust,
+        "robust-gm": lambda: Robust(kernel="geman-mcclure"),
+        "residual": lambda: ScoreInflation("residual"),
+        "novelty": lambda: ScoreInflation("novelty"),
+        "bias": BiasFromScore,
+        "map": MapCorrection,
+        "oracle": Oracle,
+        "oracle-r": OracleWeight,
+    },
+)
 
 
 @dataclass

@@ -58,6 +58,7 @@ def test_a_toy_motion_model_runs_in_the_filter_and_matches_filterpy(registered) 
     rec = simulate_trajectory("nominal", 3, duration=20.0)
     res = localize(rec, "gating", config=Config(motion="toy-walk"))
     assert res.motion.name == "toy-walk" and res.x.shape[1] == 2
+    assert np.isnan(res.heading).all()  # a model without a heading reports none
     gt = rec.ground_truth
     err = np.hypot(res.position[:, 0] - np.interp(res.t, gt.t, gt.x), res.position[:, 1] - np.interp(res.t, gt.t, gt.y))
     assert np.sqrt(np.mean(err**2)) < 0.3  # ranges alone carry a random walk
@@ -81,4 +82,6 @@ def test_a_toy_policy_runs_from_the_command_line(registered, tmp_path, capsys) -
         rows = list(csv.DictReader(f))
     assert np.allclose([float(r["R"]) for r in rows], 0.05**2 + 0.01)  # and the gate saw that R
     with open(tmp_path / "c" / "trajectory.csv") as f:
-        assert next(csv.DictReader(f))["cov_thetatheta"] == "nan"  # no heading state: no heading covariance
+        row = next(csv.DictReader(f))
+    # No heading state: no heading and no heading covariance (not the state's last entry, y).
+    assert row["theta"] == "nan" and row["cov_thetatheta"] == "nan", row

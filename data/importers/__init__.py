@@ -8,12 +8,15 @@ from data.importers.rosbag import import_rosbag
 from data.plugins import Registry
 
 # Every importer by name; an installed package adds its own (data.plugins).
-IMPORTERS = Registry("epsnode.importers", {
-    "labyrinth": import_labyrinth,
-    "kolakowski": import_kolakowski,
-    "hanyang": import_hanyang,
-    "rosbag": import_rosbag,
-    "csv": import_csv,
-})
+IMPORTERS = Registry(
+    "epsnode.importers",
+    {
+        "labyrinth": import_labyrinth,
+        "kolakowski": import_kolakowski,
+        "hanyang": import_hanyang,
+        "rosbag": import_rosbag,
+        "csv": import_csv,
+    },
+)
 
 __all__ = ["IMPORTERS", "import_csv", "import_hanyang", "import_kolakowski", "import_labyrinth", "import_rosbag"]

@@ -1,0 +1,79 @@
+"""CONTRIBUTING.md's examples as code: each Python block is ruff-clean and runs, and what it
+registers works - the motion model in the filter (its heading: none, not a state entry), the
+policy in a chain, the importer from the command line."""
+
+from __future__ import annotations
+
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from data.importers import IMPORTERS
+from data.sim import simulate_trajectory
+from localization.ekf import Config, localize
+from localization.models import MOTIONS
+from localization.policies import POLICIES
+from tests.helpers import run_cli
+
+ROOT = Path(__file__).resolve().parents[1]
+BLOCKS = re.findall(r"```python\n(.*?)```", (ROOT / "CONTRIBUTING.md").read_text(), re.S)
+
+
+def test_every_python_block_is_ruff_clean(tmp_path: Path) -> None:
+    assert len(BLOCKS) == 3  # a motion model, a policy, an importer
+    for k, block in enumerate(BLOCKS):
+        path = tmp_path / f"block_{k}.py"
+        path.write_text(block)
+        ruff = subprocess.run(
+            [str(Path(sys.executable).parent / "ruff"), "check", "--config", str(ROOT / "pyproject.toml"), str(path)],
+            capture_output=True,
+            text=True,
+        )
+        assert ruff.returncode == 0, f"block {k}:\n{ruff.stdout}"
+
+
+@pytest.fixture
+def registered():
+    """The three blocks run, their registrations undone afterwards."""
+    added = ((MOTIONS, "walk"), (POLICIES, "floor"), (IMPORTERS, "yourset"))
+    assert not any(name in registry for registry, name in added)
+    names: dict = {"__name__": "contributing_examples"}
+    for block in BLOCKS:
+        exec(compile(block, "CONTRIBUTING.md", "exec"), names)
+    yield names
+    for registry, name in added:
+        registry.pop(name, None)
+
+
+def test_the_motion_model_runs_in_the_filter_and_has_no_heading(registered) -> None:
+    rec = simulate_trajectory("nominal", 3, duration=15.0)
+    res = localize(rec, "gating", config=Config(motion="walk"))
+    assert res.motion.name == "walk" and np.isnan(res.heading).all()
+    gt = rec.ground_truth
+    err = np.hypot(res.position[:, 0] - np.interp(res.t, gt.t, gt.x), res.position[:, 1] - np.interp(res.t, gt.t, gt.y))
+    assert np.sqrt(np.mean(err**2)) < 0.3
+
+
+def test_the_policy_floors_r_in_a_chain(registered) -> None:
+    rec = simulate_trajectory("nominal", 3, duration=10.0)
+    d = localize(rec, "floor+gating").diagnostics
+    assert np.allclose(d["R"], 0.05**2 + 0.01)  # the recording's sigma^2 and the floor's 0.01
+
+
+def test_the_importer_imports_from_the_command_line(registered, tmp_path: Path, capsys) -> None:
+    src = tmp_path / "src"
+    src.mkdir()
+    (src / "anchors.csv").write_text("id,x,y,z\n1,0,0,2\n2,6,0,2\n3,6,5,2\n4,0,5,2\n")
+    (src / "ranges.csv").write_text("t,id,d\n" + "".join(f"{0.1 * k:.1f},{1 + k % 4},3.5\n" for k in range(40)))
+    rc, out, err = run_cli(capsys, "import", "yourset", src, "--out", tmp_path / "rec")
+    assert rc == 0, err
+    from data import load_recording
+
+    rec = load_recording(tmp_path / "rec")
+    assert len(rec.ranges) == 40 and rec.anchor_ids.tolist() == [1, 2, 3, 4]
+    rc, out, err = run_cli(capsys, "import", "yourset", tmp_path / "nowhere", "--out", tmp_path / "rec2")
+    assert rc == 2 and "nowhere" in err and err.count("\n") == 1
