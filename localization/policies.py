@@ -12,10 +12,10 @@ A chain ``a+b+...`` sums its parts' columns (R = sigma^2 + added variances, the 
 the biases), then runs their stages in the order written, each seeing the R before it - except the
 gate, which asks whether a range is consistent with a nominal one and so tests against
 S = S0 + sigma^2 whatever the chain added. ``novelty+gating`` (or ``gating+novelty``) rejects what a
-nominal range could not be, then weights the rest by sigma^2 + err^2. (Gating against the inflated
-R, as before, let the ranges the detector suspects through a gate widened for them: on the tuning
-rooms, ``eval/configs/rooms-tuning.toml``, the nominal gate is 0.999 x the best classical policy in
-the median room against 1.004 x for ``rng``, its worst room 1.03 x against 1.08 x for ``rng-fp``.)
+nominal range could not be, then weights the rest by sigma^2 + err^2. The gate is nominal because
+a gate widened by the inflation lets the ranges the detector suspects through it (on the tuning
+rooms, ``eval/configs/rooms-tuning.toml``: 0.999 x the best classical policy in the median room
+against 1.004 x, the worst room 1.03 x against 1.08 x).
 Names (``POLICIES``):
 
 ==============  =========================================================================================

@@ -43,7 +43,7 @@ class AcrossRooms:
     nominal_nees_median: float
 
 
-# The issue's bars for the default novelty policy across the report rooms.
+# What the default novelty policy must reach across the report rooms (the rooms report's bars).
 BARS = (
     ("changed: median / best classical", "changed_median", "<=", 0.85),
     ("changed: share of rooms <= 1.0", "share_at_or_below", ">=", 0.80),
@@ -175,7 +175,7 @@ def summarize_rooms(rows: list[dict]) -> str:
     if spread:
         lines += ["", "Over detector training seeds (variants v/s0, v/s1, ...), changed median / best classical:", ""]
         lines += [f"- {p} {v}: {lo:.3f} to {hi:.3f} over {n} seeds" for (p, v), (lo, hi, n) in spread.items()]
-    lines += ["", "Bars (issue 17), per policy: met or not.", "", "| bar | target | " + " | ".join(
+    lines += ["", "Bars, per policy: met or not.", "", "| bar | target | " + " | ".join(
         f"{a.policy} {a.variant}" for a in summary) + " |", "|---|---|" + "---|" * len(summary)]  # fmt: skip
     for label, key, op, target in BARS:
         cells = []
