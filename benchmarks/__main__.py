@@ -1,6 +1,9 @@
 """Measure epsnode's speed and memory in one run; print each figure beside its target; write JSON.
 
     python -m benchmarks --out benchmarks/results.json [--quick]
+    python -m benchmarks table benchmarks/results.json --out eval/docs/benchmarks.md
+
+``table`` writes the JSON's figures as one markdown table, with the commit and machine that made them.
 
 Ratios are measured in the same run on the same machine (a noisy one: quote them, not the seconds).
 """
@@ -494,7 +497,74 @@ TARGETS = {
 }
 
 
+def _machine() -> dict:
+    """Where the figures come from: the commit (and whether the tree had changes), the CPU, Python."""
+    root = Path(__file__).resolve().parents[1]
+
+    def git(*args: str) -> str:
+        done = subprocess.run(["git", *args], cwd=root, capture_output=True, text=True)
+        return done.stdout.strip() if done.returncode == 0 else ""
+
+    cpu = next((line.split(":", 1)[1].strip() for line in _cpuinfo() if line.startswith("model name")), "")
+    return {
+        "commit": git("rev-parse", "--short", "HEAD"),
+        "tree_changed": bool(git("status", "--porcelain", "--untracked-files=no")),
+        "cpu": cpu or platform.processor(),
+        "python": platform.python_version(),
+        "cpus": os.cpu_count(),
+        "platform": platform.platform(),
+    }
+
+
+def _cpuinfo() -> list[str]:
+    try:
+        return Path("/proc/cpuinfo").read_text().splitlines()
+    except OSError:
+        return []
+
+
+def table(results: dict) -> str:
+    """The figures of one ``python -m benchmarks`` run as markdown: each beside its target, if any."""
+    m = results.get("machine", {})
+    changed = " (with uncommitted changes)" if m.get("tree_changed") else ""
+    lines = [
+        "# Benchmarks: the latest run",
+        "",
+        "Written by `python -m benchmarks table benchmarks/results.json --out eval/docs/benchmarks.md` from",
+        f"`python -m benchmarks` at commit `{m.get('commit', '?')}`{changed}, on {m.get('cpus', '?')} cores of "
+        f"{m.get('cpu') or '?'} (Python {m.get('python', '?')}). Ratios are of runs alternating in that one run.",
+        "",
+        "| part | figure | value | target |",
+        "|---|---|---|---|",
+    ]
+    targets = results.get("targets", {})
+    for part, figures in results.items():
+        if part in ("machine", "targets") or not isinstance(figures, dict):
+            continue
+        for name, value in figures.items():
+            shown = value if isinstance(value, str) else f"{value:.4g}"
+            goal = ""
+            if name in targets and not isinstance(value, str):
+                op, target = targets[name]["op"], targets[name]["target"]
+                ok = value >= target if op == ">=" else value <= target
+                goal = f"{op} {target:g}: " + ("met" if ok else "**not met**")
+            lines.append(f"| {part} | `{name}` | {shown} | {goal} |")
+    return "\n".join(lines) + "\n"
+
+
 def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    if argv[:1] == ["table"]:
+        t = argparse.ArgumentParser(prog="python -m benchmarks table")
+        t.add_argument("results", type=Path)
+        t.add_argument("--out", type=Path, required=True)
+        a = t.parse_args(argv[1:])
+        text = table(json.loads(a.results.read_text()))
+        tmp = a.out.with_suffix(".tmp")
+        tmp.write_text(text)
+        tmp.replace(a.out)
+        print(f"wrote {a.out}")
+        return 0
     p = argparse.ArgumentParser(prog="python -m benchmarks", description=__doc__.splitlines()[0])
     p.add_argument("--out", type=Path, default=Path("benchmarks/results.json"))
     p.add_argument("--quick", action="store_true", help="shorter logs, no 16x scaling (a smoke run)")
@@ -502,9 +572,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--skip", nargs="*", default=[], choices=names)
     p.add_argument("--only", nargs="*", default=[], choices=names, help="run just these")
     args = p.parse_args(argv)
-    results: dict = {
-        "machine": {"python": platform.python_version(), "cpus": os.cpu_count(), "platform": platform.platform()}
-    }
+    results: dict = {"machine": _machine()}
     for name, fn in (
         ("ekf", lambda: bench_ekf(args.quick)),
         ("kernel", lambda: bench_kernel(args.quick)),

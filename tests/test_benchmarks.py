@@ -26,3 +26,16 @@ def test_two_tags_take_most_of_the_heading_error_out_where_their_ranges_are_prec
 
     one, two = two_over_one(2000, 0.003, 0.003)
     assert two < 0.5 * one
+
+
+def test_the_table_shows_each_figure_beside_its_target_with_commit_and_machine() -> None:
+    from benchmarks.__main__ import table
+
+    text = table({
+        "machine": {"commit": "abc1234", "tree_changed": False, "cpu": "Some CPU", "python": "3.11.7", "cpus": 2},
+        "targets": {"speedup": {"op": ">=", "target": 3.0}, "rss": {"op": "<=", "target": 1.0}},
+        "long": {"speedup": 2.52, "rss": 0.98, "why": "skipped: no data here"},
+    })  # fmt: skip
+    assert "commit `abc1234`, on 2 cores of Some CPU" in text
+    assert "| long | `speedup` | 2.52 | >= 3: **not met** |" in text
+    assert "| long | `rss` | 0.98 | <= 1: met |" in text and "| long | `why` | skipped: no data here |  |" in text
