@@ -103,11 +103,16 @@ def recording(mode: str, target: str | None = None) -> Iterator[rr.RecordingStre
     try:
         yield stream
     except BaseException:
-        if mode == "save" and target:
-            stream.disconnect()
-            _partial(target).unlink(missing_ok=True)
+        abandon_stream(stream, mode, target)
         raise
     close_stream(stream, mode, target)
+
+
+def abandon_stream(stream: rr.RecordingStream, mode: str, target: str | None = None) -> None:
+    """After a failure: a saved recording's partial file is removed (nothing half-written is left)."""
+    if mode == "save" and target:
+        stream.disconnect()
+        _partial(target).unlink(missing_ok=True)
 
 
 def close_stream(stream: rr.RecordingStream, mode: str, target: str | None = None) -> None:
@@ -328,8 +333,7 @@ class LocalizeView:
         self.stream.send_blueprint(self._blueprint([self.info], self._anchors, None, cir, truth, self._seeds))
 
     def __exit__(self, kind, value, tb) -> None:
-        if kind is not None and self.mode == "save" and self.target:
-            self.stream.disconnect()
-            _partial(self.target).unlink(missing_ok=True)
-            return
-        close_stream(self.stream, self.mode, self.target)
+        if kind is not None:
+            abandon_stream(self.stream, self.mode, self.target)
+        else:
+            close_stream(self.stream, self.mode, self.target)
