@@ -181,6 +181,17 @@ BAD_CONFIGS = {
         'policies = ["gating@segway"]\n[[scenarios]]\nname = "nominal"\n',
         "policies: 'gating@segway': unknown motion model 'segway' (known: auto, odometry,",
     ),
+    "a misspelt training key": (
+        'policies = ["fixed"]\n[training]\nepoch = 3\n[[scenarios]]\nname = "nominal"\n',
+        "a.toml: unknown key 'training.epoch' (known: corruption, duration, epochs,",
+    ),
+    "a recording without its path": (
+        'policies = ["fixed"]\n[[recordings]]\nname = "mine"\n', "a.toml: missing key 'recordings[0].path'"
+    ),
+    "duration not a number": (
+        'policies = ["fixed"]\nduration = "long"\n[[scenarios]]\nname = "nominal"\n',
+        "a.toml: 'duration' must be a number, not 'long'",
+    ),
     "smooth not a flag": (
         'policies = ["fixed"]\nsmooth = "yes"\n[[scenarios]]\nname = "nominal"\n',
         "'smooth' must be true or false, not 'yes'",

@@ -19,6 +19,7 @@ import numpy as np
 from data.errors import ScenarioError
 from data.sim.geometry import Box, Face
 from data.sim.materials import MATERIALS, Material
+from data.tomlfile import TomlTable
 
 BUILTIN = ("nominal", "case-a", "case-b", "case-c")
 
@@ -167,49 +168,12 @@ def read_document(path: Path, seen: tuple[Path, ...] = ()) -> dict:
     return merged
 
 
-class _Reader:
-    """Typed access to one TOML table that names the file and key of every problem."""
-
-    def __init__(self, file: str, table: dict, where: str):
-        if not isinstance(table, dict):
-            raise ScenarioError(f"{file}: '{where}' must be a table")
-        self.file, self.table, self.where = file, table, where
-
-    def _key(self, key: str) -> str:
-        return f"{self.where}.{key}" if self.where else key
-
-    def get(self, key: str, default=None, *, required: bool = False):
-        if key not in self.table:
-            if required:
-                raise ScenarioError(f"{self.file}: missing key '{self._key(key)}'")
-            return default
-        return self.table[key]
-
-    def number(self, key: str, default: float | None = None, *, required: bool = False, positive: bool = False):
-        v = self.get(key, default, required=required)
-        if isinstance(v, bool) or not isinstance(v, int | float):
-            raise ScenarioError(f"{self.file}: '{self._key(key)}' must be a number, got {v!r}")
-        if positive and not v > 0:
-            raise ScenarioError(f"{self.file}: '{self._key(key)}' must be positive, got {v}")
-        return float(v)
-
-    def vector(self, key: str, n: int, *, required: bool = True) -> tuple[float, ...]:
-        v = self.get(key, required=required)
-        if (
-            not isinstance(v, list)
-            or len(v) != n
-            or not all(isinstance(x, int | float) and not isinstance(x, bool) for x in v)
-        ):
-            raise ScenarioError(f"{self.file}: '{self._key(key)}' must be a list of {n} numbers, got {v!r}")
-        return tuple(float(x) for x in v)
-
-    def check_keys(self, allowed: set[str]) -> None:
-        unknown = set(self.table) - allowed
-        if unknown:
-            raise ScenarioError(f"{self.file}: unknown key '{self._key(sorted(unknown)[0])}'")
+def _table(file: str, table: dict, where: str) -> TomlTable:
+    """A table of a scenario document (its errors are ``ScenarioError``)."""
+    return TomlTable(file, table, where, ScenarioError)
 
 
-def _dataclass_from(cls, reader: _Reader):
+def _dataclass_from(cls, reader: TomlTable):
     fields = cls.__dataclass_fields__
     reader.check_keys(set(fields))
     kwargs = {}
@@ -229,11 +193,11 @@ def _dataclass_from(cls, reader: _Reader):
 def build_scenario(doc: dict, file: str, source: str, default_name: str = "", digest: str = "") -> Scenario:
     """A scenario from its TOML document (``extends`` already merged), checked as a file is;
     ``file`` names it in errors."""
-    top = _Reader(file, doc, "")
+    top = _table(file, doc, "")
 
     materials = dict(MATERIALS)
     for mname, spec in top.get("materials", {}).items():
-        r = _Reader(file, spec, f"materials.{mname}")
+        r = _table(file, spec, f"materials.{mname}")
         r.check_keys({"eps_r", "sigma", "metal"})
         metal = bool(r.get("metal", False))
         materials[mname] = Material(
@@ -243,7 +207,7 @@ def build_scenario(doc: dict, file: str, source: str, default_name: str = "", di
             metal=metal,
         )
 
-    def material(r: _Reader, key: str = "material") -> Material:
+    def material(r: TomlTable, key: str = "material") -> Material:
         m = r.get(key, required=True)
         if m not in materials:
             raise ScenarioError(
@@ -251,7 +215,7 @@ def build_scenario(doc: dict, file: str, source: str, default_name: str = "", di
             )
         return materials[m]
 
-    room = _Reader(file, top.get("room", required=True), "room")
+    room = _table(file, top.get("room", required=True), "room")
     room.check_keys({"size", "walls", "floor", "ceiling"})
     size = room.vector("size", 3)
     if min(size) <= 0:
@@ -264,7 +228,7 @@ def build_scenario(doc: dict, file: str, source: str, default_name: str = "", di
         raise ScenarioError(f"{file}: 'anchors' must be a non-empty list of [[anchors]] tables")
     ids, pos = [], []
     for i, a in enumerate(anchors):
-        r = _Reader(file, a, f"anchors[{i}]")
+        r = _table(file, a, f"anchors[{i}]")
         r.check_keys({"id", "position"})
         aid = r.get("id", required=True)
         if not isinstance(aid, int) or isinstance(aid, bool):
@@ -284,7 +248,7 @@ def build_scenario(doc: dict, file: str, source: str, default_name: str = "", di
             raise ScenarioError(f"{file}: '{key}' must be a list of [[{key}]] tables")
         out = []
         for i, b in enumerate(items):
-            r = _Reader(file, b, f"{key}[{i}]")
+            r = _table(file, b, f"{key}[{i}]")
             r.check_keys({"name", "material", "min", "max"})
             bmin, bmax = r.vector("min", 3), r.vector("max", 3)
             if any(a >= b for a, b in zip(bmin, bmax, strict=True)):
@@ -293,15 +257,15 @@ def build_scenario(doc: dict, file: str, source: str, default_name: str = "", di
         return tuple(out)
 
     furniture, obstacles = boxes("furniture"), boxes("obstacles")
-    g = _Reader(file, top.get("grid", required=True), "grid")
+    g = _table(file, top.get("grid", required=True), "grid")
     g.check_keys({"origin", "shape", "spacing"})
     shape = g.get("shape", required=True)
     if not (isinstance(shape, list) and len(shape) == 2 and all(isinstance(s, int) and s > 0 for s in shape)):
         raise ScenarioError(f"{file}: 'grid.shape' must be two positive integers [nx, ny]")
     grid = Grid(g.vector("origin", 2), (shape[0], shape[1]), g.number("spacing", required=True, positive=True))
-    robot = _dataclass_from(Robot, _Reader(file, top.get("robot", {}), "robot"))
-    radio = _dataclass_from(Radio, _Reader(file, top.get("radio", {}), "radio"))
-    variation = _dataclass_from(Variation, _Reader(file, top.get("variation", {}), "variation"))
+    robot = _dataclass_from(Robot, _table(file, top.get("robot", {}), "robot"))
+    radio = _dataclass_from(Radio, _table(file, top.get("radio", {}), "radio"))
+    variation = _dataclass_from(Variation, _table(file, top.get("variation", {}), "variation"))
 
     scenario = Scenario(
         name=str(top.get("name", default_name or file)),

@@ -47,7 +47,7 @@ import tomli_w
 from data.errors import UserError
 from data.radiomap import BANDWIDTH
 from data.sim import PATHS, Scenario, load_scenario
-from data.tomlfile import read_toml
+from data.tomlfile import TomlTable, read_toml
 from novelty import DEFAULT_CORRUPTION, VARIANTS
 
 
@@ -161,49 +161,33 @@ def load_config(path: str | Path) -> AblationConfig:
     return cfg
 
 
-def _number(file: str, key: str, value) -> float:
-    if isinstance(value, bool) or not isinstance(value, int | float):
-        raise UserError(f"{file}: '{key}' must be a number, not {value!r}")
-    return float(value)
-
-
 def parse_config(doc: dict, file: str, source: Path) -> AblationConfig:
+    top = TomlTable(file, doc, "")
     recordings = []
-    for i, r in enumerate(doc.get("recordings", [])):
-        unknown = set(r) - {"path", "name", "import"}
-        if unknown:
-            raise UserError(f"{file}: recordings[{i}]: unknown key '{sorted(unknown)[0]}'")
-        if "path" not in r:
-            raise UserError(f"{file}: recordings[{i}]: missing key 'path'")
-        recordings.append(RecordingSpec(str(r["path"]), r.get("name"), r.get("import")))
+    for i, r in enumerate(top.get("recordings", [])):
+        rec = TomlTable(file, r, f"recordings[{i}]")
+        rec.check_keys({"path", "name", "import"})
+        recordings.append(RecordingSpec(str(rec.get("path", required=True)), rec.get("name"), rec.get("import")))
     training = None
     if "training" in doc:
-        tr = doc["training"]
-        known = set(TrainingSpec.__dataclass_fields__)
-        for k in tr:
-            if k not in known:
-                raise UserError(f"{file}: training: unknown key '{k}' (known: {', '.join(sorted(known))})")
-        training = TrainingSpec(**{k: tuple(v) if k == "seeds" and isinstance(v, list) else v for k, v in tr.items()})
+        tr = TomlTable(file, doc["training"], "training")
+        tr.check_keys(set(TrainingSpec.__dataclass_fields__))
+        fields = {k: tuple(v) if k == "seeds" and isinstance(v, list) else v for k, v in tr.table.items()}
+        training = TrainingSpec(**fields)
     return AblationConfig(
-        seeds=list(doc.get("seeds", [0])),
-        rooms=_rooms(file, doc.get("rooms", [])),
-        policies=[str(p) for p in doc.get("policies", ["fixed"])],
-        variants=[str(v) for v in doc.get("variants", [])],
-        scenarios=[s["name"] if isinstance(s, dict) else s for s in doc.get("scenarios", [])],
+        seeds=list(top.get("seeds", [0])),
+        rooms=_rooms(file, top.get("rooms", [])),
+        policies=[str(p) for p in top.get("policies", ["fixed"])],
+        variants=[str(v) for v in top.get("variants", [])],
+        scenarios=[s["name"] if isinstance(s, dict) else s for s in top.get("scenarios", [])],
         recordings=recordings,
-        duration=_number(file, "duration", doc.get("duration", 120.0)),
-        path=str(doc.get("path", "lawnmower")),
+        duration=top.number("duration", 120.0),
+        path=str(top.get("path", "lawnmower")),
         training=training,
-        models={k: str(v) for k, v in doc.get("models", {}).items()},
-        smooth=_flag(file, "smooth", doc.get("smooth", False)),
+        models={k: str(v) for k, v in top.get("models", {}).items()},
+        smooth=top.flag("smooth", False),
         source=source,
     )
-
-
-def _flag(file: str, key: str, value) -> bool:
-    if not isinstance(value, bool):
-        raise UserError(f"{file}: '{key}' must be true or false, not {value!r}")
-    return value
 
 
 def _rooms(file: str, value) -> list[int]:
