@@ -7,6 +7,12 @@ import numpy as np
 from data.recording import Recording
 
 
+def has_truth(rec: Recording) -> bool:
+    """Whether the recording says how far each range truly was (:func:`true_ranges` is not None)."""
+    gt = rec.ground_truth
+    return "true_range" in rec.ranges or (gt is not None and len(gt) >= 2)
+
+
 def tag_positions_at(rec: Recording, t: np.ndarray) -> np.ndarray | None:
     """Ground-truth tag position (n, 3) at times ``t``, linearly interpolated; NaN outside its span."""
     gt = rec.ground_truth

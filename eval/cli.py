@@ -282,7 +282,6 @@ def _localize(args: argparse.Namespace) -> None:
     from contextlib import nullcontext
 
     from data.follow import Follow
-    from data.recording import RecordingFiles
     from eval.pipeline import estimated_text, localize_files
     from localization.ekf import Config
 
@@ -298,10 +297,8 @@ def _localize(args: argparse.Namespace) -> None:
     view = None
     if mode:
         from eval.rerun_log import LocalizeView
-        from localization.ekf import range_sigma
 
-        sigma = range_sigma(RecordingFiles(args.recording).meta, config)
-        view = LocalizeView(mode, target, args.recording, policy, sigma, live=bool(args.follow or args.realtime))
+        view = LocalizeView(mode, target, args.recording, policy, live=bool(args.follow or args.realtime))
     # The run streams from the files to the files (and to the viewer, a chunk at a time).
     with view or nullcontext(), follow.interruptible() if follow else nullcontext():
         s = localize_files(
@@ -309,7 +306,7 @@ def _localize(args: argparse.Namespace) -> None:
             observer=view.add if view else None, follow=follow, realtime=args.realtime,
         )  # fmt: skip
         if view:
-            view.finish(_summary_lines(args.recording, policy, s), s.ate["rmse"] if s.ate else None, s.start)
+            view.finish(s)
     used = f"{s.used} of {s.ranges} ranges used"
     ev = s.events
     msg = (
@@ -327,26 +324,6 @@ def _localize(args: argparse.Namespace) -> None:
         )
     elif "no ground truth" not in s.ate_note:
         print(s.ate_note)
-
-
-def _summary_lines(recording: Path, policy: str, s) -> dict[str, str]:
-    """The Rerun summary panel of a ``localize`` run."""
-    from data.recording import RecordingFiles
-    from eval.pipeline import estimated_text
-
-    meta = RecordingFiles(recording).meta
-    lines = {
-        "recording": f"{recording}" + (f" (scenario {meta['scenario']})" if meta.get("scenario") else ""),
-        "seed": str(meta.get("seed", "-")),
-        "policy": policy,
-        "motion model": s.motion,
-        "ATE RMSE": f"{s.ate['rmse']:.3f} m (p95 {s.ate['p95']:.3f} m)" if s.ate else s.ate_note or "-",
-        "re-initialisations": str(len(s.events["reinitialisations"])),
-        "ranges used": f"{s.used} of {s.ranges}",
-    }
-    if s.estimated:
-        lines["estimated"] = estimated_text(s.estimated)
-    return lines
 
 
 def _evaluate_args(s: argparse.ArgumentParser) -> None:

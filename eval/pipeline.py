@@ -86,6 +86,7 @@ class StreamSummary:
     # The motion model's other states at the run's end, (value, sd): ``Localizer.estimates``.
     estimated: dict[str, tuple[float, float]] = field(default_factory=dict)
     start: np.ndarray | None = None  # the first state's x, y, heading and t
+    sigma: float = float("nan")  # the range std the run assumed [m]
 
 
 def localize_files(
@@ -186,6 +187,7 @@ def localize_files(
         filtered,
         r.localizer.estimates(),
         start,
+        r.sigma,
     )
 
 

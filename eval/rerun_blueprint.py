@@ -3,6 +3,7 @@ its panels and its summary; the grid maps of one scenario in a tab of their own.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import rerun.blueprint as rrb
@@ -23,7 +24,7 @@ class MapsInfo:
 
 def run_label(run: RunInfo, name: str) -> str:
     """A tab's name: the policy or variant as typed, and the run's ATE."""
-    return f"{name} · ATE {run.ate:.3f} m" if run.ate is not None and run.ate == run.ate else name
+    return f"{name} · ATE {run.ate:.3f} m" if run.ate is not None and math.isfinite(run.ate) else name
 
 
 def run_view(run: RunInfo, name: str, anchor_ids: list[int], with_cir: bool, has_range_error: bool) -> rrb.Container:

@@ -18,6 +18,7 @@ from __future__ import annotations
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 import rerun as rr
@@ -25,7 +26,12 @@ import rerun as rr
 from data.errors import UserError
 from data.recording import Recording
 from data.sim.scenario import Scenario
-from eval.rerun_run import SERIES_RATE_HZ, TIMELINE, Stride, anchor_colours, peaks
+from data.truth import has_truth, range_errors
+from eval.rerun_blueprint import blueprint
+from eval.rerun_run import SERIES_RATE_HZ, TIMELINE, RunInfo, RunLogger, Stride, anchor_colours, peaks, series_shown
+
+if TYPE_CHECKING:
+    from eval.pipeline import StreamSummary
 
 MODES = ("spawn", "save", "connect")
 
@@ -186,9 +192,9 @@ def log_recording(
     rec: Recording,
     odometry_only: np.ndarray | None = None,
     cir_rate_hz: float = 1.0,
-) -> bool:
+) -> None:
     """What belongs to a recording, not to a run: its ground truth, odometry-only path, range errors
-    and CIRs. Returns whether it had range errors to log (a panel for them)."""
+    and CIRs."""
     gt = rec.ground_truth
     if gt is not None and len(gt):
         z = gt.z if "z" in gt else np.full(len(gt), rec.tag_height)
@@ -201,20 +207,17 @@ def log_recording(
         path = rr.LineStrips3D([odometry_only], colors=[[160, 160, 160]], labels=["odometry only"])
         stream.log(f"{name}/odometry_only", path, static=True)
     log_cirs(stream, name, rec, cir_rate_hz)
-    return log_range_errors(stream, name, rec)
+    log_range_errors(stream, name, rec)
 
 
-def log_range_errors(stream: rr.RecordingStream, name: str, rec: Recording) -> bool:
+def log_range_errors(stream: rr.RecordingStream, name: str, rec: Recording) -> None:
     """Each range minus the true tag-anchor distance, per anchor, where the truth allows (its
     peaks, as the runs' series: ``eval.rerun_run.peaks``)."""
-    from data.truth import range_errors
-
     errors = range_errors(rec)
     if errors is None:
-        return False
+        return
     r = rec.ranges
     colours = anchor_colours(len(rec.anchor_ids))
-    logged = False
     for k, aid in enumerate(rec.anchor_ids):
         m = np.flatnonzero((r.anchor_id == aid) & np.isfinite(errors))
         if len(m) == 0:
@@ -225,8 +228,6 @@ def log_range_errors(stream: rr.RecordingStream, name: str, rec: Recording) -> b
         stream.send_columns(
             path, indexes=[rr.TimeColumn(TIMELINE, duration=r.t[m])], columns=rr.Scalars.columns(scalars=errors[m])
         )
-        logged = True
-    return logged
 
 
 def has_cir(rec: Recording) -> bool:
@@ -285,23 +286,21 @@ class LocalizeView:
     range errors, CIRs) and the run's summary (:meth:`finish`). A context manager: if the run fails,
     a saved recording's partial file is removed."""
 
-    def __init__(self, mode: str, target: str | None, recording_dir: Path, policy: str, sigma: float, live: bool):
+    def __init__(self, mode: str, target: str | None, recording_dir: Path, policy: str, live: bool):
         from data.recording import GROUND_TRUTH, RecordingFiles
         from data.sim import load_scenario
-        from eval.rerun_blueprint import blueprint
-        from eval.rerun_run import RunInfo, RunLogger, series_shown
 
-        self.mode, self.target, self.dir = mode, target, Path(recording_dir)
+        self.mode, self.target, self.dir, self.policy = mode, target, Path(recording_dir), policy
         files = RecordingFiles(recording_dir)
         head = files.head()
+        self.meta = head.meta
         self.name = entity(self.dir.name)
-        scenario = load_scenario(head.meta["scenario"]) if head.meta.get("scenario") else None
+        scenario = load_scenario(self.meta["scenario"]) if self.meta.get("scenario") else None
         self.stream = open_stream(mode, target)
         log_scene(self.stream, self.name, scenario, head)
-        seed = head.meta.get("seed")
+        seed = self.meta.get("seed")
         self.info = RunInfo(run_entity(self.name, policy), self.name, policy, seed=seed)
-        self.logger = RunLogger(self.stream, self.info, head.anchor_ids, head.anchor_positions, sigma, live)
-        self._blueprint = blueprint
+        self.logger = RunLogger(self.stream, self.info, head.anchor_ids, head.anchor_positions, live)
         self._anchors = {self.name: head.anchor_ids.tolist()}
         self._seeds = {self.name: seed} if seed is not None else {}
         # The layout to watch while the run is live; the panels that got data replace it at the end.
@@ -314,23 +313,39 @@ class LocalizeView:
     def add(self, t: np.ndarray, position: np.ndarray, P: np.ndarray, diagnostics: dict[str, np.ndarray]) -> None:
         self.logger.add(t, position, P, diagnostics)
 
-    def finish(self, summary: dict[str, str], ate: float | None, start: np.ndarray | None) -> None:
-        """The finished recording's paths and errors, and the summary. ``start``: the run's first
-        pose (x, y, heading, t) for the odometry-only path."""
+    def finish(self, s: StreamSummary) -> None:
+        """The finished recording's paths and errors, and the run's summary."""
         from data import load_recording
-        from eval.rerun_run import series_shown
         from localization.baselines import dead_reckoning
 
         rec = load_recording(self.dir)
         odo = None
-        if rec.odometry is not None and start is not None:
-            _, odo = dead_reckoning(rec, start[:3], float(start[3]))
-        truth = {self.name} if log_recording(self.stream, self.name, rec, odo) else set()
-        self.info.ate = ate
-        self.logger.finish(rec.ground_truth, summary)
+        if rec.odometry is not None and s.start is not None:
+            _, odo = dead_reckoning(rec, s.start[:3], float(s.start[3]))
+        log_recording(self.stream, self.name, rec, odo)
+        self.info.ate = s.ate["rmse"] if s.ate else None
+        self.logger.finish(rec, self._summary(s), s.sigma)
         self.info.series = series_shown(rec.ground_truth is not None, self.logger.has_ranges, self.logger.has_score)
         cir = {self.name} if has_cir(rec) else set()
-        self.stream.send_blueprint(self._blueprint([self.info], self._anchors, None, cir, truth, self._seeds))
+        errors = {self.name} if has_truth(rec) else set()
+        self.stream.send_blueprint(blueprint([self.info], self._anchors, None, cir, errors, self._seeds))
+
+    def _summary(self, s: StreamSummary) -> dict[str, str]:
+        from eval.pipeline import estimated_text
+
+        scenario = self.meta.get("scenario")
+        lines = {
+            "recording": f"{self.dir}" + (f" (scenario {scenario})" if scenario else ""),
+            "seed": str(self.meta.get("seed", "-")),
+            "policy": self.policy,
+            "motion model": s.motion,
+            "ATE RMSE": f"{s.ate['rmse']:.3f} m (p95 {s.ate['p95']:.3f} m)" if s.ate else s.ate_note or "-",
+            "re-initialisations": str(len(s.events["reinitialisations"])),
+            "ranges used": f"{s.used} of {s.ranges}",
+        }
+        if s.estimated:
+            lines["estimated"] = estimated_text(s.estimated)
+        return lines
 
     def __exit__(self, kind, value, tb) -> None:
         if kind is not None:

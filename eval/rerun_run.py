@@ -26,7 +26,9 @@ import numpy as np
 import rerun as rr
 from matplotlib import colormaps
 
-from data.recording import Table
+from data.recording import Recording
+from data.truth import tag_positions_at
+from eval import metrics
 from localization.models import MotionModel
 
 TIMELINE = "time"
@@ -141,14 +143,12 @@ class RunLogger:
         info: RunInfo,
         anchor_ids: np.ndarray,
         anchor_positions: np.ndarray,
-        sigma: float,
         live: bool = False,
     ):
         self.stream, self.info, self.name = stream, info, info.entity
         self.anchor_ids = np.asarray(anchor_ids)
         self.anchor_positions = np.asarray(anchor_positions)
         self.colours = anchor_colours(len(self.anchor_ids))
-        self.sigma = sigma
         self.live = live
         self._states = Stride(STATE_RATE_HZ)
         self._ellipses = Stride(ELLIPSE_RATE_HZ)
@@ -243,28 +243,22 @@ class RunLogger:
             self._styled.add(path)
 
     # -- at the end --------------------------------------------------------------------------------
-    def finish(self, truth: Table | None, summary: dict[str, str]) -> None:
-        """The path coloured by its error against ``truth`` (if any), the error series, R's nominal
-        line, and the summary panel (``summary``: line name -> text, in order)."""
+    def finish(self, rec: Recording, summary: dict[str, str], sigma: float) -> None:
+        """The path coloured by its error against ``rec``'s ground truth (if any), the error series,
+        the nominal R (``sigma``^2, the run's), and the summary panel (``summary``: line name ->
+        text, in order)."""
         summary = dict(summary)
         t, p, P = self._held()
-        error = position_errors(t, p, truth)
-        if np.isfinite(error).any():
-            keep = np.isfinite(error)
+        truth = tag_positions_at(rec, t) if len(t) else None
+        offset = p[:, :2] - truth[:, :2] if truth is not None else np.full((len(t), 2), np.nan)
+        error = np.linalg.norm(offset, axis=1)
+        keep = np.isfinite(error)
+        if keep.any():
             shown = np.flatnonzero(keep)[peaks(t[keep], error[keep], SERIES_RATE_HZ)]
-            self._scalars(
-                "position_error",
-                "error",
-                t[shown],
-                error[shown],
-                rr.SeriesLines(colors=[[30, 30, 30]], names=["|estimate - truth|"]),
-            )
-            inv = np.linalg.inv(P[keep])
-            e = p[keep, :2] - truth_at(t[keep], truth)
-            nees = np.einsum("ni,nij,nj->n", e, inv, e)
-            from eval.metrics import in_band
-
-            summary.setdefault("NEES in band", f"{in_band(nees, 2):.0%} (of the viewer's states)")
+            style = rr.SeriesLines(colors=[[30, 30, 30]], names=["|estimate - truth|"])
+            self._scalars("position_error", "error", t[shown], error[shown], style)
+            nees = metrics.nees(offset[keep], P[keep])
+            summary.setdefault("NEES in band", f"{metrics.in_band(nees, 2):.0%} (of the viewer's states)")
         self._draw_path(error)
         if len(t):
             every = Stride(1.0 / PATH_ELLIPSE_EVERY_S).keep(t)
@@ -274,9 +268,9 @@ class RunLogger:
                 rr.Ellipsoids3D(centers=p[every], half_sizes=half, quaternions=quats, colors=[[120, 120, 220]]),
                 static=True,
             )
-        if np.isfinite(self.sigma) and np.isfinite(self._span[0]):
+        if np.isfinite(sigma) and np.isfinite(self._span[0]):
             style = rr.SeriesLines(colors=[[40, 40, 40]], names=["nominal sigma^2"], widths=[2.0])
-            self._scalars("R", "sigma2", np.array(self._span), np.full(2, self.sigma**2), style)
+            self._scalars("R", "sigma2", np.array(self._span), np.full(2, sigma**2), style)
         text = " · ".join(f"**{k}** {v}" for k, v in summary.items())
         scale = (
             f"Path colour: position error, cyan 0 m ... magenta >= {ERROR_SCALE_M:g} m; ellipses "
@@ -288,7 +282,6 @@ class RunLogger:
             rr.TextDocument(f"#### {title}\n\n{text}\n\n{scale}", media_type=rr.MediaType.MARKDOWN),
             static=True,
         )
-        return self.info
 
     @property
     def has_score(self) -> bool:
@@ -311,20 +304,6 @@ class RunLogger:
             colours[~np.isfinite(error[:-1])] = PATH_COLOUR
             path = rr.LineStrips3D(segments, colors=colours, radii=0.015)
         self.stream.log(f"{self.name}/path", path, static=True)
-
-
-def truth_at(t: np.ndarray, truth: Table) -> np.ndarray:
-    return np.column_stack([np.interp(t, truth.t, truth.x), np.interp(t, truth.t, truth.y)])
-
-
-def position_errors(t: np.ndarray, p: np.ndarray, truth: Table | None) -> np.ndarray:
-    """|estimate - truth| in the plane at each stamp inside the truth's span (NaN outside, or without truth)."""
-    out = np.full(len(t), np.nan)
-    if truth is None or len(truth) < 2 or len(t) == 0:
-        return out
-    inside = (t >= truth.t[0]) & (t <= truth.t[-1])
-    out[inside] = np.linalg.norm(p[inside, :2] - truth_at(t[inside], truth), axis=1)
-    return out
 
 
 def estimated_states(motion: MotionModel, x: np.ndarray, P: np.ndarray) -> dict[str, tuple[float, float]]:

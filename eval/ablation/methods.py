@@ -80,6 +80,11 @@ class FilterPolicy:
     def reads_residual(self) -> bool:
         return "residual" in self.chain.reads
 
+    @property
+    def reads_score(self) -> bool:
+        """It reads an error estimate for every range (novelty's or the residual's): a score panel."""
+        return bool(self.chain.reads)
+
     def variants(self, variants: Sequence[str], item: Source) -> list[str]:
         """The detector variants it runs with on a recording; [] where it cannot run: the oracles
         need the simulator's truth, a real recording's room has no nominal map to train on, and a

@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from data.recording import load_recording
+from data.truth import has_truth
 from eval.ablation.config import AblationConfig
 from eval.ablation.methods import method
 from eval.ablation.plan import Unit
@@ -37,9 +38,10 @@ def log_runs(stream, cfg: AblationConfig, units: list[Unit], rows: list[dict], m
     are read as the config gave them (a built-in name, a file or a generated room); of generated
     rooms, the first room's only.
 
-    The runs are computed first and the blueprint is sent before their data: a web viewer reads
-    the file in order, and with the layout and the time line known it draws each panel as its data
-    arrives. The recording the viewer opens on is logged first."""
+    The blueprint goes first (each run's panels follow from its policy and its recording): a web
+    viewer reads the file in order, and with the layout and the time line known it draws each
+    panel as its data arrives. The recording the viewer opens on is logged first; then each run is
+    computed, logged and let go."""
     from eval.rerun_blueprint import blueprint, opened_recording
     from eval.rerun_log import entity, has_cir, log_recording, log_scene, run_entity
     from eval.rerun_run import RunInfo, RunLogger, estimated_states, series_shown
@@ -54,25 +56,25 @@ def log_runs(stream, cfg: AblationConfig, units: list[Unit], rows: list[dict], m
         first_seed.setdefault(u.scenario, u.seed)
     pairs = [(u, r) for u, r in pairs if method(u.policy).logged and u.seed == first_seed[u.scenario]]
     recordings = {u.recording: load_recording(u.recording) for u, _ in pairs}
-    runs = []
+    names = {u.recording: entity(u.scenario) for u, _ in pairs}
+    infos = []
     for u, row in pairs:
         rec = recordings[u.recording]
-        res = method(u.policy).localize(rec, u)
         ate = float(row["ate_rmse"]) if row.get("ate_rmse") not in (None, "") else None
-        name = entity(u.scenario)
+        name = names[u.recording]
         info = RunInfo(run_entity(name, u.policy, u.variant), name, u.policy, u.variant, u.seed, ate)
-        d = res.diagnostics
-        info.series = series_shown(rec.ground_truth is not None, len(d["t"]) > 0, bool(np.isfinite(d["score"]).any()))
-        runs.append((u, row, rec, res, info))
-    names = {u.recording: entity(u.scenario) for u, *_ in runs}
+        info.series = series_shown(rec.ground_truth is not None, len(rec.ranges) > 0, method(u.policy).reads_score)
+        infos.append(info)
     anchor_ids = {names[k]: rec.anchor_ids.tolist() for k, rec in recordings.items()}
-    seeds = {entity(u.scenario): u.seed for u, *_ in runs}
+    seeds = {names[u.recording]: u.seed for u, _ in pairs}
     cir = {names[k] for k, rec in recordings.items() if has_cir(rec)}
-    truth = {names[k] for k, rec in recordings.items() if rec.ground_truth is not None or "true_range" in rec.ranges}
-    stream.send_blueprint(blueprint([r[-1] for r in runs], anchor_ids, maps, cir, truth, seeds))
-    opened = opened_recording([r[-1] for r in runs])
+    errors = {names[k] for k, rec in recordings.items() if has_truth(rec)}
+    stream.send_blueprint(blueprint(infos, anchor_ids, maps, cir, errors, seeds))
+    opened = opened_recording(infos)
     logged: set[str] = set()
-    for u, row, rec, res, info in sorted(runs, key=lambda r: r[-1].recording != opened):
+    for (u, row), info in sorted(zip(pairs, infos, strict=True), key=lambda p: p[1].recording != opened):
+        rec = recordings[u.recording]
+        res = method(u.policy).localize(rec, u)
         if u.recording not in logged:
             logged.add(u.recording)
             scenario = cfg.scenario(u.scenario_source) if u.scenario_source else None
@@ -81,6 +83,7 @@ def log_runs(stream, cfg: AblationConfig, units: list[Unit], rows: list[dict], m
             if rec.odometry is not None:
                 _, odo = dead_reckoning(rec, np.array([res.x[0, 0], res.x[0, 1], res.heading[0]]), res.t[0])
             log_recording(stream, info.recording, rec, odo)
-        logger = RunLogger(stream, info, rec.anchor_ids, rec.anchor_positions, res.sigma)
+        logger = RunLogger(stream, info, rec.anchor_ids, rec.anchor_positions)
         logger.add(res.t, res.position, res.P, res.diagnostics)
-        logger.finish(rec.ground_truth, summary_lines(u, row, estimated_states(res.motion, res.x[-1], res.P[-1])))
+        lines = summary_lines(u, row, estimated_states(res.motion, res.x[-1], res.P[-1]))
+        logger.finish(rec, lines, res.sigma)
