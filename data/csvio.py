@@ -174,6 +174,28 @@ def _numpy(table: pa.Table, text: set[str]) -> Columns:
     return out
 
 
+class RowCheck:
+    """A CSV body's rows checked in file order: each as wide as the header, blank lines only at
+    the end (a blank line before a row is that row's error)."""
+
+    def __init__(self, name: str, header: list[str]):
+        self.name, self.width = name, len(header)
+        self.blank_at: int | None = None
+
+    def __call__(self, row: list[str], line: int) -> bool:
+        """Whether ``row`` (file line ``line``) holds data; raises where the file is malformed."""
+        if not any(cell.strip() for cell in row):
+            self.blank_at = self.blank_at or line
+            return False
+        if self.blank_at is not None:
+            raise RecordingError(f"{self.name} line {self.blank_at}: expected {self.width} fields, found 0")
+        if len(row) != self.width:
+            raise RecordingError(
+                f"{self.name} line {line}: expected {self.width} fields, found {len(row)} (truncated row?)"
+            )
+        return True
+
+
 def _plain_chunks(
     path: Path, header: list[str], text: set[str], chunk_rows: int, skip: int
 ) -> Iterator[tuple[Columns, int]]:
@@ -186,7 +208,7 @@ def _plain_chunks(
         except UnicodeDecodeError as e:
             raise RecordingError(f"{name}: not a text CSV file ({e.reason})") from None
         line = 1  # the last line read
-        blank_at = None  # a blank line is allowed only at the end of the file
+        check = RowCheck(name, header)
         first = skip == 0
         while True:
             body: list[list[str]] = []
@@ -194,15 +216,8 @@ def _plain_chunks(
             try:
                 for row in reader:
                     line += 1
-                    if not any(cell.strip() for cell in row):
-                        blank_at = blank_at or line
+                    if not check(row, line):
                         continue
-                    if blank_at is not None:
-                        raise RecordingError(f"{name} line {blank_at}: expected {len(header)} fields, found 0")
-                    if len(row) != len(header):
-                        raise RecordingError(
-                            f"{name} line {line}: expected {len(header)} fields, found {len(row)} (truncated row?)"
-                        )
                     if skip:
                         skip -= 1
                         continue

@@ -20,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-from data.csvio import Columns, parse_cells
+from data.csvio import Columns, RowCheck, parse_cells
 from data.errors import RecordingError
 from data.recording import RecordingFiles, Schema, Table, check_header, tables, text_columns
 
@@ -125,15 +125,10 @@ def _text(name: str, line: bytes) -> str:
 def _columns(
     name: str, header: list[str], text: set[str], lines: Iterable[tuple[list[bytes], int]], chunk_rows: int
 ) -> Iterator[tuple[Columns, int]]:
+    check = RowCheck(name, header)  # across batches: a blank line is allowed only at the end
     for batch, first_line in lines:
-        rows = list(csv.reader(_text(name, b) for b in batch))
-        for k, row in enumerate(rows):
-            if not any(cell.strip() for cell in row):
-                raise RecordingError(f"{name} line {first_line + k}: expected {len(header)} fields, found 0")
-            if len(row) != len(header):
-                raise RecordingError(
-                    f"{name} line {first_line + k}: expected {len(header)} fields, found {len(row)} (truncated row?)"
-                )
+        # The rows kept start at first_line: blank lines can only trail (a row after one raises).
+        rows = [row for k, row in enumerate(csv.reader(_text(name, b) for b in batch)) if check(row, first_line + k)]
         for start in range(0, len(rows), chunk_rows):
             yield (
                 parse_cells(name, header, text, rows[start : start + chunk_rows], first_line + start),

@@ -186,7 +186,8 @@ BAD_CONFIGS = {
         "a.toml: unknown key 'training.epoch' (known: corruption, duration, epochs,",
     ),
     "a recording without its path": (
-        'policies = ["fixed"]\n[[recordings]]\nname = "mine"\n', "a.toml: missing key 'recordings[0].path'"
+        'policies = ["fixed"]\n[[recordings]]\nname = "mine"\n',
+        "a.toml: missing key 'recordings[0].path'",
     ),
     "duration not a number": (
         'policies = ["fixed"]\nduration = "long"\n[[scenarios]]\nname = "nominal"\n',

@@ -109,6 +109,26 @@ def test_a_bad_row_appended_while_following_is_named_and_nothing_is_left(tmp_pat
     assert not (tmp_path / "run").exists()
 
 
+def test_following_reads_blank_lines_as_the_offline_reader_does(tmp_path: Path) -> None:
+    """A blank line at the end is allowed, as when the file is read whole; a row after one is refused."""
+    from data.errors import RecordingError
+
+    simulate_trajectory("nominal", 3, duration=5.0).save(tmp_path / "rec")
+    rows = _start_live(tmp_path / "rec", tmp_path / "live")
+    for name in LONG:
+        with (tmp_path / "live" / name).open("a") as f:
+            f.writelines(line for _, n, line in rows if n == name)
+            f.write("\n" if name == "ranges.csv" else "")
+    offline = localize_files(tmp_path / "live", "gating", tmp_path / "offline")  # the file read whole
+    followed = localize_files(tmp_path / "live", "gating", tmp_path / "run", follow=Follow(idle_s=0.3))
+    assert followed.ate == offline.ate and followed.states == offline.states
+    with (tmp_path / "live" / "ranges.csv").open("a") as f:
+        f.write("\n" + [line for _, n, line in rows if n == "ranges.csv"][-1])
+    for follow in (Follow(idle_s=0.3), None):  # followed, and read whole
+        with pytest.raises(RecordingError, match=r"ranges.csv line \d+: expected \d+ fields, found 0"):
+            localize_files(tmp_path / "live", "gating", tmp_path / "run2", follow=follow)
+
+
 def test_paced_hands_rows_on_no_faster_than_their_stamps(tmp_path: Path) -> None:
     simulate_trajectory("nominal", 3, duration=2.0).save(tmp_path / "rec")
     whole = next(iter_table(tmp_path / "rec" / "ranges.csv", RANGES))
