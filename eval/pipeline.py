@@ -81,7 +81,6 @@ class StreamSummary:
     events: dict
     ate: dict | None  # against the recording's ground truth, if it has one and any state pairs with it
     ate_note: str = ""  # why there is no ATE, in one line
-    result: Result | None = None  # the smoothed run, if smoothing
     ate_filtered: dict | None = None  # smoothing: the filter's own ATE, beside the smoothed ``ate``
     # The motion model's other states at the run's end, (value, sd): ``Localizer.estimates``.
     estimated: dict[str, tuple[float, float]] = field(default_factory=dict)
@@ -183,11 +182,10 @@ def localize_files(
         r.events,
         ate,
         note,
-        result,
-        filtered,
-        r.localizer.estimates(),
-        start,
-        r.sigma,
+        ate_filtered=filtered,
+        estimated=r.localizer.estimates(),
+        start=start,
+        sigma=r.sigma,
     )
 
 
