@@ -211,6 +211,7 @@ def bench_kernel(quick: bool) -> dict:
     from benchmarks.kernel_limit import minimal_loop, model_loop
     from data.sim import simulate_trajectory
     from localization import kernel as K
+    from localization.ekf import Run
 
     rec = simulate_trajectory("nominal", 0, duration=120.0 if quick else 600.0)
     run, odo, rng = _event_buffers(rec)
@@ -220,17 +221,13 @@ def bench_kernel(quick: bool) -> dict:
     used = []
 
     def ours():
-        x, P, u, st = np.zeros(dim), np.zeros((dim, dim)), K.new_input(), K.new_state()
-        out = np.empty((n_events, 2 + dim + dim * dim))
-        diag, reinit = np.empty(len(rng), K.DIAG_DTYPE), np.empty(len(rng))
+        fresh = Run(rec, True, "fixed").localizer  # a filter that has seen nothing
+        out = K.new_outputs(len(odo), len(rng), dim)
+        inputs = fresh.loop_inputs(native=True)
         t0 = time.perf_counter()
-        n = K.run_chunk(
-            odo, True, rng, True, L.anchors, L.tags, run.motion.compiled.native, L._params, L._index,
-            L._init_var, L._stages, L._cfg, x, P, u, st, np.zeros_like(L._ring), np.zeros(K.N_EVENTS, np.int64),
-            out, diag, reinit, np.zeros_like(L._fixbuf), np.zeros_like(L._offset_sums), L._map, L._map_geo,
-        )  # fmt: skip
+        K.run_chunk(K.Streams(odo, True, rng, True), *inputs, out)
         elapsed = time.perf_counter() - t0
-        used.append(int(diag["used"][: n[3]].sum()))
+        used.append(int(out.diag["used"][: out.filled[1]].sum()))
         return elapsed
 
     def limit():
@@ -240,11 +237,12 @@ def bench_kernel(quick: bool) -> dict:
         return time.perf_counter() - t0
 
     def model():
-        x, P, u = np.r_[2.0, 1.5, np.zeros(dim - 2)], np.eye(dim) * 0.1, K.new_input()
+        x, P, u = np.r_[2.0, 1.5, np.zeros(dim - 2)], np.eye(dim) * 0.1, np.array([0.0, 0.0, 1e-4, 1e-3, 0.0])
         out = np.empty((n_events, 1 + dim + dim * dim))
         predict = run.motion.compiled.native
+        index, params = run.motion.index.array(), np.ascontiguousarray(run.motion.params(), float)
         t0 = time.perf_counter()
-        model_loop(odo, rng, L.anchors, L.tags, L._index, predict, L._params, x, P, u, 0.05**2, out)
+        model_loop(odo, rng, L.anchors, L.tags, index, predict, params, x, P, u, 0.05**2, out)
         return time.perf_counter() - t0
 
     ours(), limit(), model()  # compile / load the caches

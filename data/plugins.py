@@ -8,7 +8,8 @@ A package declares, in its own ``pyproject.toml``::
 and after ``pip install`` the name is in ``epsnode``'s registry - its ``--help``, its checks, its
 runs - without an edit here. The groups: ``epsnode.motion_models`` (a factory given the
 constant-velocity noise, as ``localization.models.MOTIONS``), ``epsnode.policies`` (a factory of a
-policy, as ``localization.policies.POLICIES``) and ``epsnode.importers`` (an import function, as
+policy, as ``localization.policies.POLICIES``), ``epsnode.scorers`` (a factory of a range scorer, as
+``localization.ranges.SCORERS``) and ``epsnode.importers`` (an import function, as
 ``data.importers.IMPORTERS``). The entry points are read once, at the registry's first use, so a
 plugin module may itself import the module whose registry it joins.
 """
@@ -23,7 +24,7 @@ from data.errors import UserError
 
 V = TypeVar("V")
 
-GROUPS = ("epsnode.motion_models", "epsnode.policies", "epsnode.importers")
+GROUPS = ("epsnode.motion_models", "epsnode.policies", "epsnode.scorers", "epsnode.importers")
 
 
 class Registry(MutableMapping[str, V]):

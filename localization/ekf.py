@@ -29,7 +29,7 @@ import numpy as np
 from data.errors import UserError
 from data.radiomap import RadioMap
 from data.recording import Recording, Table
-from localization import jit
+from localization import jit, stages
 from localization import kernel as compiled
 from localization.models import MOTIONS, RANGE_OFFSET, MotionModel
 from localization.policies import Chain, gate_reason, make_policy, require_map
@@ -75,7 +75,7 @@ class Config:
     short_floor: float = 2.0
     # The +offset models' range offset opens as a state once the inlying ranges of the settled
     # filter (position variance below offset_settled [m^2]) over offset_span [s] show the middle
-    # anchor's mean innovation beyond offset_open sigma and 3 standard errors (kernel._offset_range);
+    # anchor's mean innovation beyond offset_open sigma and 3 standard errors (kernel.offset_range);
     # a range with NIS above offset_outlier never moves it.
     offset_open: float = 0.5
     offset_span: float = 3.0
@@ -123,7 +123,7 @@ def choose_motion(name: str = "auto", has_odometry: bool = True, q_cv: float = 0
     else a constant velocity, each with the range offset every anchor shares (an uncalibrated
     antenna delay) as a state. That state stays closed - the filter runs exactly as without it -
     until the settled filter's inlying innovations show an offset (``Config.offset_*``,
-    ``kernel._offset_range``): the built-in scenarios' ranges never open it; Labyrinth's 10 cm open it
+    ``kernel.offset_range``): the built-in scenarios' ranges never open it; Labyrinth's 10 cm open it
     after 6 s and nearly halve the error (0.16 -> 0.09 m)."""
     if name == "auto":
         name = "odometry+offset" if has_odometry else "cv2d+offset"
@@ -158,47 +158,40 @@ class Localizer:
         # (n_tags, 3): each tag's lever arm in the body frame and its height (``Recording.tag_arms``).
         self.tags = np.ascontiguousarray(np.atleast_2d(tags), float)
         self.motion = motion
-        self._params = np.ascontiguousarray(motion.params(), float)
-        self._index = motion.index.array()
-        self._init_var = np.ascontiguousarray(motion.initial_variances(), float)
-        self._stages = np.ascontiguousarray(chain.stages)
-        self._cfg = np.array(
-            [
-                cfg.init_distance,
-                cfg.init_timeout,
-                cfg.divergence_window,
-                cfg.divergence_fraction,
-                DIVERGENCE_NIS,
-                sigma,
-                cfg.init_spread,
-                cfg.short_sigmas,
-                cfg.short_floor,
-                cfg.init_window_rms,
-                cfg.offset_open,
-                cfg.offset_span,
-                cfg.offset_settled,
-                cfg.offset_outlier,
-                RANGE_OFFSET.prior_sd**2,
-            ]
+        self.chain = chain
+        self._model = (
+            np.ascontiguousarray(motion.params(), float),
+            motion.index.array(),
+            np.ascontiguousarray(motion.initial_variances(), float),
         )
-        self._fixbuf = np.zeros((max(int(cfg.init_fixes), 1), 3))
-        self._offset_sums = np.zeros((len(self.anchors), 5))  # the closed offset's evidence, per anchor
+        # The loop's settings: the config's own (its field names) and those derived here.
+        derived = {"nis_bound": DIVERGENCE_NIS, "sigma": sigma, "offset_prior": RANGE_OFFSET.prior_sd**2}
+        values = {k: derived[k] if k in derived else getattr(cfg, k) for k in compiled.CONFIG_DTYPE.names}
+        self._cfg = np.array([tuple(values[k] for k in compiled.CONFIG_DTYPE.names)], compiled.CONFIG_DTYPE)
         if radio_map is None:
-            self._map, self._map_geo = np.zeros((len(self.anchors), 0, 0)), np.zeros(3)
+            grid, geo = np.zeros((len(self.anchors), 0, 0)), np.zeros(3)
         else:
-            self._map = np.ascontiguousarray(radio_map.for_anchors(self.anchor_ids))
-            self._map_geo = np.array([*radio_map.origin, radio_map.spacing], float)
-        self.x = np.zeros(motion.dim)
-        self.P = np.zeros((motion.dim, motion.dim))
-        self._u = compiled.new_input()
-        self._state = compiled.new_state()
-        self._ring = np.zeros(cfg.divergence_window)
-        self._ev = np.zeros(compiled.N_EVENTS, np.int64)
+            grid = np.ascontiguousarray(radio_map.for_anchors(self.anchor_ids))
+            geo = np.array([*radio_map.origin, radio_map.spacing], float)
+        self.scene = compiled.Scene(self.anchors, self.tags, grid, geo)
+        self.filter = compiled.new_filter(motion.dim, len(self.anchors), cfg.divergence_window, cfg.init_fixes)
         self.reinitialisations: list[float] = []
 
     @property
+    def x(self) -> np.ndarray:
+        return self.filter.x
+
+    @property
+    def P(self) -> np.ndarray:
+        return self.filter.P
+
+    @property
+    def _state(self) -> np.void:
+        return self.filter.state[0]
+
+    @property
     def initialised_at(self) -> float | None:
-        t = self._state[compiled.S_INITIALISED_AT]
+        t = self._state["initialised_at"]
         return None if np.isnan(t) else float(t)
 
     def require_initialised(self) -> None:
@@ -212,7 +205,7 @@ class Localizer:
     def estimates(self) -> dict[str, tuple[float, float]]:
         """The motion model's other states now (``MotionModel.named_states``), value and sd: those the
         filter estimates, so not a range offset that is closed (held at 0, no variance)."""
-        closed = self._state[compiled.S_OFFSET_OPEN] == 0
+        closed = not self._state["offset_open"]
         return {
             name: (float(self.x[i]), float(np.sqrt(self.P[i, i])))
             for name, i in self.motion.named_states().items()
@@ -221,13 +214,9 @@ class Localizer:
 
     @property
     def events(self) -> dict:
-        ev = self._ev
+        ev = self.filter.events[0]
         return {
-            "unknown_anchor": int(ev[compiled.E_UNKNOWN]),
-            "nonfinite_range": int(ev[compiled.E_NONFINITE_RANGE]),
-            "time_backwards": int(ev[compiled.E_BACKWARDS]),
-            "nonfinite_odometry": int(ev[compiled.E_NONFINITE_ODO]),
-            "impossible_short_range": int(ev[compiled.E_SHORT]),
+            **{name: int(ev[name]) for name in compiled.EVENTS_DTYPE.names},
             "reinitialisations": list(self.reinitialisations),
             "initialised_at": self.initialised_at,
         }
@@ -247,24 +236,25 @@ class Localizer:
             if len(rng) == 0 and not rng_done:
                 rng, rng_done = _next_buffer(rng_it, rng)
                 continue
-            out = np.empty((len(odo) + len(rng), 2 + dim + dim * dim))
-            diag = np.empty(len(rng), compiled.DIAG_DTYPE)
-            reinit = np.empty(len(rng))
+            out = compiled.new_outputs(len(odo), len(rng), dim)
             seen += len(odo) + len(rng)
             native = jit.runs_compiled(seen)
             run_chunk = compiled.run_chunk.native if native else compiled.run_chunk.python
-            predict = self.motion.compiled.native if native else self.motion.compiled.python
-            i, j, n_out, n_diag, n_reinit = run_chunk(
-                odo, odo_done, rng, rng_done, self.anchors, self.tags, predict, self._params,
-                self._index, self._init_var, self._stages, self._cfg, self.x, self.P, self._u, self._state,
-                self._ring, self._ev, out, diag, reinit, self._fixbuf, self._offset_sums, self._map, self._map_geo,
-            )  # fmt: skip
-            self.reinitialisations += reinit[:n_reinit].tolist()
+            i, j = run_chunk(compiled.Streams(odo, odo_done, rng, rng_done), *self.loop_inputs(native), out)
+            n_out, n_diag, n_reinit = out.filled
+            self.reinitialisations += out.reinit[:n_reinit].tolist()
             odo, rng = odo[i:], rng[j:]
             if n_out or n_diag:
-                yield self._chunk(out[:n_out], diag[:n_diag])
+                yield self._chunk(out.out[:n_out], out.diag[:n_diag])
             if odo_done and rng_done and len(odo) == 0 and len(rng) == 0:
                 return
+
+    def loop_inputs(self, native: bool) -> tuple:
+        """What ``kernel.run_chunk`` reads besides the streams and the outputs: the scene, the model,
+        the policy's stages, the config and the filter, each function compiled or plain Python."""
+        predict = self.motion.compiled.native if native else self.motion.compiled.python
+        model = compiled.Model(*self._model)
+        return self.scene, predict, model, stages.bind(self.chain.stages, native), self._cfg, self.filter
 
     def _chunk(self, out: np.ndarray, diag: np.ndarray) -> Chunk:
         dim = self.motion.dim

@@ -20,6 +20,7 @@ from __future__ import annotations
 import functools
 import sys
 import types as pytypes
+import warnings
 from collections.abc import Callable
 from typing import Any
 
@@ -117,8 +118,16 @@ def _numba():
     used for one thing only, the inner product inside ``np.convolve`` / ``np.correlate`` (numba's
     plain loop without it); ``np.dot`` and ``np.linalg`` look for the BLAS again when compiled.
     The block is lifted at once, so scipy.linalg imports as usual afterwards.
+
+    The loop calls the models' predictions and the policies' stages as first-class functions, which
+    numba marks experimental with a warning each time it types a call: the one feature the loop's
+    contracts rest on, tested here (``tests/test_ekf.py``), so that warning alone is silenced.
     """
     import numba
+
+    warnings.filterwarnings(
+        "ignore", "First-class function type feature is experimental", numba.NumbaExperimentalFeatureWarning
+    )
 
     if "numba.np.arraymath" not in sys.modules:
         blas = "scipy.linalg.cython_blas"

@@ -2,38 +2,60 @@
 
 ``localization.ekf`` prepares the inputs (multilateration fixes, the policies' per-range R and bias)
 and reads the outputs; this module only does arithmetic on arrays, one chunk of events at a time,
-so that a log of any length streams through a constant amount of memory. The motion model comes
-in as its compiled prediction (``localization.models.predict_signature``) and the ``StateIndex``
-of its state, so no model is named here. ``tests/test_ekf.py`` holds the compiled steps to the
-numpy models to 1e-9 and the whole run to filterpy's EKF to 1e-9.
+so that a log of any length streams through a constant amount of memory. The loop
+(:func:`run_chunk`) only orders the events; each role is one function with one contract, as Stone
+Soup splits a tracker:
 
-Layouts (column indices are the constants below):
+- :func:`odometry_event`: hold the odometry input, predict, emit a state;
+- :func:`initiate`: before a start (and after a restart), start from self-consistent fixes;
+- :func:`range_update`: predict to the range, measure (:func:`range_model`), weigh and gate (the
+  policy's compiled stages, ``localization.stages``), update (:func:`update`), and the range
+  offset's part (:func:`offset_range`);
+- :func:`watch`: detect a lost filter and send it back to :func:`initiate`.
 
-- odometry buffer ``odo`` (n, 7): t, v, omega, var_v, var_omega, cov_v_omega, ok (1 = finite row);
-- range buffer ``rng`` (n, 15): t, slot (-1 = unknown anchor), range, score (what the policy read,
-  for the diagnostics), added variance and bias (the policy's state-independent part), fix x,
-  fix y, fix RMS, enough (1 = a multilateration fix from three or more anchors, 2 = one with a
-  mirror image the ranges fit as well: ``multilateration.multistart_fix``), the same
-  fix over the longer init window (for starting where ranges are too sparse for the first), and
-  the tag's row in ``tags`` (n_tags, 3): each tag's lever arm in the body frame and its height;
-- ``u`` (5,): the odometry input held since the last valid row (v, omega and their (co)variances);
-- ``state`` (N_STATE,): the scalars that carry over from one chunk to the next;
-- output rows ``out``: t, event kind (0 odometry, 1 range), x (dim), P (dim * dim, row-major);
-- diagnostics ``diag``: one record of ``DIAG_DTYPE`` per range update;
-- ``radio_map`` (n_anchors, nx, ny) and ``map_geo`` (origin x, y, spacing): the nominal radio map's
-  range corrections, read at the filter's tag position (:func:`map_bias`; no cells: no map). Its
-  value joins the policy's bias, so the diagnostics' ``bias_correction`` holds both.
+The motion model comes in as its compiled prediction (``localization.models.predict_signature``)
+and the ``StateIndex`` of its state, the policy as its stages, so neither is named here.
+``tests/test_ekf.py`` holds the compiled steps to the numpy models to 1e-9 and the whole run to
+filterpy's EKF to 1e-9.
+
+Inputs, bundled by role (``typing.NamedTuple``, which numba reads as tuples):
+
+- :class:`Streams`: the odometry buffer ``odo`` (n, 7): t, v, omega, var_v, var_omega,
+  cov_v_omega, ok (1 = finite row); the range buffer ``rng`` (n, 15): t, slot (-1 = unknown
+  anchor), range, score (what the policy read, for the diagnostics), added variance and bias (the
+  policy's state-independent part), fix x, fix y, fix RMS, enough (1 = a multilateration fix from
+  three or more anchors, 2 = one with a mirror image the ranges fit as well:
+  ``multilateration.multistart_fix``), the same fix over the longer init window (for starting where
+  ranges are too sparse for the first), and the tag's row in the scene's ``tags``; and whether
+  each stream has ended;
+- :class:`Scene`: the anchors (n, 3), the tags (n_tags, 3): each tag's lever arm in the body frame
+  and its height, and the nominal radio map ``radio_map`` (n_anchors, nx, ny) with ``map_geo``
+  (origin x, y, spacing): its range corrections, read at the filter's tag position (:func:`map_bias`;
+  no cells: no map). Its value joins the policy's bias, so the diagnostics' ``bias_correction``
+  holds both;
+- ``predict``, the motion model's compiled prediction, and :class:`Model`: its parameters, state
+  index and start variances;
+- ``localization.stages.Stages``: the policy's stages;
+- ``cfg``: one :data:`CONFIG_DTYPE` record (a 1-element array);
+- :class:`Filter`: what carries over from one chunk to the next - ``x``, ``P``, the odometry input
+  ``u`` (5,) held since the last valid row, one :data:`STATE_DTYPE` record, one
+  :data:`ANCHOR_DTYPE` record per anchor, the divergence rule's NIS ring, the event counters
+  (:data:`EVENTS_DTYPE`), the start's fixes, and scratch space;
+- :class:`Outputs`: rows ``out`` (t, event kind (0 odometry, 1 range), x (dim), P (dim * dim,
+  row-major)), one :data:`DIAG_DTYPE` record per range update, re-initialisation times, and how
+  many of each this chunk filled (``filled``).
 """
 
 from __future__ import annotations
 
 import math
+from typing import NamedTuple
 
 import numpy as np
 
 from localization.jit import kernel, the_loop
 from localization.models import predict_signature
-from localization.stages import STAGE_GATING, STAGE_GEMAN_MCCLURE, STAGE_HUBER
+from localization.stages import N_STAGES, run_stages, stage_signature
 
 # -- buffers -----------------------------------------------------------------------------------------
 O_T, O_V, O_W, O_VAR_V, O_VAR_W, O_COV, O_OK = range(7)
@@ -42,28 +64,69 @@ R_T, R_SLOT, R_RANGE, R_SCORE, R_EXTRA_VAR, R_BIAS, R_FIX_X, R_FIX_Y, R_FIX_RMS,
 R_WIN_X, R_WIN_Y, R_WIN_RMS, R_WIN_ENOUGH = range(10, 14)  # the same over the longer init window
 R_TAG = 14  # the ranging tag's row in ``tags`` (-1: unknown)
 N_RNG = 15
+# The model's StateIndex as an array.
+I_X, I_Y, I_Z, I_HEADING, I_OFFSET = range(5)
+
+
+def _records(*names: str, dtype: type = np.float64) -> list[tuple[str, type]]:
+    return [(n, dtype) for n in names]
+
+
+def _aligned(fields: list) -> np.dtype:
+    """A record type whose fields sit at their natural alignment (what numba reads fastest)."""
+    return np.dtype(fields, align=True)
+
+
 # What the loop records for every range update (``ekf.DIAGNOSTIC_COLUMNS`` is read off it).
-DIAG_DTYPE = np.dtype(
+DIAG_DTYPE = _aligned(
+    _records(*"t slot range predicted innovation S nis R score used bias_correction gate_nis".split())
+    + _records("gate_threshold", "offset", "tag")
+)
+# What carries over from one chunk to the next, beyond x and P.
+STATE_DTYPE = _aligned(
     [
-        (name, np.float64)
-        for name in (
-            "t",
-            "slot",
-            "range",
-            "predicted",
-            "innovation",
-            "S",
-            "nis",
-            "R",
-            "score",
-            "used",
-            "bias_correction",
-            "gate_nis",
-            "gate_threshold",
-            "offset",
-            "tag",
-        )
+        ("t_now", np.float64),  # the filter's time (-inf before the first event)
+        ("initialised", np.bool_),
+        ("initialised_at", np.float64),  # the first start (NaN: none yet)
+        # The start: the first fix a heading's chord starts from (or the agreed fixes' median), its
+        # time and RMS, whether it came from the longer window; the motion since; the fixes held.
+        ("have_start", np.bool_),
+        ("start_x", np.float64),
+        ("start_y", np.float64),
+        ("start_rms", np.float64),
+        ("start_loose", np.bool_),
+        ("t_first_fix", np.float64),
+        ("travelled", np.float64),
+        ("turned", np.float64),
+        ("n_fixes", np.int64),
+        # The divergence rule: the NIS ring's fill, head and count above the bound; how many
+        # self-consistent fixes in a row disagreed with the state.
+        ("nis_count", np.int64),
+        ("nis_head", np.int64),
+        ("nis_above", np.int64),
+        ("fix_far", np.int64),
+        # The range offset: open, the value it opens at, its evidence's first range (NaN: none).
+        ("offset_open", np.bool_),
+        ("offset_value", np.float64),
+        ("offset_t0", np.float64),
     ]
+)
+# Per anchor: the closed range offset's evidence (:func:`offset_range`), the count, sum and sum
+# of squares of its inlying innovations.
+ANCHOR_DTYPE = _aligned(_records("offset_n", "offset_sum", "offset_sumsq"))
+EVENTS_DTYPE = _aligned(
+    _records(
+        *"unknown_anchor nonfinite_range time_backwards nonfinite_odometry impossible_short_range".split(),
+        dtype=np.int64,
+    )
+)
+# The run's settings (``ekf.Config`` says what each means; ``nis_bound`` is the divergence rule's,
+# ``sigma`` the nominal range std, ``offset_prior`` the opened offset's variance).
+CONFIG_DTYPE = _aligned(
+    _records(*"init_distance init_timeout divergence_fraction nis_bound sigma init_spread short_sigmas".split())
+    + _records(*"short_floor init_window_rms offset_open offset_span offset_settled offset_outlier".split())
+    + _records("offset_prior")
+    + [("divergence_window", np.int64)]
 )
 
 # A self-consistent fix this far from the state (Mahalanobis^2 under P plus the fix's spread)
@@ -74,91 +137,73 @@ FIX_FAR_D2 = -2.0 * np.log(1e-3)
 # offset is closed (held at 0, out of the filter); it opened at this range; it is open and the range
 # moved it; it is open and the range, an outlier, did not.
 OFFSET_NONE, OFFSET_CLOSED, OFFSET_OPENED, OFFSET_MOVED, OFFSET_HELD = -1.0, 0.0, 1.0, 2.0, 3.0
-
-# -- carried state -----------------------------------------------------------------------------------
-(
-    S_T_NOW,
-    S_INITIALISED,
-    S_HAVE_START,
-    S_START_X,
-    S_START_Y,
-    S_TRAVELLED,
-    S_TURNED,
-    S_T_FIRST_FIX,
-    S_NIS_COUNT,
-    S_NIS_HEAD,
-    S_INITIALISED_AT,
-    S_N_FIXES,
-    S_START_RMS,
-    S_START_LOOSE,
-    S_NIS_ABOVE,
-    S_OFFSET_OPEN,
-    S_OFFSET_VALUE,
-    S_OFFSET_T0,  # the first range of the closed offset's evidence (NaN: none since the start)
-    S_FIX_FAR,
-) = range(19)
-N_STATE = 19
-# Event counters.
-E_UNKNOWN, E_NONFINITE_RANGE, E_BACKWARDS, E_NONFINITE_ODO, E_SHORT = range(5)
-N_EVENTS = 5
-# The model's StateIndex as an array.
-I_X, I_Y, I_Z, I_HEADING, I_OFFSET = range(5)
+# Anchors whose innovations must be in before the offset can open, and ranges each of them needs.
+OFFSET_MIN_ANCHORS, OFFSET_MIN_RANGES = 3, 10
 
 
-# config: init_distance, init_timeout, divergence_window, divergence_fraction, nis_bound, sigma,
-# init_spread (how far the start's fixes may lie from their median), short_sigmas and short_floor,
-# the init window's RMS bound (see run_chunk), and the range offset's opening rule (see _offset_range)
-(C_INIT_DISTANCE, C_INIT_TIMEOUT, C_DIV_WINDOW, C_DIV_FRACTION, C_NIS_BOUND, C_SIGMA) = range(6)
-C_INIT_SPREAD, C_SHORT, C_SHORT_M, C_WIN_RMS = range(6, 10)
-C_OFFSET_OPEN, C_OFFSET_SPAN, C_OFFSET_SETTLED, C_OFFSET_OUTLIER, C_OFFSET_PRIOR = range(10, 15)
+class Streams(NamedTuple):
+    odo: np.ndarray
+    odo_done: bool
+    rng: np.ndarray
+    rng_done: bool
 
 
-def new_state() -> np.ndarray:
-    s = np.zeros(N_STATE)
-    s[S_T_NOW] = -np.inf
-    s[S_INITIALISED_AT] = np.nan
-    s[S_OFFSET_T0] = np.nan
-    return s
+class Scene(NamedTuple):
+    anchors: np.ndarray
+    tags: np.ndarray
+    radio_map: np.ndarray
+    map_geo: np.ndarray
 
 
-def new_input() -> np.ndarray:
-    """The odometry input held before the first odometry row: standing still, with some doubt."""
-    return np.array([0.0, 0.0, 1e-4, 1e-3, 0.0])
+class Model(NamedTuple):
+    params: np.ndarray  # what its prediction (``predict``, passed beside it) reads
+    index: np.ndarray
+    init_var: np.ndarray
 
 
-@kernel()
-def apply_stages(stages, y, S0, R, bias, R_nominal):
-    """Run the state-dependent policy stages on one range whose state-independent part gave
-    (R, bias); returns (R, use, gate_nis, gate_threshold). The gate asks whether the range is
-    consistent with a nominal one, so it tests the innovation against S0 + ``R_nominal`` (sigma^2),
-    not against the R an error estimate inflated: that would widen the gate for the very ranges
-    the estimate suspects."""
-    use = True
-    gate_nis = np.nan
-    gate_thr = np.nan
-    for k in range(stages.shape[0]):
-        code = int(stages[k, 0])
-        if code == STAGE_GATING:
-            yb = y - bias
-            nis = yb * yb / (S0 + R_nominal)
-            if nis > stages[k, 1]:
-                use = False
-                gate_nis = nis
-                gate_thr = stages[k, 1]
-        elif code == STAGE_HUBER or code == STAGE_GEMAN_MCCLURE:
-            yb = y - bias
-            R0 = R
-            sigma = math.sqrt(R0)
-            for _ in range(int(stages[k, 2])):
-                u = abs(yb * R / (S0 + R)) / sigma  # normalised post-fit residual
-                if code == STAGE_HUBER:
-                    w = 1.0 if u <= stages[k, 1] else stages[k, 1] / u
-                else:
-                    v = u / stages[k, 1]
-                    q = 1.0 + v * v
-                    w = 1.0 / (q * q)
-                R = R0 / max(w, 1e-6)
-    return R, use, gate_nis, gate_thr
+class Filter(NamedTuple):
+    x: np.ndarray
+    P: np.ndarray
+    u: np.ndarray
+    state: np.ndarray  # (1,) STATE_DTYPE
+    anchors: np.ndarray  # (n_anchors,) ANCHOR_DTYPE
+    ring: np.ndarray  # (divergence_window,)
+    events: np.ndarray  # (1,) EVENTS_DTYPE
+    fixes: np.ndarray  # (init_fixes, 3): the start's last fixes (x, y, RMS)
+    H: np.ndarray  # scratch: one range's Jacobian row, P H^T, the update's work (new_work)
+    PHt: np.ndarray
+    work: np.ndarray
+    order: np.ndarray  # scratch (n_anchors, 2): the offset's per-anchor means and standard errors
+
+
+class Outputs(NamedTuple):
+    out: np.ndarray
+    diag: np.ndarray
+    reinit: np.ndarray
+    filled: np.ndarray  # (3,) int64: rows of out, diag, reinit this chunk
+
+
+def new_filter(dim: int, n_anchors: int, window: int, init_fixes: int) -> Filter:
+    """A filter that has seen nothing: standing still, with some doubt about the odometry input."""
+    state = np.zeros(1, STATE_DTYPE)
+    state["t_now"] = -np.inf
+    state["initialised_at"] = state["offset_t0"] = np.nan
+    return Filter(
+        np.zeros(dim), np.zeros((dim, dim)), np.array([0.0, 0.0, 1e-4, 1e-3, 0.0]), state,
+        np.zeros(n_anchors, ANCHOR_DTYPE), np.zeros(window), np.zeros(1, EVENTS_DTYPE),
+        np.zeros((max(init_fixes, 1), 3)), np.zeros(dim), np.zeros(dim), new_work.py_func(dim),
+        np.zeros((n_anchors, 2)),
+    )  # fmt: skip
+
+
+def new_outputs(n_odo: int, n_rng: int, dim: int) -> Outputs:
+    """Room for every state and diagnostic a chunk of ``n_odo`` + ``n_rng`` events can give."""
+    return Outputs(
+        np.empty((n_odo + n_rng, 2 + dim + dim * dim)),
+        np.empty(n_rng, DIAG_DTYPE),
+        np.empty(n_rng),
+        np.zeros(3, np.int64),
+    )
 
 
 @kernel()
@@ -325,57 +370,6 @@ def initial_P(P, index, init_var, var_heading, rms):
 
 
 @kernel()
-def _emit(out, n_out, t, kind, x, P):
-    n = x.shape[0]
-    out[n_out, 0] = t
-    out[n_out, 1] = kind
-    for i in range(n):
-        out[n_out, 2 + i] = x[i]
-        for j in range(n):
-            out[n_out, 2 + n + i * n + j] = P[i, j]
-
-
-@kernel()
-def _started(st, t, reinit, n_reinit):
-    """Mark the filter started at ``t``; a start after the first is a re-initialisation, recorded."""
-    st[S_INITIALISED] = 1.0
-    st[S_OFFSET_OPEN], st[S_OFFSET_T0] = 0.0, np.nan  # (and _offset_range clears its sums)
-    if math.isnan(st[S_INITIALISED_AT]):
-        st[S_INITIALISED_AT] = t
-    else:
-        reinit[n_reinit] = t
-        n_reinit += 1
-    return n_reinit
-
-
-@kernel()
-def _agreed_start(fixbuf, st, fx, fy, rms, spread):
-    """Keep the last ``len(fixbuf)`` self-consistent fixes; True once they all lie within
-    ``spread`` of their median, which (with their largest RMS) is left in S_START_X/Y (S_START_RMS).
-
-    One epoch's ranges can fit a mirror image of the tag as well as the tag (outdoors the anchors
-    stand clustered); fixes that agree over several epochs do not.
-    """
-    n = int(st[S_N_FIXES])
-    if n == fixbuf.shape[0]:
-        for q in range(n - 1):
-            fixbuf[q, :] = fixbuf[q + 1, :]
-        n -= 1
-    fixbuf[n, 0], fixbuf[n, 1], fixbuf[n, 2] = fx, fy, rms
-    n += 1
-    st[S_N_FIXES] = n
-    if n < fixbuf.shape[0]:
-        return False
-    mx, my = np.median(fixbuf[:, 0]), np.median(fixbuf[:, 1])
-    for q in range(n):
-        dx, dy = fixbuf[q, 0] - mx, fixbuf[q, 1] - my
-        if math.sqrt(dx * dx + dy * dy) > spread:
-            return False
-    st[S_START_X], st[S_START_Y], st[S_START_RMS] = mx, my, np.max(fixbuf[:, 2])
-    return True
-
-
-@kernel()
 def _fix_distance2(x, P, index, fx, fy, rms):
     """The squared Mahalanobis distance of a fix from the state's position, under the position's
     covariance plus the fix's own spread (its RMS, at least 0.1 m, as a start takes it)."""
@@ -396,12 +390,233 @@ def _close(P, o):
         P[i, o] = 0.0
 
 
-# Anchors whose innovations must be in before the offset can open, and ranges each of them needs.
-OFFSET_MIN_ANCHORS, OFFSET_MIN_RANGES = 3, 10
+@kernel()
+def _emit(out, t, kind, x, P):
+    n_out = out.filled[0]
+    n = x.shape[0]
+    rows = out.out
+    rows[n_out, 0] = t
+    rows[n_out, 1] = kind
+    for i in range(n):
+        rows[n_out, 2 + i] = x[i]
+        for j in range(n):
+            rows[n_out, 2 + n + i * n + j] = P[i, j]
+    out.filled[0] = n_out + 1
 
 
 @kernel()
-def _offset_range(P, index, st, sums, slot, cfg, t, y, S0, sigma2):
+def _started(st, t, out):
+    """Mark the filter started at ``t``; a start after the first is a re-initialisation, recorded."""
+    st["initialised"] = True
+    st["offset_open"], st["offset_t0"] = False, np.nan  # (and offset_range clears its sums)
+    if math.isnan(st["initialised_at"]):
+        st["initialised_at"] = t
+    else:
+        out.reinit[out.filled[2]] = t
+        out.filled[2] += 1
+
+
+@kernel()
+def _agreed_start(fixes, st, fx, fy, rms, spread):
+    """Keep the last ``len(fixes)`` self-consistent fixes; True once they all lie within ``spread``
+    of their median, which (with their largest RMS) is left in the state's start_x/y (start_rms).
+
+    One epoch's ranges can fit a mirror image of the tag as well as the tag (outdoors the anchors
+    stand clustered); fixes that agree over several epochs do not.
+    """
+    n = st["n_fixes"]
+    if n == fixes.shape[0]:
+        for q in range(n - 1):
+            fixes[q, :] = fixes[q + 1, :]
+        n -= 1
+    fixes[n, 0], fixes[n, 1], fixes[n, 2] = fx, fy, rms
+    n += 1
+    st["n_fixes"] = n
+    if n < fixes.shape[0]:
+        return False
+    mx, my = np.median(fixes[:, 0]), np.median(fixes[:, 1])
+    for q in range(n):
+        dx, dy = fixes[q, 0] - mx, fixes[q, 1] - my
+        if math.sqrt(dx * dx + dy * dy) > spread:
+            return False
+    st["start_x"], st["start_y"], st["start_rms"] = mx, my, np.max(fixes[:, 2])
+    return True
+
+
+@kernel()
+def _start(f, model, fx, fy, tag_h, heading, var_heading, rms):
+    x, index = f.x, model.index
+    x[:] = 0.0
+    x[index[I_X]], x[index[I_Y]] = fx, fy
+    if index[I_Z] >= 0:
+        x[index[I_Z]] = tag_h
+    if index[I_HEADING] >= 0:
+        x[index[I_HEADING]] = heading
+    initial_P(f.P, index, model.init_var, var_heading, rms)
+
+
+@kernel()
+def _travel(st, u, dt):
+    """The motion since the start's first fix, from the odometry input held (for the heading's chord)."""
+    st["travelled"] += abs(u[0]) * dt
+    st["turned"] += u[1] * dt
+
+
+@kernel()
+def odometry_event(row, dt, predict, model, f, out):
+    """One odometry row, ``dt`` after the filter's time: hold its input (the last valid one if it is
+    not finite), predict a started filter and emit its state; before a start, add up the motion."""
+    st = f.state[0]
+    t = row[O_T]
+    if row[O_OK] > 0:
+        for c in range(5):
+            f.u[c] = row[O_V + c]
+    else:
+        f.events[0]["nonfinite_odometry"] += 1  # hold the last valid speeds
+    if not st["initialised"]:
+        if st["have_start"]:
+            _travel(st, f.u, dt)
+    else:
+        predict(f.x, f.P, f.u, dt, model.params)
+    st["t_now"] = t
+    if st["initialised"]:
+        _emit(out, t, 0.0, f.x, f.P)
+
+
+@kernel()
+def initiate(row, dt, scene, model, c, f, out):
+    """One range before the filter started: start, as a restart does, only from a self-consistent
+    fix (four ranges of which one is an NLoS range give a fix metres off, and a heading from it that
+    never recovers). A model without a heading starts once ``len(f.fixes)`` such fixes agree
+    (:func:`_agreed_start`); one with a heading takes the first fix and, after ``init_distance`` of
+    odometry travel (or ``init_timeout`` standing still), the chord to the current one."""
+    st = f.state[0]
+    t = row[R_T]
+    needs_heading = model.index[I_HEADING] >= 0
+    if needs_heading and dt > 0 and st["have_start"]:
+        _travel(st, f.u, dt)
+    st["t_now"] = t
+    fx, fy, rms = row[R_FIX_X], row[R_FIX_Y], row[R_FIX_RMS]
+    enough = row[R_ENOUGH] > 0
+    consistent = enough and rms < 3 * c["sigma"]
+    loose = False
+    if not enough and row[R_WIN_ENOUGH] > 0 and row[R_WIN_RMS] < c["init_window_rms"]:
+        # Ranges too sparse for a fix in the epoch window (one anchor a second, round robin):
+        # each anchor's latest range over the longer window, if they still agree.
+        fx, fy, rms = row[R_WIN_X], row[R_WIN_Y], row[R_WIN_RMS]
+        consistent = loose = True
+    if not consistent:
+        return
+    tag_h = scene.tags[0, 2]
+    if not needs_heading:
+        if _agreed_start(f.fixes, st, fx, fy, rms, c["init_spread"]):
+            _start(f, model, st["start_x"], st["start_y"], tag_h, 0.0, 0.0, st["start_rms"])
+            _started(st, t, out)
+        return
+    if not st["have_start"]:
+        st["have_start"], st["start_x"], st["start_y"], st["t_first_fix"] = True, fx, fy, t
+        st["start_loose"] = loose
+        return
+    moved = st["travelled"] >= c["init_distance"]
+    if moved or t - st["t_first_fix"] >= c["init_timeout"]:
+        # A constant turn's chord points along the mean heading: add half the turn.
+        heading = math.atan2(fy - st["start_y"], fx - st["start_x"]) + 0.5 * st["turned"] if moved else 0.0
+        # A chord between fixes from stale ranges says little of the heading: leave it open.
+        known = moved and not loose and not st["start_loose"]
+        _start(f, model, fx, fy, tag_h, heading, 0.3**2 if known else np.pi**2, rms)
+        _started(st, t, out)
+
+
+@kernel()
+def range_update(row, dt, scene, predict, model, stages, c, f, out):
+    """One range of a started filter, ``dt`` after its time: predict to it, weigh and gate it,
+    update, record it, and :func:`watch` for a lost filter."""
+    st = f.state[0]
+    t = row[R_T]
+    index = model.index
+    if dt > 0:
+        predict(f.x, f.P, f.u, dt, model.params)
+    st["t_now"] = t
+    slot, tag = int(row[R_SLOT]), int(row[R_TAG])
+    if index[I_OFFSET] >= 0 and not st["offset_open"]:
+        _close(f.P, index[I_OFFSET])
+    z = row[R_RANGE]
+    h = range_model(f.x, scene.anchors[slot], index, scene.tags[tag], f.H)
+    S0 = innovation_variance(f.P, f.H, f.PHt)
+    y0 = z - h
+    bias = row[R_BIAS]
+    if scene.radio_map.shape[1] > 0:
+        px, py = tag_xy(f.x, index, scene.tags[tag])
+        bias += map_bias(scene.radio_map, scene.map_geo, slot, px, py)
+    sigma2 = c["sigma"] * c["sigma"]
+    R, use, gate_nis, gate_thr = run_stages(stages, y0, S0, sigma2 + row[R_EXTRA_VAR], bias, sigma2)
+    y = y0 - bias
+    S = S0 + R
+    nis = y * y / S
+    # No physics shortens a range: NLoS and multipath only lengthen it. A range far shorter than
+    # the prediction (a firmware outlier, -7 to -19 m on the outdoor Hanyang runs) is impossible
+    # whatever the policy: it is not used, and counted. "Far" is both many sigma and metres: a
+    # plain filter dragged by NLoS ranges predicts its line-of-sight ranges up to a metre or so
+    # too long, and dropping those would leave it only the NLoS ones. (A lost filter sees such
+    # ranges too; the divergence check still reads them and restarts it.)
+    if use and y < -max(c["short_sigmas"] * math.sqrt(S), c["short_floor"]):
+        use = False
+        gate_nis, gate_thr = nis, -c["short_sigmas"]
+        f.events[0]["impossible_short_range"] += 1
+    offset = OFFSET_NONE if index[I_OFFSET] < 0 else (OFFSET_HELD if st["offset_open"] else OFFSET_CLOSED)
+    if use:
+        offset = offset_range(f, index, slot, c, t, y, S0, sigma2)
+        update(f.x, f.P, y, f.H, f.PHt, S, R, f.work, index[I_OFFSET] if offset != OFFSET_MOVED else -1)
+        if offset == OFFSET_OPENED:
+            f.x[index[I_OFFSET]] = st["offset_value"]
+            f.P[index[I_OFFSET], index[I_OFFSET]] = c["offset_prior"]
+    watch(row, nis, c, index, f)
+    dg = out.diag[out.filled[1]]
+    dg["t"], dg["slot"], dg["range"], dg["predicted"], dg["innovation"] = t, slot, z, h, y
+    dg["S"], dg["nis"], dg["R"], dg["score"] = S, nis, R, row[R_SCORE]
+    dg["used"], dg["bias_correction"] = 1.0 if use else 0.0, bias
+    dg["gate_nis"], dg["gate_threshold"], dg["offset"], dg["tag"] = gate_nis, gate_thr, offset, tag
+    out.filled[1] += 1
+    _emit(out, t, 1.0, f.x, f.P)
+
+
+@kernel()
+def watch(row, nis, c, index, f):
+    """The divergence rule, on every range, used or gated (a lost filter gates everything away), with
+    the R the policy chose: the filter is lost when most of the last ``divergence_window`` NIS lie
+    above the bound while the ranges give a self-consistent fix, or when that many such fixes in a
+    row disagree with the state. Lost, it starts again from scratch, as at the beginning - a fix, and
+    a heading from the next metres of motion: resetting only the position keeps a heading that may
+    be half a turn off (a robot carried and turned), and a covariance that believes it."""
+    st = f.state[0]
+    window, bound = c["divergence_window"], c["nis_bound"]
+    # The last ``window`` NIS in a ring, with a running count of those above the bound.
+    head = st["nis_head"]
+    if st["nis_count"] == window and f.ring[head] > bound:
+        st["nis_above"] -= 1
+    f.ring[head] = nis
+    if nis > bound:
+        st["nis_above"] += 1
+    st["nis_head"] = head + 1 if head + 1 < window else 0  # (a ring; no integer division per range)
+    st["nis_count"] = min(st["nis_count"] + 1, window)
+    # The second sign of a lost filter: self-consistent fixes that keep disagreeing with it. A
+    # policy that down-weights (robust) keeps its NIS small however far off it is, and after a
+    # burst of long ranges the ranges that would pull it back look impossibly short.
+    # (An ambiguous fix says nothing against the state: its mirror image may be where the robot is.)
+    rms = row[R_FIX_RMS]
+    consistent = row[R_ENOUGH] > 0 and rms < 3 * c["sigma"]
+    if consistent and row[R_ENOUGH] < 2:
+        far = _fix_distance2(f.x, f.P, index, row[R_FIX_X], row[R_FIX_Y], rms) > FIX_FAR_D2
+        st["fix_far"] = st["fix_far"] + 1 if far else 0
+    nis_lost = st["nis_count"] == window and consistent and st["nis_above"] / window >= c["divergence_fraction"]
+    if nis_lost or st["fix_far"] >= window:
+        st["initialised"], st["have_start"], st["n_fixes"] = False, False, 0
+        st["travelled"], st["turned"] = 0.0, 0.0
+        st["nis_count"], st["nis_head"], st["nis_above"], st["fix_far"] = 0, 0, 0, 0
+
+
+@kernel()
+def offset_range(f, index, slot, c, t, y, S0, sigma2):
     """The range offset's part in one range's update: returns its ``OFFSET_*`` code; the update
     gives the offset no gain unless the code is ``OFFSET_MOVED``.
 
@@ -409,65 +624,78 @@ def _offset_range(P, index, st, sums, slot, cfg, t, y, S0, sigma2):
     variance, so that where ranges carry no offset the filter runs exactly as the model without it
     (estimating a state that is not there costs accuracy: 2 % on the simulator's nominal runs).
     While closed, the innovations of ranges that the settled filter (position variance below
-    C_OFFSET_SETTLED) finds inlying are summed per anchor (``sums`` (n_anchors, 5): count, sum,
-    sum of squares, and two scratch columns). Once they span C_OFFSET_SPAN seconds (a start's first
-    seconds are not yet settled, whatever P says), and OFFSET_MIN_ANCHORS anchors have
-    OFFSET_MIN_RANGES each, the middle of those anchors' mean innovations is the offset's evidence:
-    a delay lengthens every anchor's ranges, where NLoS and multipath lengthen some anchors' (the
-    middle anchor, the one nearer zero of two, moves only when more than half do). Beyond C_OFFSET_OPEN sigma and 3
-    standard errors (the anchors' median), the state opens at that value with the prior's variance,
-    after this range's update (:func:`_open_offset`). Open, an outlying range (NIS against the
-    nominal R above C_OFFSET_OUTLIER) does not move it: a burst of NLoS ranges on some anchors is not
-    a delay of all of them, and would outlive the burst in a state that barely walks.
+    ``offset_settled``) finds inlying are summed per anchor (``f.anchors``). Once they span
+    ``offset_span`` seconds (a start's first seconds are not yet settled, whatever P says), and
+    OFFSET_MIN_ANCHORS anchors have OFFSET_MIN_RANGES each, the middle of those anchors' mean
+    innovations is the offset's evidence: a delay lengthens every anchor's ranges, where NLoS and
+    multipath lengthen some anchors' (the middle anchor, the one nearer zero of two, moves only
+    when more than half do). Beyond ``offset_open`` sigma and 3 standard errors (the anchors'
+    median), the state opens at that value with the prior's variance, after this range's update.
+    Open, an outlying range (NIS against the nominal R above ``offset_outlier``) does not move it: a
+    burst of NLoS ranges on some anchors is not a delay of all of them, and would outlive the burst
+    in a state that barely walks.
     """
     o = index[I_OFFSET]
     if o < 0:
         return OFFSET_NONE
-    outlier = y * y / (S0 + sigma2) > cfg[C_OFFSET_OUTLIER]
-    if st[S_OFFSET_OPEN] > 0:
+    st = f.state[0]
+    outlier = y * y / (S0 + sigma2) > c["offset_outlier"]
+    if st["offset_open"]:
         return OFFSET_HELD if outlier else OFFSET_MOVED
-    if outlier or P[index[I_X], index[I_X]] + P[index[I_Y], index[I_Y]] >= cfg[C_OFFSET_SETTLED]:
+    P = f.P
+    if outlier or P[index[I_X], index[I_X]] + P[index[I_Y], index[I_Y]] >= c["offset_settled"]:
         return OFFSET_CLOSED
-    if math.isnan(st[S_OFFSET_T0]):  # a fresh start
-        sums[:, :] = 0.0
-        st[S_OFFSET_T0] = t
-    sums[slot, 0] += 1.0
-    sums[slot, 1] += y
-    sums[slot, 2] += y * y
-    if t - st[S_OFFSET_T0] < cfg[C_OFFSET_SPAN]:
+    ev = f.anchors
+    if math.isnan(st["offset_t0"]):  # a fresh start
+        for a in range(ev.shape[0]):
+            ev[a]["offset_n"], ev[a]["offset_sum"], ev[a]["offset_sumsq"] = 0.0, 0.0, 0.0
+        st["offset_t0"] = t
+    e = ev[slot]
+    e["offset_n"] += 1.0
+    e["offset_sum"] += y
+    e["offset_sumsq"] += y * y
+    if t - st["offset_t0"] < c["offset_span"]:
         return OFFSET_CLOSED
+    value = _offset_evidence(ev, f.order, c["offset_open"] * math.sqrt(sigma2))
+    if math.isnan(value):
+        return OFFSET_CLOSED
+    st["offset_open"], st["offset_value"] = True, value
+    return OFFSET_OPENED
+
+
+@kernel()
+def _offset_evidence(ev, order, bound):
+    """The offset the anchors' evidence shows (:func:`offset_range`), or NaN while it shows none."""
     # The offset's value is one anchor's mean innovation or 0, so while no anchor's mean comes near
     # the opening bound the offset stays closed whatever the standard errors: the usual case, told
     # without a division or square root per anchor (the margin is far wider than their rounding).
-    bound = cfg[C_OFFSET_OPEN] * math.sqrt(sigma2)
     k = 0
     near = False
-    for a in range(sums.shape[0]):
-        n = sums[a, 0]
+    for a in range(ev.shape[0]):
+        n = ev[a]["offset_n"]
         if n >= OFFSET_MIN_RANGES:
             k += 1
-            near = near or abs(sums[a, 1]) > (1.0 - 1e-9) * bound * n
+            near = near or abs(ev[a]["offset_sum"]) > (1.0 - 1e-9) * bound * n
     if k < OFFSET_MIN_ANCHORS or not near:
-        return OFFSET_CLOSED
-    # Each anchor's mean and standard error into the scratch columns 3 and 4, sorted in place (a
-    # handful of anchors; nothing is allocated per range).
+        return math.nan
+    # Each anchor's mean and standard error into ``order``, sorted in place (a handful of anchors;
+    # nothing is allocated per range).
     k = 0
-    for a in range(sums.shape[0]):
-        n = sums[a, 0]
+    for a in range(ev.shape[0]):
+        n = ev[a]["offset_n"]
         if n >= OFFSET_MIN_RANGES:
-            mean = sums[a, 1] / n
-            sums[k, 3], sums[k, 4] = mean, math.sqrt(max(sums[a, 2] / n - mean * mean, 0.0) / n)
+            mean = ev[a]["offset_sum"] / n
+            order[k, 0], order[k, 1] = mean, math.sqrt(max(ev[a]["offset_sumsq"] / n - mean * mean, 0.0) / n)
             k += 1
-    _sort_column(sums, 3, k)
-    _sort_column(sums, 4, k)
+    _sort_column(order, 0, k)
+    _sort_column(order, 1, k)
     # The middle anchor, the one nearer zero where k is even: half the anchors long is not enough.
-    lower, upper = sums[(k - 1) // 2, 3], sums[k // 2, 3]
+    lower, upper = order[(k - 1) // 2, 0], order[k // 2, 0]
     value = lower if lower > 0 else (upper if upper < 0 else 0.0)
-    se = 0.5 * (sums[(k - 1) // 2, 4] + sums[k // 2, 4])  # the anchors' median standard error
+    se = 0.5 * (order[(k - 1) // 2, 1] + order[k // 2, 1])  # the anchors' median standard error
     if abs(value) <= max(bound, 3.0 * se):
-        return OFFSET_CLOSED
-    st[S_OFFSET_OPEN], st[S_OFFSET_VALUE] = 1.0, value
-    return OFFSET_OPENED
+        return math.nan
+    return value
 
 
 @kernel()
@@ -483,202 +711,82 @@ def _sort_column(a, col, k):
 
 
 @kernel()
-def _open_offset(x, P, o, st, prior):
-    """Open the offset state, after the range that showed it updated the filter as closed."""
-    x[o] = st[S_OFFSET_VALUE]
-    P[o, o] = prior
-
-
-@kernel()
-def _start(x, P, index, init_var, fx, fy, tag_h, heading, var_heading, rms):
-    x[:] = 0.0
-    x[index[I_X]], x[index[I_Y]] = fx, fy
-    if index[I_Z] >= 0:
-        x[index[I_Z]] = tag_h
-    if index[I_HEADING] >= 0:
-        x[index[I_HEADING]] = heading
-    initial_P(P, index, init_var, var_heading, rms)
+def _known_range(row, events):
+    """Whether a range row can be used: its anchor and tag known, its range finite (else counted)."""
+    if row[R_SLOT] < 0 or row[R_TAG] < 0:
+        events[0]["unknown_anchor"] += 1
+        return False
+    if not math.isfinite(row[R_RANGE]):
+        events[0]["nonfinite_range"] += 1
+        return False
+    return True
 
 
 def _run_chunk_signature(numba):
     t = numba.types
-    f1, f2, f3 = t.float64[::1], t.float64[:, ::1], t.float64[:, :, ::1]
-    diag = t.Array(numba.from_dtype(DIAG_DTYPE), 1, "C")
-    return t.UniTuple(t.int64, 5)(
-        f2, t.boolean, f2, t.boolean, f2, f2, t.FunctionType(predict_signature(numba)), f1, t.int64[::1], f1, f2,
-        f1, f1, f2, f1, f1, f1, t.int64[::1], f2, diag, f1, f2, f2, f3, f1,
+    f1, f2, f3, i1 = t.float64[::1], t.float64[:, ::1], t.float64[:, :, ::1], t.int64[::1]
+
+    def records(dtype):
+        return t.Array(numba.from_dtype(dtype), 1, "C")
+
+    def named(cls, *members):
+        return t.NamedTuple(members, cls)
+
+    from localization.stages import Stages
+
+    stages = named(Stages, t.UniTuple(t.FunctionType(stage_signature(numba)), N_STAGES), f2)
+    return t.UniTuple(t.int64, 2)(
+        named(Streams, f2, t.boolean, f2, t.boolean),
+        named(Scene, f2, f2, f3, f1),
+        t.FunctionType(predict_signature(numba)),
+        named(Model, f1, i1, f1),
+        stages,
+        records(CONFIG_DTYPE),
+        named(
+            Filter, f1, f2, f1, records(STATE_DTYPE), records(ANCHOR_DTYPE), f1, records(EVENTS_DTYPE),
+            f2, f1, f1, f2, f2,
+        ),
+        named(Outputs, f2, records(DIAG_DTYPE), f1, i1),
     )  # fmt: skip
 
 
 @the_loop
 @kernel(_run_chunk_signature)
-def run_chunk(
-    odo, odo_done, rng, rng_done, anchors, tags, predict, mp, index, init_var, stages, cfg,
-    x, P, u, st, ring, ev, out, diag, reinit, fixbuf, offset_sums, radio_map, map_geo,
-):  # fmt: skip
+def run_chunk(streams, scene, predict, model, stages, cfg, f, out):
     """Process the events of the two buffers in time order until one runs dry (and is not done).
 
     Ties go to odometry; each stream keeps its own (file) order, so a row stamped earlier than
-    its predecessor is seen late and dropped, as online. A model with a heading state waits for
-    odometry motion to find its heading before it starts. Returns (odometry rows consumed, range
-    rows consumed, rows of ``out``, rows of ``diag``, rows of ``reinit``) for this call.
+    its predecessor is seen late and dropped, as online. Returns the (odometry, range) rows
+    consumed; ``out.filled`` counts what the chunk gave.
     """
     i = j = 0
-    n_out = n_diag = n_reinit = 0
+    odo, rng = streams.odo, streams.rng
     n_o, n_r = odo.shape[0], rng.shape[0]
-    needs_heading = index[I_HEADING] >= 0
-    sigma2 = cfg[C_SIGMA] * cfg[C_SIGMA]
-    window = int(cfg[C_DIV_WINDOW])
-    H, PHt = np.zeros(x.shape[0]), np.zeros(x.shape[0])
-    work = new_work(x.shape[0])
+    c, st = cfg[0], f.state[0]
     while True:
         if i < n_o and j < n_r:
             is_odo = odo[i, O_T] <= rng[j, R_T]
-        elif i < n_o and rng_done:
+        elif i < n_o and streams.rng_done:
             is_odo = True
-        elif j < n_r and odo_done:
+        elif j < n_r and streams.odo_done:
             is_odo = False
         else:
             break
-        t = odo[i, O_T] if is_odo else rng[j, R_T]
-        k = i if is_odo else j
+        row = odo[i] if is_odo else rng[j]
         if is_odo:
             i += 1
         else:
             j += 1
-        t_now = st[S_T_NOW]
+        t, t_now = row[0], st["t_now"]
         if t < t_now:
-            ev[E_BACKWARDS] += 1
+            f.events[0]["time_backwards"] += 1
             continue
         dt = t - t_now if math.isfinite(t_now) else 0.0
-        initialised = st[S_INITIALISED] > 0
         if is_odo:
-            if odo[k, O_OK] > 0:
-                for c in range(5):
-                    u[c] = odo[k, O_V + c]
+            odometry_event(row, dt, predict, model, f, out)
+        elif _known_range(row, f.events):
+            if st["initialised"]:
+                range_update(row, dt, scene, predict, model, stages, c, f, out)
             else:
-                ev[E_NONFINITE_ODO] += 1  # hold the last valid speeds
-            if not initialised:
-                if st[S_HAVE_START] > 0:
-                    st[S_TRAVELLED] += abs(u[0]) * dt
-                    st[S_TURNED] += u[1] * dt
-            else:
-                predict(x, P, u, dt, mp)
-            st[S_T_NOW] = t
-            if st[S_INITIALISED] > 0:
-                _emit(out, n_out, t, 0.0, x, P)
-                n_out += 1
-            continue
-        slot = int(rng[k, R_SLOT])
-        tag = int(rng[k, R_TAG])
-        if slot < 0 or tag < 0:
-            ev[E_UNKNOWN] += 1
-            continue
-        z = rng[k, R_RANGE]
-        if not math.isfinite(z):
-            ev[E_NONFINITE_RANGE] += 1
-            continue
-        enough = rng[k, R_ENOUGH] > 0
-        fx, fy, rms = rng[k, R_FIX_X], rng[k, R_FIX_Y], rng[k, R_FIX_RMS]
-        consistent = enough and rms < 3 * cfg[C_SIGMA]
-        if not initialised:
-            if needs_heading and dt > 0 and st[S_HAVE_START] > 0:
-                st[S_TRAVELLED] += abs(u[0]) * dt
-                st[S_TURNED] += u[1] * dt
-            st[S_T_NOW] = t
-            # Start, as a restart does, only from a self-consistent fix: four ranges of which one
-            # is an NLoS range give a fix metres off, and a heading from it that never recovers.
-            if not enough and rng[k, R_WIN_ENOUGH] > 0 and rng[k, R_WIN_RMS] < cfg[C_WIN_RMS]:
-                # Ranges too sparse for a fix in the epoch window (one anchor a second, round robin):
-                # each anchor's latest range over the longer window, if they still agree.
-                fx, fy, rms = rng[k, R_WIN_X], rng[k, R_WIN_Y], rng[k, R_WIN_RMS]
-                consistent = loose = True
-            else:
-                loose = False
-            if not consistent:
-                continue
-            if not needs_heading:
-                if _agreed_start(fixbuf, st, fx, fy, rms, cfg[C_INIT_SPREAD]):
-                    _start(x, P, index, init_var, st[S_START_X], st[S_START_Y], tags[0, 2], 0.0, 0.0, st[S_START_RMS])
-                    n_reinit = _started(st, t, reinit, n_reinit)
-                continue
-            if st[S_HAVE_START] == 0:
-                st[S_HAVE_START], st[S_START_X], st[S_START_Y], st[S_T_FIRST_FIX] = 1.0, fx, fy, t
-                st[S_START_LOOSE] = 1.0 if loose else 0.0
-                continue
-            moved = st[S_TRAVELLED] >= cfg[C_INIT_DISTANCE]
-            if moved or t - st[S_T_FIRST_FIX] >= cfg[C_INIT_TIMEOUT]:
-                # A constant turn's chord points along the mean heading: add half the turn.
-                heading = math.atan2(fy - st[S_START_Y], fx - st[S_START_X]) + 0.5 * st[S_TURNED] if moved else 0.0
-                # A chord between fixes from stale ranges says little of the heading: leave it open.
-                known = moved and not loose and st[S_START_LOOSE] == 0
-                _start(x, P, index, init_var, fx, fy, tags[0, 2], heading, 0.3**2 if known else np.pi**2, rms)
-                n_reinit = _started(st, t, reinit, n_reinit)
-            continue
-        if dt > 0:
-            predict(x, P, u, dt, mp)
-        st[S_T_NOW] = t
-        if index[I_OFFSET] >= 0 and st[S_OFFSET_OPEN] == 0:
-            _close(P, index[I_OFFSET])
-        h = range_model(x, anchors[slot], index, tags[tag], H)
-        S0 = innovation_variance(P, H, PHt)
-        y0 = z - h
-        bias = rng[k, R_BIAS]
-        if radio_map.shape[1] > 0:
-            px, py = tag_xy(x, index, tags[tag])
-            bias += map_bias(radio_map, map_geo, slot, px, py)
-        R, use, gate_nis, gate_thr = apply_stages(stages, y0, S0, sigma2 + rng[k, R_EXTRA_VAR], bias, sigma2)
-        y = y0 - bias
-        S = S0 + R
-        nis = y * y / S
-        # No physics shortens a range: NLoS and multipath only lengthen it. A range far shorter than
-        # the prediction (a firmware outlier, -7 to -19 m on the outdoor Hanyang runs) is impossible
-        # whatever the policy: it is not used, and counted. "Far" is both many sigma and metres: a
-        # plain filter dragged by NLoS ranges predicts its line-of-sight ranges up to a metre or so
-        # too long, and dropping those would leave it only the NLoS ones. (A lost filter sees such
-        # ranges too; the divergence check below still reads them and restarts it.)
-        if use and y < -max(cfg[C_SHORT] * math.sqrt(S), cfg[C_SHORT_M]):
-            use = False
-            gate_nis, gate_thr = nis, -cfg[C_SHORT]
-            ev[E_SHORT] += 1
-        offset = OFFSET_NONE if index[I_OFFSET] < 0 else (OFFSET_HELD if st[S_OFFSET_OPEN] > 0 else OFFSET_CLOSED)
-        if use:
-            offset = _offset_range(P, index, st, offset_sums, slot, cfg, t, y, S0, sigma2)
-            update(x, P, y, H, PHt, S, R, work, index[I_OFFSET] if offset != OFFSET_MOVED else -1)
-            if offset == OFFSET_OPENED:
-                _open_offset(x, P, index[I_OFFSET], st, cfg[C_OFFSET_PRIOR])
-        # Divergence is judged on every range, used or gated (a lost filter gates everything
-        # away), with the R the policy chose; the filter restarts only from a self-consistent fix.
-        # The last ``window`` NIS in a ring, with a running count of those above the bound.
-        head = int(st[S_NIS_HEAD])
-        if st[S_NIS_COUNT] == window and ring[head] > cfg[C_NIS_BOUND]:
-            st[S_NIS_ABOVE] -= 1
-        ring[head] = nis
-        if nis > cfg[C_NIS_BOUND]:
-            st[S_NIS_ABOVE] += 1
-        st[S_NIS_HEAD] = head + 1 if head + 1 < window else 0  # (a ring; no integer division per range)
-        st[S_NIS_COUNT] = min(st[S_NIS_COUNT] + 1, window)
-        # The second sign of a lost filter: self-consistent fixes that keep disagreeing with it. A
-        # policy that down-weights (robust) keeps its NIS small however far off it is, and after a
-        # burst of long ranges the ranges that would pull it back look impossibly short.
-        # (An ambiguous fix says nothing against the state: its mirror image may be where the robot is.)
-        if consistent and rng[k, R_ENOUGH] < 2:
-            far = _fix_distance2(x, P, index, fx, fy, rms) > FIX_FAR_D2
-            st[S_FIX_FAR] = st[S_FIX_FAR] + 1.0 if far else 0.0
-        nis_lost = st[S_NIS_COUNT] == window and consistent and st[S_NIS_ABOVE] / window >= cfg[C_DIV_FRACTION]
-        if nis_lost or st[S_FIX_FAR] >= window:
-            # Lost: start again from scratch, as at the beginning - a fix, and a heading from
-            # the next metres of motion. Resetting only the position keeps a heading that may be
-            # half a turn off (a robot carried and turned), and a covariance that believes it.
-            st[S_INITIALISED], st[S_HAVE_START], st[S_N_FIXES] = 0.0, 0.0, 0.0
-            st[S_TRAVELLED], st[S_TURNED] = 0.0, 0.0
-            st[S_NIS_COUNT], st[S_NIS_HEAD], st[S_NIS_ABOVE], st[S_FIX_FAR] = 0.0, 0.0, 0.0, 0.0
-        dg = diag[n_diag]
-        dg["t"], dg["slot"], dg["range"], dg["predicted"], dg["innovation"] = t, slot, z, h, y
-        dg["S"], dg["nis"], dg["R"], dg["score"] = S, nis, R, rng[k, R_SCORE]
-        dg["used"], dg["bias_correction"] = 1.0 if use else 0.0, bias
-        dg["gate_nis"], dg["gate_threshold"], dg["offset"], dg["tag"] = gate_nis, gate_thr, offset, tag
-        n_diag += 1
-        _emit(out, n_out, t, 1.0, x, P)
-        n_out += 1
-    return i, j, n_out, n_diag, n_reinit
+                initiate(row, dt, scene, model, c, f, out)
+    return i, j

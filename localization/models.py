@@ -258,7 +258,7 @@ class DiffDrive(MotionModel):
         return np.array([self.k_d, self.k_turn, self.k_drift, self.q_position, self.q_heading, RANGE_OFFSET.q])
 
     def initial_variances(self) -> np.ndarray:
-        return np.r_[np.zeros(3), [0.0] * self.offset]  # the offset closed (kernel._offset_range)
+        return np.r_[np.zeros(3), [0.0] * self.offset]  # the offset closed (kernel.offset_range)
 
     def predict(self, x: np.ndarray, u: OdometryInput, dt: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         th = x[2] + 0.5 * u.omega * dt
@@ -386,7 +386,7 @@ class ConstantVelocity(MotionModel):
         return np.array([self.q, self.dims, RANGE_OFFSET.q])
 
     def initial_variances(self) -> np.ndarray:
-        # Speeds within ~1 m/s of rest; the offset closed until the ranges show one (kernel._offset_range).
+        # Speeds within ~1 m/s of rest; the offset closed until the ranges show one (kernel.offset_range).
         return np.r_[np.zeros(self.dims), np.ones(self.dims), [0.0] * self.offset]
 
     def predict(self, x: np.ndarray, u: None, dt: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

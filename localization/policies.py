@@ -6,7 +6,7 @@ A policy has up to two parts, as Stone Soup splits measurement models from gater
   error estimate in metres (a scorer's: the detector's, the multilateration residual's) or from
   the simulator's truth - computed as columns for a whole chunk before the loop (:meth:`Policy.columns`);
 - what needs the state (the innovation) - gating, the M-estimators - run inside the compiled loop
-  as a stage (:meth:`Policy.stage`, ``kernel.apply_stages``).
+  as a compiled stage (:meth:`Policy.stage`, the contract in ``localization.stages``).
 
 A chain ``a+b+...`` sums its parts' columns (R = sigma^2 + added variances, the range corrected by
 the biases), then runs their stages in the order written, each seeing the R before it - except the
@@ -33,12 +33,13 @@ oracle-r        the novelty rule fed that truth: R = sigma^2 + b^2, b the true e
                 range (not removed), 0 for a line-of-sight range
 ==============  =========================================================================================
 
-A new policy is a class with ``columns`` (and a ``stage`` only if it needs the innovation) and one
-line in ``POLICIES``.
+A new policy is a class with ``columns`` (and a ``stage`` only if it needs the innovation: a kernel of
+``stages.stage_signature``) and one line in ``POLICIES``.
 """
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from statistics import NormalDist
@@ -48,7 +49,8 @@ import numpy as np
 from data.errors import UserError
 from data.plugins import Registry
 from data.recording import Table
-from localization.stages import STAGE_GATING, STAGE_GEMAN_MCCLURE, STAGE_HUBER
+from localization.jit import kernel
+from localization.stages import Stage, bind, run_stages, stage_signature
 
 
 @dataclass(frozen=True)
@@ -88,7 +90,7 @@ ORACLE_NEEDS_TRUTH = "the oracle policies need the truth: a recording with 'bias
 
 def gate_reason(nis: float, threshold: float) -> str:
     """Why a range was not used: the gate's NIS over its threshold; a negative threshold -k marks a
-    range more than k sigma shorter than predicted (``kernel.run_chunk``: impossible)."""
+    range more than k sigma shorter than predicted (``kernel.range_update``: impossible)."""
     if threshold < 0:
         return f"short: {np.sqrt(nis):.1f} sigma below the prediction (> {-threshold:g})"
     return f"nis {nis:.1f} > {threshold:.2f}"
@@ -108,8 +110,8 @@ class Policy:
         """Added variance [m^2] and bias [m] per range row, or None for none."""
         return None
 
-    def stage(self) -> tuple[int, float, float] | None:
-        """The compiled stage (code, p0, p1) of a part that needs the innovation, or None."""
+    def stage(self) -> Stage | None:
+        """The compiled stage of a part that needs the innovation (``localization.stages``), or None."""
         return None
 
 
@@ -131,8 +133,20 @@ class Gating(Policy):
         # costs every run's start 0.1-0.5 s. tests/test_ekf.py holds it to scipy.stats.chi2.ppf.
         return NormalDist().inv_cdf(0.5 + 0.5 * self.probability) ** 2
 
-    def stage(self) -> tuple[int, float, float]:
-        return (STAGE_GATING, self.threshold, 0.0)
+    def stage(self) -> Stage:
+        return Stage(gate, (self.threshold,))
+
+
+@kernel(stage_signature)
+def gate(y, S0, R, bias, R_nominal, p):
+    """:class:`Gating`'s stage (p: the threshold). It asks whether the range is consistent with a
+    nominal one, so it tests the innovation against S0 + ``R_nominal`` (sigma^2), not against the R
+    an error estimate inflated: that would widen the gate for the very ranges the estimate suspects."""
+    yb = y - bias
+    nis = yb * yb / (S0 + R_nominal)
+    if nis > p[0]:
+        return R, 0.0, nis, p[0]
+    return R, 1.0, math.nan, math.nan
 
 
 @dataclass
@@ -150,10 +164,38 @@ class Robust(Policy):
     iterations: int = 6
     name: str = "robust"
 
-    def stage(self) -> tuple[int, float, float]:
+    def stage(self) -> Stage:
         if self.kernel == "huber":
-            return (STAGE_HUBER, self.k, float(self.iterations))
-        return (STAGE_GEMAN_MCCLURE, self.c, float(self.iterations))
+            return Stage(huber, (self.k, float(self.iterations)))
+        return Stage(geman_mcclure, (self.c, float(self.iterations)))
+
+
+@kernel(stage_signature)
+def huber(y, S0, R, bias, R_nominal, p):
+    """:class:`Robust`'s Huber stage (p: k, iterations): R / w, w = min(1, k / |u|)."""
+    yb = y - bias
+    R0 = R
+    sigma = math.sqrt(R0)
+    for _ in range(int(p[1])):
+        u = abs(yb * R / (S0 + R)) / sigma  # normalised post-fit residual
+        w = 1.0 if u <= p[0] else p[0] / u
+        R = R0 / max(w, 1e-6)
+    return R, 1.0, math.nan, math.nan
+
+
+@kernel(stage_signature)
+def geman_mcclure(y, S0, R, bias, R_nominal, p):
+    """:class:`Robust`'s Geman-McClure stage (p: c, iterations): R / w, w = 1 / (1 + (u/c)^2)^2."""
+    yb = y - bias
+    R0 = R
+    sigma = math.sqrt(R0)
+    for _ in range(int(p[1])):
+        u = abs(yb * R / (S0 + R)) / sigma  # normalised post-fit residual
+        v = u / p[0]
+        q = 1.0 + v * v
+        w = 1.0 / (q * q)
+        R = R0 / max(w, 1e-6)
+    return R, 1.0, math.nan, math.nan
 
 
 @dataclass
@@ -259,11 +301,10 @@ class Chain:
 
     parts: list[Policy]
     name: str
-    stages: np.ndarray = field(init=False)  # (n, 3) rows of (code, p0, p1), the form the compiled loop reads
+    stages: list[Stage] = field(init=False)  # the parts' compiled stages, in the order written
 
     def __post_init__(self) -> None:
-        rows = [s for s in (p.stage() for p in self.parts) if s is not None]
-        self.stages = np.array(rows, float).reshape(-1, 3)
+        self.stages = [s for s in (p.stage() for p in self.parts) if s is not None]
 
     @property
     def reads(self) -> list[str]:
@@ -295,13 +336,12 @@ class Chain:
 
     def decide(self, ctx: Context) -> Decision:
         """The decision for one range, computed by the same code the filter runs."""
-        from localization.kernel import apply_stages
-
         inputs = PolicyInputs({s: np.array([ctx.score]) for s in self.reads}, np.array([ctx.true_bias]))
         extra, bias = self.columns(inputs)
         R0 = ctx.sigma2
         # Interpreted (the same bits as compiled): one range is not worth loading numba for.
-        R, use, gate_nis, gate_thr = apply_stages.python(self.stages, ctx.y, ctx.S0, R0 + extra[0], bias[0], R0)
+        stages = bind(self.stages, native=False)
+        R, use, gate_nis, gate_thr = run_stages.python(stages, ctx.y, ctx.S0, R0 + extra[0], bias[0], R0)
         return Decision(R, bool(use), float(bias[0]), "" if use else gate_reason(gate_nis, gate_thr))
 
 

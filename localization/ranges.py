@@ -9,6 +9,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from data.calibration import ScoreScale, calibrate, synthetic_biases
+from data.plugins import Registry
 from data.recording import Recording, Table, id_slots, tag_slots
 from localization import kernel
 from localization.multilateration import epoch_matrix, leave_one_out_residuals, multistart_fix
@@ -88,6 +89,12 @@ class ResidualScorer:
         return score
 
 
+# Every scorer that needs nothing but the range rows, by name: a policy reads one by that name
+# (``ScoreInflation(name)``); an installed package adds its own (``data.plugins``). ``novelty`` is
+# not here: it is a trained detector's (``eval.pipeline.scorers``), as is a calibrated ``residual``.
+SCORERS: Registry[Callable[[], Scorer]] = Registry("epsnode.scorers", {"residual": ResidualScorer})
+
+
 class RangeContext:
     """Turns range tables, chunk after chunk, into the compiled loop's range rows.
 
@@ -111,7 +118,7 @@ class RangeContext:
     ):
         self.tags = tags  # the recording's tags.csv (None: one tag)
         self.sigma = sigma  # the range std the fixes' evidence is weighed in (``multistart_fix``)
-        self.scorers = {"residual": ResidualScorer(), **(scorers or {})}
+        self.scorers = {**{name: make() for name, make in SCORERS.items()}, **(scorers or {})}
         require_scores(chain, self.scorers)
         self.anchors = anchors
         self.anchor_ids = np.asarray(anchor_ids)
