@@ -1,6 +1,7 @@
 """Measure epsnode's speed and memory in one run; print each figure beside its target; write JSON.
 
     python -m benchmarks --out benchmarks/results.json [--quick]
+    python -m benchmarks --only kernel long --baseline REV    # against another commit, alternating
     python -m benchmarks table benchmarks/results.json --out eval/docs/benchmarks.md
 
 ``table`` writes the JSON's figures as one markdown table, with the commit and machine that made them.
@@ -205,6 +206,38 @@ def _event_buffers(rec):
     return run, odo, rng
 
 
+def _kernel(quick: bool, baseline: str | None) -> dict:
+    return bench_kernel_against(quick, baseline) if baseline else bench_kernel(quick)
+
+
+def bench_kernel_against(quick: bool, baseline: str, rounds: int = 3) -> dict:
+    """:func:`bench_kernel` here and in a worktree of ``baseline``, each in a child process, taking
+    turns ``rounds`` times: the best events/s of each and their ratio (>= 1: no speed lost)."""
+    with tempfile.TemporaryDirectory() as d:
+        d = Path(d)
+        old = _baseline_worktree(d / "baseline", baseline)
+        if old is None:
+            return {"skipped": f"no git worktree of {baseline} (not a git checkout?)"}
+        best = {"old": 0.0, "new": 0.0}
+        try:
+            for _ in range(rounds):
+                for name, code in (("old", old), ("new", None)):
+                    out = d / f"{name}.json"
+                    args = ["--only", "kernel", "--out", str(out)] + (["--quick"] if quick else [])
+                    env = dict(os.environ, PYTHONPATH=str(code)) if code else None
+                    subprocess.run(
+                        [sys.executable, "-m", "benchmarks", *args], check=True, capture_output=True, cwd=code, env=env
+                    )
+                    best[name] = max(best[name], json.loads(out.read_text())["kernel"]["kernel_events_per_s"])
+        finally:
+            _remove_worktree(old)
+    return {
+        "kernel_baseline_events_per_s": best["old"],
+        "kernel_events_per_s": best["new"],
+        "kernel_over_baseline_speed": best["new"] / best["old"],
+    }
+
+
 def bench_kernel(quick: bool) -> dict:
     """The compiled loop alone (``kernel.run_chunk`` over prepared buffers) against the minimal loop
     of ``benchmarks.kernel_limit`` on the same events: range updates/s and the ratio of the two."""
@@ -292,7 +325,7 @@ def _alternating(repeat: int, out: Path, codes: dict[str, Path | None], *args: s
     return {name: (min(w for w, _ in r), max(m for _, m in r)) for name, r in runs.items()}
 
 
-def bench_localize_long(quick: bool) -> dict:
+def bench_localize_long(quick: bool, baseline: str = BASELINE_COMMIT) -> dict:
     """``epsnode localize --policy fixed`` on a simulated 30-minute log (5 with --quick), today's
     code against the baseline commit's, each in fresh processes; the outputs compared."""
     from data.csvio import read_numbers, write_columns
@@ -301,9 +334,9 @@ def bench_localize_long(quick: bool) -> dict:
     with tempfile.TemporaryDirectory() as d:
         d = Path(d)
         _simulate_in_child(d / "rec", 60.0 * minutes, 4)
-        old = _baseline_worktree(d / "baseline")
+        old = _baseline_worktree(d / "baseline", baseline)
         if old is None:
-            return {"skipped": f"no git worktree of {BASELINE_COMMIT} (not a git checkout?)"}
+            return {"skipped": f"no git worktree of {baseline} (not a git checkout?)"}
         try:
             best = _alternating(3, d, {"old": old, "new": None}, "localize", str(d / "rec"), "--policy", "fixed")
         finally:
@@ -569,16 +602,21 @@ def main(argv: list[str] | None = None) -> int:
     names = ["ekf", "kernel", "novelty", "simulator", "demo", "scaling", "long", "high-rate", "labyrinth", "ablation"]
     p.add_argument("--skip", nargs="*", default=[], choices=names)
     p.add_argument("--only", nargs="*", default=[], choices=names, help="run just these")
+    p.add_argument(
+        "--baseline",
+        metavar="REV",
+        help=f"kernel and long against this commit, alternating (default: kernel alone; long: {BASELINE_COMMIT})",
+    )
     args = p.parse_args(argv)
     results: dict = {"machine": _machine()}
     for name, fn in (
         ("ekf", lambda: bench_ekf(args.quick)),
-        ("kernel", lambda: bench_kernel(args.quick)),
+        ("kernel", lambda: _kernel(args.quick, args.baseline)),
         ("novelty", lambda: bench_novelty(args.quick)),
         ("simulator", lambda: bench_simulator(args.quick)),
         ("demo", bench_demo),
         ("scaling", lambda: bench_scaling(args.quick)),
-        ("long", lambda: bench_localize_long(args.quick)),
+        ("long", lambda: bench_localize_long(args.quick, args.baseline or BASELINE_COMMIT)),
         ("high-rate", lambda: bench_high_rate(args.quick)),
         ("labyrinth", bench_labyrinth),
         ("ablation", lambda: bench_ablation(args.quick)),

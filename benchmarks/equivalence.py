@@ -142,6 +142,11 @@ def _commands(path: Path) -> list[dict]:
     return json.loads(path.read_text().replace(json.dumps(str(path.parent))[1:-1], "OUT"))
 
 
+def _bytes(path: Path, root: Path) -> bytes:
+    """A file's bytes with the run's own folder written as OUT (run.json names its model files)."""
+    return path.read_bytes().replace(str(root.resolve()).encode(), b"OUT").replace(str(root).encode(), b"OUT")
+
+
 def _commands_difference(a: Path, b: Path) -> list[str]:
     """Commands whose status, stdout or stderr differ."""
     ca, cb = _commands(a), _commands(b)
@@ -165,7 +170,7 @@ def compare(before: Path, after: Path) -> int:
                 print(f"differs: the output of `epsnode {cmd}`")
             failures += len(bad)
             continue
-        if fa[name].read_bytes() == fb[name].read_bytes():
+        if _bytes(fa[name], before) == _bytes(fb[name], after):
             continue
         if name.endswith(".csv") and (d := _csv_difference(fa[name], fb[name])) <= TOLERANCE:
             if name.endswith("results.csv") and d == 0:
