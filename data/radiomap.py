@@ -25,7 +25,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from data.errors import UserError
-from data.recording import Recording, id_slots, tag_slots
+from data.recording import Recording, id_slots
+from data.truth import ranging_tag_positions, true_ranges
 
 # Chosen on the tuning rooms (eval/configs/rooms-tuning.toml; see eval/docs/results.md): the
 # simulator's diffuse multipath is static over about 25 cm, the filter's position error a few cm.
@@ -86,25 +87,16 @@ class RadioMap:
         return cls(np.asarray(s["anchor_ids"]), origin, float(s["spacing"]), bias)
 
 
-def range_errors(rec: Recording) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Each range's (anchor id, tag x, tag y, range minus true distance) where ground truth covers it:
-    the truth interpolated to the range's time, the tag's lever arm turned by the true yaw (where
-    the truth has one; without yaw the tag is taken at the body's point)."""
-    gt = rec.ground_truth
-    if gt is None or len(gt) < 2:
+def map_samples(rec: Recording) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """What a radio map learns from one recording, for each range whose error ground truth tells
+    (``data.truth.range_errors``): its anchor id, the tag's true x and y (lever arm included), and
+    its range minus the true distance."""
+    pos = ranging_tag_positions(rec)
+    if pos is None:
         raise UserError(f"{rec.meta.get('name', 'recording')}: a radio map needs ground truth")
-    r = rec.ranges
-    inside = (r.t >= gt.t[0]) & (r.t <= gt.t[-1]) & np.isfinite(r.range)
-    r = r.select(inside)
-    bx, by = np.interp(r.t, gt.t, gt.x), np.interp(r.t, gt.t, gt.y)
-    arms = rec.tag_arms()[tag_slots(rec.tags, r)]
-    if "yaw" in gt:
-        yaw = np.interp(r.t, gt.t, np.unwrap(gt.yaw))
-        c, s = np.cos(yaw), np.sin(yaw)
-        bx, by = bx + c * arms[:, 0] - s * arms[:, 1], by + s * arms[:, 0] + c * arms[:, 1]
-    a = rec.anchor_positions[rec.anchor_index(r.anchor_id)]
-    true = np.sqrt((bx - a[:, 0]) ** 2 + (by - a[:, 1]) ** 2 + (arms[:, 2] - a[:, 2]) ** 2)
-    return r.anchor_id, bx, by, r.range - true
+    e = rec.ranges.range - true_ranges(rec)
+    known = np.isfinite(e) & np.isfinite(pos[:, 0])
+    return rec.ranges.anchor_id[known], pos[known, 0], pos[known, 1], e[known]
 
 
 def fit_radio_map(
@@ -116,7 +108,7 @@ def fit_radio_map(
     """The radio map of nominal recordings with ground truth (see the module docstring)."""
     from scipy.ndimage import gaussian_filter
 
-    parts = [range_errors(rec) for rec in nominal]
+    parts = [map_samples(rec) for rec in nominal]
     ids, x, y, e = (np.concatenate(p) for p in zip(*parts, strict=True))
     if len(e) == 0:
         raise UserError("a radio map needs ranges inside the ground truth's time span")

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from data.recording import Recording
+from data.recording import Recording, tag_slots
 
 
 def has_truth(rec: Recording) -> bool:
@@ -25,15 +25,39 @@ def tag_positions_at(rec: Recording, t: np.ndarray) -> np.ndarray | None:
     return pos
 
 
+def ranging_tag_positions(rec: Recording) -> np.ndarray | None:
+    """The true position (n, 3) of the tag behind each range row: the ground truth at the range's
+    time, plus the tag's lever arm (tags.csv) turned by the true yaw where the truth has one (without
+    yaw, the tag at the body's point); its height the truth's z where it has one, else the tag's. NaN
+    outside the truth's span and for a tag tags.csv does not list; None without ground truth."""
+    gt = rec.ground_truth
+    if gt is None or len(gt) < 2:
+        return None
+    r = rec.ranges
+    slot = tag_slots(rec.tags, r)
+    arms = rec.tag_arms()[np.maximum(slot, 0)]
+    pos = tag_positions_at(rec, r.t)
+    if "z" not in gt:
+        pos[:, 2] = np.where(np.isnan(pos[:, 2]), np.nan, arms[:, 2])
+    if "yaw" in gt:
+        yaw = np.interp(r.t, gt.t, np.unwrap(gt.yaw))
+        c, s = np.cos(yaw), np.sin(yaw)
+        pos[:, 0] += c * arms[:, 0] - s * arms[:, 1]
+        pos[:, 1] += s * arms[:, 0] + c * arms[:, 1]
+    pos[slot < 0] = np.nan
+    return pos
+
+
 def true_ranges(rec: Recording) -> np.ndarray | None:
-    """Geometric anchor-tag distance per range row: the ``true_range`` column, else from ground truth.
+    """Geometric anchor-tag distance per range row: the ``true_range`` column, else from ground truth
+    (:func:`ranging_tag_positions`, lever arms included).
 
     Returns ``None`` when the recording holds neither (NaN for rows outside the ground truth's span).
     """
     r = rec.ranges
     if "true_range" in r:
         return r.true_range
-    pos = tag_positions_at(rec, r.t)
+    pos = ranging_tag_positions(rec)
     if pos is None:
         return None
     anchors = rec.anchor_positions[rec.anchor_index(r.anchor_id)]

@@ -10,7 +10,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from data.errors import UserError
-from data.radiomap import RadioMap, fit_radio_map, range_errors
+from data.radiomap import RadioMap, fit_radio_map, map_samples
 from data.sim import load_scenario, simulate_trajectory
 from eval.pipeline import run
 from localization import kernel
@@ -39,12 +39,12 @@ def _with_errors(n: int, field) -> tuple:
     x, y = np.interp(r.t, gt.t, gt.x), np.interp(r.t, gt.t, gt.y)
     a = rec.anchor_positions[rec.anchor_index(r.anchor_id)]
     true = np.sqrt((x - a[:, 0]) ** 2 + (y - a[:, 1]) ** 2 + (rec.tag_height - a[:, 2]) ** 2)
-    return replace(rec, ranges=r.with_columns(range=true + field(x))), field(x)
+    return replace(rec, ranges=r.with_columns(range=true + field(x), true_range=true)), field(x)
 
 
 def test_a_known_error_field_is_recovered_and_unvisited_places_get_none() -> None:
     rec, field = _with_errors(399, lambda x: 0.05 + 0.02 * x)  # the same for every anchor
-    aid, tx, ty, e = range_errors(rec)
+    aid, tx, ty, e = map_samples(rec)
     assert np.allclose(e, field, atol=1e-9)
     m = fit_radio_map([rec], prior_ranges=0.0)
     inner = np.abs(tx - np.median(tx)) < 0.3 * np.ptp(tx)
@@ -92,7 +92,7 @@ def test_the_map_of_a_room_halves_the_error_the_filter_cannot_average(room) -> N
     plain, mapped = run(test, "gating"), localize(test, "map+gating", radio_map=m)
     assert _ate(test, mapped) < 0.75 * _ate(test, plain)
     # What the map removed is the part of each range's error that belongs to the place.
-    aid, x, y, e = range_errors(test)
+    aid, x, y, e = map_samples(test)
     los = test.ranges.los[np.isfinite(test.ranges.range)] == 1
     rest = e - m.at(aid, x, y)
     assert np.sqrt(np.mean(rest[los] ** 2)) < 0.85 * np.sqrt(np.mean(e[los] ** 2))

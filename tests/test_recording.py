@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import subprocess
 import sys
@@ -25,7 +26,7 @@ from data import (
     load_recording,
     make_table,
 )
-from data.recording import tag_slots
+from data.recording import Table, tag_slots
 from tests.helpers import run_cli, tiny_recording
 
 finite = st.floats(-1e6, 1e6, allow_nan=False, allow_infinity=False, width=64)
@@ -348,3 +349,25 @@ def test_simulate_with_a_tags_file_and_localize_it(tmp_path: Path, capsys) -> No
     rc, _, err = run_cli(capsys, "localize", tmp_path / "rec", "--motion", "cv2d", "--out", tmp_path / "cv")
     assert rc == 2 and "no heading to turn their lever arms with" in err and "Traceback" not in err
     assert not (tmp_path / "cv").exists()
+
+
+def test_range_errors_from_ground_truth_turn_each_tags_lever_arm(tmp_path: Path, capsys) -> None:
+    """Without the simulator's true_range column, a range's error comes from the ground truth with
+    its tag's lever arm turned by the true yaw: the same errors to a few millimetres (the truth is
+    sampled, the interpolation between samples is all that differs); ignoring the arms is 15 cm off."""
+    from data.truth import range_errors
+    from tests.helpers import run_cli
+
+    (tmp_path / "tags.csv").write_text("tag_id,x,y,z\nleft,0.0,0.15,0.35\nright,0.0,-0.15,0.35\n")
+    args = ["simulate", "nominal", "--kind", "trajectory", "--duration", "20", "--seed", "4"]
+    rc, _, err = run_cli(capsys, *args, "--tags", tmp_path / "tags.csv", "--out", tmp_path / "rec")
+    assert rc == 0, err
+    rec = load_recording(tmp_path / "rec")
+    exact = range_errors(rec)
+    r = rec.ranges
+    bare = Table(RANGES, {k: v for k, v in r.columns.items() if k != "true_range"}, r.extra)
+    from_truth = range_errors(dataclasses.replace(rec, ranges=bare))
+    ok = np.isfinite(from_truth)
+    assert ok.mean() > 0.95 and np.max(np.abs(from_truth[ok] - exact[ok])) < 5e-3
+    no_arms = range_errors(dataclasses.replace(rec, ranges=bare, tags=None, meta={**rec.meta, "tag_height": 0.35}))
+    assert np.max(np.abs(no_arms[ok] - exact[ok])) > 0.1
