@@ -29,7 +29,9 @@ class Kernel:
     """A function of the compiled loop; ``signature``, if given, builds its numba signature from the
     ``numba`` module (compiled eagerly on first use, so a first-class function can point at it).
     ``inline``: compiled into each caller (numba's ``inline="always"``), where arguments the caller
-    passes as constants - a loop's length - become constants of the code."""
+    passes as constants - a loop's length - become constants of the code. ``nrt=False``: compiled
+    without numba's runtime (no reference counting, and so no allocation), as is every kernel it
+    calls from there."""
 
     def __init__(
         self,
@@ -37,8 +39,10 @@ class Kernel:
         signature: Callable[[Any], Any] | None = None,
         inline: bool = False,
         error_model: str = "python",
+        nrt: bool = True,
     ):
         self.py_func = fn
+        self._nrt = nrt
         self._signature = signature
         self._inline = inline
         self._error_model = error_model
@@ -63,6 +67,8 @@ class Kernel:
             numba = _numba()
             fn = _rebound(self.py_func, lambda k: k.native)
             options = {"cache": True, "inline": "always" if self._inline else "never", "error_model": self._error_model}
+            if not self._nrt:
+                options["_nrt"] = False
             if self._signature is None:
                 self._native = numba.njit(**options)(fn)
             else:
@@ -93,11 +99,11 @@ def runs_compiled(events: int) -> bool:
 
 
 def kernel(
-    signature: Callable[[Any], Any] | None = None, inline: bool = False, error_model: str = "python"
+    signature: Callable[[Any], Any] | None = None, inline: bool = False, error_model: str = "python", nrt: bool = True
 ) -> Callable[[Callable], Kernel]:
     """Decorator: the function as a :class:`Kernel`; ``error_model="numpy"``: a division by zero gives
     inf or NaN as numpy's does, with no test before each division (numba's own model raises)."""
-    return lambda fn: Kernel(fn, signature, inline, error_model)
+    return lambda fn: Kernel(fn, signature, inline, error_model, nrt)
 
 
 def _rebound(fn: Callable, pick: Callable[[Kernel], Callable]) -> Callable:

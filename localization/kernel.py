@@ -173,7 +173,7 @@ class Filter(NamedTuple):
     H: np.ndarray  # scratch: one range's Jacobian row, P H^T, the update's work (new_work)
     PHt: np.ndarray
     work: np.ndarray
-    order: np.ndarray  # scratch (n_anchors, 2): the offset's per-anchor means and standard errors
+    order: np.ndarray  # scratch (max(n_anchors, init_fixes), 2): what is sorted (offset evidence, medians)
 
 
 class Outputs(NamedTuple):
@@ -192,7 +192,7 @@ def new_filter(dim: int, n_anchors: int, window: int, init_fixes: int) -> Filter
         np.zeros(dim), np.zeros((dim, dim)), np.array([0.0, 0.0, 1e-4, 1e-3, 0.0]), state,
         np.zeros(n_anchors, ANCHOR_DTYPE), np.zeros(window), np.zeros(1, EVENTS_DTYPE),
         np.zeros((max(init_fixes, 1), 3)), np.zeros(dim), np.zeros(dim), new_work.py_func(dim),
-        np.zeros((n_anchors, 2)),
+        np.zeros((max(n_anchors, init_fixes, 1), 2)),
     )  # fmt: skip
 
 
@@ -417,7 +417,7 @@ def _started(st, t, out):
 
 
 @kernel()
-def _agreed_start(fixes, st, fx, fy, rms, spread):
+def _agreed_start(fixes, st, fx, fy, rms, spread, order):
     """Keep the last ``len(fixes)`` self-consistent fixes; True once they all lie within ``spread``
     of their median, which (with their largest RMS) is left in the state's start_x/y (start_rms).
 
@@ -427,19 +427,23 @@ def _agreed_start(fixes, st, fx, fy, rms, spread):
     n = st["n_fixes"]
     if n == fixes.shape[0]:
         for q in range(n - 1):
-            fixes[q, :] = fixes[q + 1, :]
+            for col in range(3):
+                fixes[q, col] = fixes[q + 1, col]
         n -= 1
     fixes[n, 0], fixes[n, 1], fixes[n, 2] = fx, fy, rms
     n += 1
     st["n_fixes"] = n
     if n < fixes.shape[0]:
         return False
-    mx, my = np.median(fixes[:, 0]), np.median(fixes[:, 1])
+    mx, my = _median(fixes, 0, n, order), _median(fixes, 1, n, order)
     for q in range(n):
         dx, dy = fixes[q, 0] - mx, fixes[q, 1] - my
         if math.sqrt(dx * dx + dy * dy) > spread:
             return False
-    st["start_x"], st["start_y"], st["start_rms"] = mx, my, np.max(fixes[:, 2])
+    worst = fixes[0, 2]  # (finite: only self-consistent fixes are kept)
+    for q in range(1, n):
+        worst = max(worst, fixes[q, 2])
+    st["start_x"], st["start_y"], st["start_rms"] = mx, my, worst
     return True
 
 
@@ -509,7 +513,7 @@ def initiate(row, dt, scene, model, c, f, out):
         return
     tag_h = scene.tags[0, 2]
     if not needs_heading:
-        if _agreed_start(f.fixes, st, fx, fy, rms, c["init_spread"]):
+        if _agreed_start(f.fixes, st, fx, fy, rms, c["init_spread"], f.order):
             _start(f, model, st["start_x"], st["start_y"], tag_h, 0.0, 0.0, st["start_rms"])
             _started(st, t, out)
         return
@@ -699,6 +703,17 @@ def _offset_evidence(ev, order, bound):
 
 
 @kernel()
+def _median(a, col, n, order):
+    """The median of ``a[:n, col]`` (as numpy's), sorted in ``order``'s first column: no allocation."""
+    for i in range(n):
+        order[i, 0] = a[i, col]
+    _sort_column(order, 0, n)
+    if n % 2:
+        return order[n // 2, 0]
+    return (order[n // 2 - 1, 0] + order[n // 2, 0]) / 2.0
+
+
+@kernel()
 def _sort_column(a, col, k):
     """Insertion sort of ``a[:k, col]`` in place."""
     for i in range(1, k):
@@ -750,8 +765,12 @@ def _run_chunk_signature(numba):
     )  # fmt: skip
 
 
+# Compiled without numba's reference counting (``nrt=False``): the roles take their arrays bundled in
+# tuples, and counting a reference for every array each role reads, with an atomic add and subtract,
+# took 70 % of the loop's time (3x slower than the loop of separate arrays it replaced). The loop
+# allocates nothing, so it needs no counting: its scratch space comes in with the filter.
 @the_loop
-@kernel(_run_chunk_signature)
+@kernel(_run_chunk_signature, nrt=False)
 def run_chunk(streams, scene, predict, model, stages, cfg, f, out):
     """Process the events of the two buffers in time order until one runs dry (and is not done).
 
