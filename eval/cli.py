@@ -240,7 +240,14 @@ def _localize_args(s: argparse.ArgumentParser) -> None:
     s.add_argument(
         "--motion", default="auto", choices=Registry(registered_motions), metavar="MODEL", help="one of: %(choices)s"
     )
-    s.add_argument("--sigma", type=real(0.0, 100.0, open_lo=True), help="range std [m] (default: the recording's)")
+    s.add_argument(
+        "--sigma",
+        type=real(0.0, 100.0, open_lo=True),
+        help="range std [m] (default: the recording's); with --learn-sigma, where each anchor's learned std starts",
+    )
+    s.add_argument(
+        "--learn-sigma", action="store_true", help="learn each anchor's range std from the innovations as the run goes"
+    )
     s.add_argument(
         "--smooth", action="store_true", help="also smooth the run (Rauch-Tung-Striebel): the best offline trajectory"
     )
@@ -291,7 +298,7 @@ def _localize(args: argparse.Namespace) -> None:
 
         det = EPSNoDe.load(args.model)
     policy = args.policy or (det.default_policy if det is not None else "gating")
-    config = Config(sigma=args.sigma, motion=args.motion)
+    config = Config(sigma=args.sigma, motion=args.motion, learn_noise=args.learn_sigma)
     mode, target = _rerun_mode(args)
     follow = Follow(idle_s=args.idle) if args.follow else None
     view = None

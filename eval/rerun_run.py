@@ -49,6 +49,7 @@ SERIES_TITLES = {
     "range_error": "range - true distance [m]",
     "score": "score: estimated range error [m]",
     "R": "R [m^2]",
+    "sigma": "learned range std [m]",
     "residual": "residual [m]",
     "nis": "NIS [-]",
 }
@@ -125,11 +126,11 @@ class RunInfo:
     series: list[str] = field(default_factory=list)  # the panels that have data, in SERIES_TITLES order
 
 
-def series_shown(has_truth: bool, has_ranges: bool, has_score: bool) -> list[str]:
+def series_shown(has_truth: bool, has_ranges: bool, has_score: bool, learns_sigma: bool = False) -> list[str]:
     """The panels a run's data fills (in ``SERIES_TITLES`` order; the range error is the recording's)."""
     shown = ["position_error"] if has_truth else []
     if has_ranges:
-        shown += (["score"] if has_score else []) + ["R", "residual", "nis"]
+        shown += (["score"] if has_score else []) + ["R"] + (["sigma"] if learns_sigma else []) + ["residual", "nis"]
     return shown
 
 
@@ -161,6 +162,7 @@ class RunLogger:
         self._drawn = 0.0  # wall clock of the live path's last drawing
         self._vmax = None  # the score's colour scale: fixed by the first chunk with a finite score
         self.has_ranges = False  # (the panels to show: series_shown)
+        self._sigma_span = (np.inf, -np.inf)  # of the nominal sigma: a learned one moves
 
     # -- per chunk ---------------------------------------------------------------------------------
     def add(self, t: np.ndarray, position: np.ndarray, P: np.ndarray, diagnostics: dict[str, np.ndarray]) -> None:
@@ -204,6 +206,7 @@ class RunLogger:
         colours = np.where(np.isfinite(score)[:, None], colour_scale(score, self._vmax or 1.0), good)
         colours[d["used"] == 0] = [220, 30, 30]  # dropped by the policy
         self._span = (min(self._span[0], d["t"][0]), max(self._span[1], d["t"][-1]))
+        self._sigma_span = (min(self._sigma_span[0], d["sigma"].min()), max(self._sigma_span[1], d["sigma"].max()))
         for k, aid in enumerate(self.anchor_ids):
             m = np.flatnonzero(d["anchor_id"] == aid)
             if len(m) == 0:
@@ -217,7 +220,8 @@ class RunLogger:
                     columns=rr.LineStrips3D.columns(strips=strips, colors=colours[lines]),
                 )
             style = rr.SeriesLines(colors=[self.colours[k]], names=[f"anchor {aid}"])
-            for series, values in (("score", score), ("R", d["R"]), ("residual", d["innovation"]), ("nis", d["nis"])):
+            panels = {"score": score, "R": d["R"], "sigma": d["sigma"], "residual": d["innovation"], "nis": d["nis"]}
+            for series, values in panels.items():
                 v = values[m]
                 if series == "score" and not np.isfinite(v).any():
                     continue  # a policy that reads no score has no score panel (NaN, never a flat 0)
@@ -282,6 +286,11 @@ class RunLogger:
             rr.TextDocument(f"#### {title}\n\n{text}\n\n{scale}", media_type=rr.MediaType.MARKDOWN),
             static=True,
         )
+
+    @property
+    def learns_sigma(self) -> bool:
+        """Whether the run's nominal range std moved (a learned one): the sigma panel is shown."""
+        return self._sigma_span[1] > self._sigma_span[0]
 
     @property
     def has_score(self) -> bool:

@@ -81,6 +81,14 @@ class Config:
     offset_span: float = 3.0
     offset_settled: float = 0.01
     offset_outlier: float = 9.0
+    # learn_noise: each anchor's range variance is learned from the innovations (kernel.learn_noise),
+    # starting from sigma^2 as if noise_prior_ranges ranges had shown it, over a window of noise_window
+    # ranges, each innovation clipped at noise_clip sqrt(S). Off, R's nominal part is sigma^2. Off by
+    # default: on real logs it costs accuracy (Labyrinth 0.093 -> 0.112 m; eval/docs/results.md).
+    learn_noise: bool = False
+    noise_prior_ranges: float = 10.0
+    noise_window: float = 100.0
+    noise_clip: float = 3.0
 
 
 @dataclass
@@ -165,7 +173,12 @@ class Localizer:
             np.ascontiguousarray(motion.initial_variances(), float),
         )
         # The loop's settings: the config's own (its field names) and those derived here.
-        derived = {"nis_bound": DIVERGENCE_NIS, "sigma": sigma, "offset_prior": RANGE_OFFSET.prior_sd**2}
+        derived = {
+            "nis_bound": DIVERGENCE_NIS,
+            "sigma": sigma,
+            "offset_prior": RANGE_OFFSET.prior_sd**2,
+            "noise_forget": 1.0 - 1.0 / max(cfg.noise_window, 1.0),
+        }
         values = {k: derived[k] if k in derived else getattr(cfg, k) for k in compiled.CONFIG_DTYPE.names}
         self._cfg = np.array([tuple(values[k] for k in compiled.CONFIG_DTYPE.names)], compiled.CONFIG_DTYPE)
         if radio_map is None:
@@ -174,7 +187,9 @@ class Localizer:
             grid = np.ascontiguousarray(radio_map.for_anchors(self.anchor_ids))
             geo = np.array([*radio_map.origin, radio_map.spacing], float)
         self.scene = compiled.Scene(self.anchors, self.tags, grid, geo)
-        self.filter = compiled.new_filter(motion.dim, len(self.anchors), cfg.divergence_window, cfg.init_fixes)
+        self.filter = compiled.new_filter(
+            motion.dim, len(self.anchors), cfg.divergence_window, cfg.init_fixes, sigma, cfg.noise_prior_ranges
+        )
         self.reinitialisations: list[float] = []
 
     @property
@@ -203,14 +218,28 @@ class Localizer:
             )
 
     def estimates(self) -> dict[str, tuple[float, float]]:
-        """The motion model's other states now (``MotionModel.named_states``), value and sd: those the
-        filter estimates, so not a range offset that is closed (held at 0, no variance)."""
+        """What the filter estimated beyond the pose, value and sd: the motion model's other states now
+        (``MotionModel.named_states``; not a range offset that is closed, held at 0 with no
+        variance) and each anchor's learned range std (:meth:`learned_sigmas`)."""
+        if self.initialised_at is None:
+            return {}
         closed = not self._state["offset_open"]
-        return {
+        out = {
             name: (float(self.x[i]), float(np.sqrt(self.P[i, i])))
             for name, i in self.motion.named_states().items()
-            if not (closed and i == self.motion.index.offset) and self.initialised_at is not None
+            if not (closed and i == self.motion.index.offset)
         }
+        return out | self.learned_sigmas()
+
+    def learned_sigmas(self) -> dict[str, tuple[float, float]]:
+        """Each anchor's range std learned so far, and its sd (from the inverse-gamma posterior's
+        effective count of ranges, 2 alpha: sd(sigma) ~ sigma / sqrt(4 alpha)); none if not learned."""
+        if not self._cfg["learn_noise"][0]:
+            return {}
+        a = self.filter.anchors
+        sigma = np.sqrt(a["noise_beta"] / a["noise_alpha"])
+        sd = sigma / np.sqrt(4.0 * a["noise_alpha"])
+        return {f"sigma {i} [m]": (float(v), float(e)) for i, v, e in zip(self.anchor_ids, sigma, sd, strict=True)}
 
     @property
     def events(self) -> dict:

@@ -80,7 +80,7 @@ def _aligned(fields: list) -> np.dtype:
 # What the loop records for every range update (``ekf.DIAGNOSTIC_COLUMNS`` is read off it).
 DIAG_DTYPE = _aligned(
     _records(*"t slot range predicted innovation S nis R score used bias_correction gate_nis".split())
-    + _records("gate_threshold", "offset", "tag")
+    + _records("gate_threshold", "offset", "tag", "sigma")
 )
 # What carries over from one chunk to the next, beyond x and P.
 STATE_DTYPE = _aligned(
@@ -111,9 +111,10 @@ STATE_DTYPE = _aligned(
         ("offset_t0", np.float64),
     ]
 )
-# Per anchor: the closed range offset's evidence (:func:`offset_range`), the count, sum and sum
-# of squares of its inlying innovations.
-ANCHOR_DTYPE = _aligned(_records("offset_n", "offset_sum", "offset_sumsq"))
+# Per anchor: its range variance learned from the innovations (:func:`learn_noise`: the inverse-gamma
+# posterior's shape and scale), and the closed range offset's evidence (:func:`offset_range`: the
+# count, sum and sum of squares of its inlying innovations).
+ANCHOR_DTYPE = _aligned(_records("noise_alpha", "noise_beta", "offset_n", "offset_sum", "offset_sumsq"))
 EVENTS_DTYPE = _aligned(
     _records(
         *"unknown_anchor nonfinite_range time_backwards nonfinite_odometry impossible_short_range".split(),
@@ -125,8 +126,8 @@ EVENTS_DTYPE = _aligned(
 CONFIG_DTYPE = _aligned(
     _records(*"init_distance init_timeout divergence_fraction nis_bound sigma init_spread short_sigmas".split())
     + _records(*"short_floor init_window_rms offset_open offset_span offset_settled offset_outlier".split())
-    + _records("offset_prior")
-    + [("divergence_window", np.int64)]
+    + _records("offset_prior", "noise_forget", "noise_clip")
+    + [("divergence_window", np.int64), ("learn_noise", np.bool_)]
 )
 
 # A self-consistent fix this far from the state (Mahalanobis^2 under P plus the fix's spread)
@@ -183,14 +184,18 @@ class Outputs(NamedTuple):
     filled: np.ndarray  # (3,) int64: rows of out, diag, reinit this chunk
 
 
-def new_filter(dim: int, n_anchors: int, window: int, init_fixes: int) -> Filter:
-    """A filter that has seen nothing: standing still, with some doubt about the odometry input."""
+def new_filter(dim: int, n_anchors: int, window: int, init_fixes: int, sigma: float, prior_ranges: float) -> Filter:
+    """A filter that has seen nothing: standing still, with some doubt about the odometry input, and
+    each anchor's range variance sigma^2 as if ``prior_ranges`` ranges had shown it."""
+    anchors = np.zeros(n_anchors, ANCHOR_DTYPE)
+    anchors["noise_alpha"] = 0.5 * prior_ranges
+    anchors["noise_beta"] = 0.5 * prior_ranges * sigma * sigma
     state = np.zeros(1, STATE_DTYPE)
     state["t_now"] = -np.inf
     state["initialised_at"] = state["offset_t0"] = np.nan
     return Filter(
         np.zeros(dim), np.zeros((dim, dim)), np.array([0.0, 0.0, 1e-4, 1e-3, 0.0]), state,
-        np.zeros(n_anchors, ANCHOR_DTYPE), np.zeros(window), np.zeros(1, EVENTS_DTYPE),
+        anchors, np.zeros(window), np.zeros(1, EVENTS_DTYPE),
         np.zeros((max(init_fixes, 1), 3)), np.zeros(dim), np.zeros(dim), new_work.py_func(dim),
         np.zeros((max(n_anchors, init_fixes, 1), 2)),
     )  # fmt: skip
@@ -552,7 +557,7 @@ def range_update(row, dt, scene, predict, model, stages, c, f, out):
     if scene.radio_map.shape[1] > 0:
         px, py = tag_xy(f.x, index, scene.tags[tag])
         bias += map_bias(scene.radio_map, scene.map_geo, slot, px, py)
-    sigma2 = c["sigma"] * c["sigma"]
+    sigma2 = nominal_variance(f.anchors[slot], c)
     R, use, gate_nis, gate_thr = run_stages(stages, y0, S0, sigma2 + row[R_EXTRA_VAR], bias, sigma2)
     y = y0 - bias
     S = S0 + R
@@ -569,19 +574,52 @@ def range_update(row, dt, scene, predict, model, stages, c, f, out):
         f.events[0]["impossible_short_range"] += 1
     offset = OFFSET_NONE if index[I_OFFSET] < 0 else (OFFSET_HELD if st["offset_open"] else OFFSET_CLOSED)
     if use:
-        offset = offset_range(f, index, slot, c, t, y, S0, sigma2)
+        # (The offset's evidence is weighed against the told sigma: a learned R holds the offset too.)
+        offset = offset_range(f, index, slot, c, t, y, S0, c["sigma"] * c["sigma"])
         update(f.x, f.P, y, f.H, f.PHt, S, R, f.work, index[I_OFFSET] if offset != OFFSET_MOVED else -1)
         if offset == OFFSET_OPENED:
             f.x[index[I_OFFSET]] = st["offset_value"]
             f.P[index[I_OFFSET], index[I_OFFSET]] = c["offset_prior"]
+    if c["learn_noise"]:
+        learn_noise(f.anchors[slot], y, S0, sigma2, c)
     watch(row, nis, c, index, f)
     dg = out.diag[out.filled[1]]
     dg["t"], dg["slot"], dg["range"], dg["predicted"], dg["innovation"] = t, slot, z, h, y
     dg["S"], dg["nis"], dg["R"], dg["score"] = S, nis, R, row[R_SCORE]
     dg["used"], dg["bias_correction"] = 1.0 if use else 0.0, bias
     dg["gate_nis"], dg["gate_threshold"], dg["offset"], dg["tag"] = gate_nis, gate_thr, offset, tag
+    dg["sigma"] = math.sqrt(sigma2)
     out.filled[1] += 1
     _emit(out, t, 1.0, f.x, f.P)
+
+
+@kernel()
+def nominal_variance(anchor, c):
+    """The range variance of a nominal range of this anchor: learned (:func:`learn_noise`) or as told."""
+    if c["learn_noise"]:
+        return anchor["noise_beta"] / anchor["noise_alpha"]
+    return c["sigma"] * c["sigma"]
+
+
+@kernel()
+def learn_noise(anchor, y, S0, sigma2, c):
+    """One range's evidence on its anchor's range variance R: the variational-Bayes adaptive Kalman
+    filter's step for a scalar measurement (Sarkka & Nummenmaa 2009, one iteration). R's posterior
+    is inverse-gamma (alpha, beta), R = beta / alpha; each range first forgets (alpha and beta times
+    ``noise_forget``, a window of 1 / (1 - forget) ranges), then adds half a range's worth: alpha +=
+    1/2, beta += (e^2 + H P+ H^T) / 2, with e = y R / S the post-fit residual and H P+ H^T = S0 R / S
+    under the nominal R (S = S0 + R). The innovation is first clipped at ``noise_clip`` sqrt(S): an
+    NLoS range or a gross outlier moves R by a bounded step, where its square would set R alone.
+    Every range teaches, used or not - a gate that believes R too small rejects the very ranges that
+    would show it.
+    """
+    S = S0 + sigma2
+    bound = c["noise_clip"] * c["noise_clip"] * S
+    y2 = min(y * y, bound)
+    k = sigma2 / S
+    forget = c["noise_forget"]
+    anchor["noise_alpha"] = forget * anchor["noise_alpha"] + 0.5
+    anchor["noise_beta"] = forget * anchor["noise_beta"] + 0.5 * (y2 * k * k + S0 * k)
 
 
 @kernel()

@@ -612,3 +612,27 @@ def test_a_short_log_runs_without_numba(tmp_path) -> None:
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.split()
     assert int(out[0]) > 100 and out[1] == "False"
+
+
+def test_each_anchors_sigma_is_learned_from_the_log_whatever_it_was_told() -> None:
+    """Told a quarter or four times the recording's sigma, the filter learns each anchor's range
+    variance from its innovations (``learn_noise``, kernel.learn_noise): the learned sigmas end
+    within 25 % of those learned when told the truth, and the ATE within 15 % of that run's. Held as
+    told (the default), R is sigma^2 exactly, and four times too wide costs accuracy."""
+    rec = simulate_trajectory("nominal", 2, duration=60.0)
+    true = float(np.sqrt(rec.meta["range_variance"]))
+
+    def ate(res):
+        return float(np.sqrt(np.mean(np.sum(position_errors(rec, res) ** 2, axis=1))))
+
+    told = localize(rec, "gating", config=Config(sigma=true, learn_noise=True))
+    learned = {}
+    for f in (0.25, 4.0):
+        res = localize(rec, "gating", config=Config(sigma=f * true, learn_noise=True))
+        learned[f] = res
+        assert ate(res) <= 1.15 * ate(told), f
+        end = res.diagnostics["sigma"][-200:]
+        assert np.all(np.abs(end / told.diagnostics["sigma"][-200:] - 1) < 0.25), f
+    held = localize(rec, "gating", config=Config(sigma=4 * true))
+    assert np.all(held.diagnostics["R"] == (4 * true) ** 2) and np.all(held.diagnostics["sigma"] == 4 * true)
+    assert ate(held) > ate(learned[4.0])

@@ -391,6 +391,21 @@ def test_localize_with_rerun_writes_what_the_streamed_run_writes(tmp_path: Path,
         assert (tmp_path / "a" / name).read_bytes() == (tmp_path / "b" / name).read_bytes(), name
 
 
+def test_localize_learns_each_anchors_sigma_and_shows_it(tmp_path: Path, capsys) -> None:
+    """--learn-sigma, told four times the truth: the estimated line gives each anchor's learned
+    sigma, near the simulator's 5 cm; the viewer gets each anchor's learned sigma over time."""
+    simulate_trajectory("nominal", 4, duration=30.0).save(tmp_path / "rec")
+    rrd = tmp_path / "view.rrd"
+    args = ["--sigma", "0.2", "--learn-sigma", "--out", tmp_path / "run", "--rerun", "save", rrd]
+    rc, out, err = run_cli(capsys, "localize", tmp_path / "rec", *args)
+    assert rc == 0, err
+    sigmas = {k: v for k, v in _estimated(out).items() if k.startswith("sigma ")}
+    assert sorted(sigmas) == [f"sigma {a} [m]" for a in (1, 2, 3, 4)]
+    assert all(0.03 < v < 0.09 and 0 < sd < 0.02 for v, sd in sigmas.values()), sigmas
+    counts = entity_counts(rrd)
+    assert all(f"/rec/gating/series/sigma/anchor_{a}" in counts for a in (1, 2, 3, 4))
+
+
 @pytest.mark.parametrize("rate_hz", [1, 8, 100, 1000])
 def test_evaluate_pairs_with_a_reference_at_its_own_rate(rate_hz: int, tmp_path: Path, capsys) -> None:
     """The association gap follows the reference's rate: 1 Hz GNSS and 1 kHz mocap both give a number."""

@@ -1,0 +1,128 @@
+"""The filter told the wrong range sigma: how far its ATE and NEES move.
+
+    python -m eval.noise_study --out DIR [--seeds 0-4] [--duration 60]
+
+For each scenario (``nominal``, ``case-c`` and a generated tuning room) and seed, one simulated
+trajectory; the default filter (``gating``, the ``auto`` motion model) runs told ``f`` x the
+recording's true sigma for every ``f`` in :data:`FACTORS`, with each anchor's noise learned from the
+log (``Config.learn_noise``, ``--learn-sigma``) and held as told (the default). Per scenario, factor and way, the
+table gives the ATE over the same way's ATE told the true sigma (median and worst over seeds) and
+the share of time the 2-D NEES is in its 95 % band (median). Then the real logs of
+``../shared/data`` (where present: Labyrinth and the four Hanyang runs), told their own sigma,
+both ways. Writes ``DIR/noise.json`` and ``DIR/noise.md``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import numpy as np
+
+from data.atomic import atomic_dir
+from data.sim import simulate_trajectory
+from eval.arguments import seed_range
+from eval.evaluate import run_metrics
+from eval.pipeline import run
+from eval.trajectory_io import Trajectory
+from localization.ekf import Config, range_sigma
+
+FACTORS = (0.25, 0.5, 1.0, 2.0, 4.0)
+SHARED = Path(__file__).resolve().parents[1].parent / "shared" / "data"
+HANYANG = "hanyang/Dynamic_measurements/{}/Trajectory_A/Case_{}"
+REAL = {"labyrinth": ("labyrinth", "labyrinth")} | {
+    f"hanyang-{kind.lower()}-a{case}": ("hanyang", HANYANG.format(kind, case))
+    for kind in ("LOS", "NLOS")
+    for case in (1, 2)
+}
+SCENARIOS = ("nominal", "case-c", "generate:1003")  # a tuning room (rooms-tuning.toml: 1000-1009)
+POLICY = "gating"
+
+
+def one_run(rec, sigma: float, learn: bool) -> dict:
+    res = run(rec, POLICY, config=Config(sigma=sigma, learn_noise=learn))
+    traj = Trajectory(res.t, res.position[:, :2], res.heading, res.position_cov)
+    nis = res.diagnostics["nis"][res.diagnostics["used"] == 1]
+    m = run_metrics(rec, traj, nis)
+    return {"ate": m["ate"]["rmse"], "nees_in_band": m["consistency"]["nees_in_band"]}
+
+
+def study(seeds: list[int], duration: float) -> list[dict]:
+    rows = []
+    for scenario in SCENARIOS:
+        for seed in seeds:
+            rec = simulate_trajectory(scenario, seed, duration=duration)
+            true = range_sigma(rec.meta)
+            for learn in (True, False):
+                for f in FACTORS:
+                    rows.append({"scenario": scenario, "seed": seed, "factor": f, "learned": learn}
+                                | one_run(rec, f * true, learn))  # fmt: skip
+                    print(f"{scenario} seed {seed} x{f} {'learned' if learn else 'as told'}: "
+                          f"ATE {rows[-1]['ate']:.3f} m", flush=True)  # fmt: skip
+    return rows
+
+
+def real_logs() -> list[dict]:
+    """The shared real logs, told their own sigma, learned and as told (none where they are absent)."""
+    from data.importers import IMPORTERS
+
+    rows = []
+    for name, (importer, where) in REAL.items():
+        if not (SHARED / where).exists():
+            continue
+        rec = IMPORTERS[importer](SHARED / where)
+        for learn in (True, False):
+            rows.append({"recording": name, "learned": learn} | one_run(rec, range_sigma(rec.meta), learn))
+    return rows
+
+
+def real_table(rows: list[dict]) -> str:
+    out = ["| recording | learned: ATE [m] | NEES in band | as told: ATE [m] | NEES in band |", "|---|---|---|---|---|"]
+    for name in dict.fromkeys(r["recording"] for r in rows):
+        cells = []
+        for learn in (True, False):
+            (r,) = [r for r in rows if (r["recording"], r["learned"]) == (name, learn)]
+            cells += [f"{r['ate']:.3f}", f"{r['nees_in_band']:.2f}"]
+        out.append(f"| {name} | " + " | ".join(cells) + " |")
+    return "\n".join(out) + "\n"
+
+
+def table(rows: list[dict]) -> str:
+    """One line per scenario and factor: both ways' ATE ratio to told-true, and NEES in band."""
+    out = [
+        "| scenario | told / true sigma | learned: ATE / told true (median, worst) | learned: NEES in band"
+        " | as told: ATE / told true (median, worst) | as told: NEES in band |",
+        "|---|---|---|---|---|---|",
+    ]
+    for scenario in dict.fromkeys(r["scenario"] for r in rows):
+        for f in FACTORS:
+            cells = []
+            for learn in (True, False):
+                same = [r for r in rows if (r["scenario"], r["learned"]) == (scenario, learn)]
+                mine = [r for r in same if r["factor"] == f]
+                ref = {r["seed"]: r["ate"] for r in same if r["factor"] == 1.0}
+                ratio = np.array([r["ate"] / ref[r["seed"]] for r in mine])
+                band = np.median([r["nees_in_band"] for r in mine])
+                cells += [f"{np.median(ratio):.3f}, {ratio.max():.3f}", f"{band:.2f}"]
+            out.append(f"| {scenario} | {f:g} | " + " | ".join(cells) + " |")
+    return "\n".join(out) + "\n"
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="python -m eval.noise_study", description=__doc__.splitlines()[0])
+    p.add_argument("--out", type=Path, required=True)
+    p.add_argument("--seeds", type=seed_range, default=list(range(5)))
+    p.add_argument("--duration", type=float, default=60.0)
+    args = p.parse_args(argv)
+    rows, real = study(args.seeds, args.duration), real_logs()
+    text = table(rows) + ("\n" + real_table(real) if real else "")
+    with atomic_dir(args.out) as tmp:
+        (tmp / "noise.json").write_text(json.dumps({"simulated": rows, "real": real}, indent=1) + "\n")
+        (tmp / "noise.md").write_text(text)
+    print(text)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
