@@ -166,34 +166,25 @@ class Robust(Policy):
 
     def stage(self) -> Stage:
         if self.kernel == "huber":
-            return Stage(huber, (self.k, float(self.iterations)))
-        return Stage(geman_mcclure, (self.c, float(self.iterations)))
+            return Stage(m_estimator, (self.k, float(self.iterations), 0.0))
+        return Stage(m_estimator, (self.c, float(self.iterations), 1.0))
 
 
 @kernel(stage_signature)
-def huber(y, S0, R, bias, R_nominal, p):
-    """:class:`Robust`'s Huber stage (p: k, iterations): R / w, w = min(1, k / |u|)."""
+def m_estimator(y, S0, R, bias, R_nominal, p):
+    """:class:`Robust`'s stage (p: k or c, iterations, 0 for Huber or 1 for Geman-McClure): R0 / w
+    iterated, w = min(1, k / |u|) or 1 / (1 + (u/c)^2)^2."""
     yb = y - bias
     R0 = R
     sigma = math.sqrt(R0)
     for _ in range(int(p[1])):
         u = abs(yb * R / (S0 + R)) / sigma  # normalised post-fit residual
-        w = 1.0 if u <= p[0] else p[0] / u
-        R = R0 / max(w, 1e-6)
-    return R, 1.0, math.nan, math.nan
-
-
-@kernel(stage_signature)
-def geman_mcclure(y, S0, R, bias, R_nominal, p):
-    """:class:`Robust`'s Geman-McClure stage (p: c, iterations): R / w, w = 1 / (1 + (u/c)^2)^2."""
-    yb = y - bias
-    R0 = R
-    sigma = math.sqrt(R0)
-    for _ in range(int(p[1])):
-        u = abs(yb * R / (S0 + R)) / sigma  # normalised post-fit residual
-        v = u / p[0]
-        q = 1.0 + v * v
-        w = 1.0 / (q * q)
+        if p[2] == 0.0:
+            w = 1.0 if u <= p[0] else p[0] / u
+        else:
+            v = u / p[0]
+            q = 1.0 + v * v
+            w = 1.0 / (q * q)
         R = R0 / max(w, 1e-6)
     return R, 1.0, math.nan, math.nan
 
