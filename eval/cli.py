@@ -314,6 +314,8 @@ def _localize(args: argparse.Namespace) -> None:
         )  # fmt: skip
         if view:
             view.finish(s)
+    if args.motion == "auto":
+        print(f"motion auto: {s.motion} ({s.motion_reason})")
     used = f"{s.used} of {s.ranges} ranges used"
     ev = s.events
     msg = (

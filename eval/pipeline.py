@@ -84,6 +84,7 @@ class StreamSummary:
     ate_filtered: dict | None = None  # smoothing: the filter's own ATE, beside the smoothed ``ate``
     # The motion model's other states at the run's end, (value, sd): ``Localizer.estimates``.
     estimated: dict[str, tuple[float, float]] = field(default_factory=dict)
+    motion_reason: str = ""  # why the motion model (``Run.motion_reason``: auto's rule, or "as asked")
     start: np.ndarray | None = None  # the first state's x, y, heading and t
     sigma: float = float("nan")  # the range std the run assumed [m]
 
@@ -186,6 +187,7 @@ def localize_files(
         estimated=r.localizer.estimates(),
         start=start,
         sigma=r.sigma,
+        motion_reason=r.motion_reason,
     )
 
 

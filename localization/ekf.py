@@ -126,15 +126,27 @@ def range_sigma(meta: dict, config: Config | None = None) -> float:
     return max(cfg.sigma or float(np.sqrt(meta.get("range_variance", DEFAULT_SIGMA**2))), 1e-3)
 
 
-def choose_motion(name: str = "auto", has_odometry: bool = True, q_cv: float = 0.5) -> MotionModel:
-    """The motion model by name (``MOTIONS``); ``auto`` takes odometry when the recording has it,
-    else a constant velocity, each with the range offset every anchor shares (an uncalibrated
-    antenna delay) as a state. That state stays closed - the filter runs exactly as without it -
-    until the settled filter's inlying innovations show an offset (``Config.offset_*``,
-    ``kernel.offset_range``): the built-in scenarios' ranges never open it; Labyrinth's 10 cm open it
-    after 6 s and nearly halve the error (0.16 -> 0.09 m)."""
+def auto_motion(has_odometry: bool = True, tags_off_body: bool = False) -> tuple[str, str]:
+    """What ``--motion auto`` runs, and why in a few words: the odometry model where there is
+    odometry; the constant-turn-rate model where several tags sit off the body's point without it
+    (their lever arms turn with the heading it estimates); else a constant velocity. Each with the
+    range offset every anchor shares (an uncalibrated antenna delay) as a state. That state stays
+    closed - the filter runs exactly as without it - until the settled filter's inlying innovations
+    show an offset (``Config.offset_*``, ``kernel.offset_range``): the built-in scenarios' ranges
+    never open it; Labyrinth's 10 cm open it after 6 s and nearly halve the error (0.16 -> 0.09 m)."""
+    if has_odometry:
+        return "odometry+offset", "the recording has odometry"
+    if tags_off_body:
+        return "cvturn+offset", "tags off the body's point and no odometry: the heading from their lever arms"
+    return "cv2d+offset", "no odometry"
+
+
+def choose_motion(
+    name: str = "auto", has_odometry: bool = True, q_cv: float = 0.5, tags_off_body: bool = False
+) -> MotionModel:
+    """The motion model by name (``MOTIONS``), ``auto`` as :func:`auto_motion` says."""
     if name == "auto":
-        name = "odometry+offset" if has_odometry else "cv2d+offset"
+        name = auto_motion(has_odometry, tags_off_body)[0]
     if name not in MOTIONS:
         raise UserError(f"unknown motion model '{name}' (known: auto, {', '.join(MOTIONS)})")
     motion = MOTIONS[name](q_cv)
@@ -178,6 +190,7 @@ class Localizer:
             "sigma": sigma,
             "offset_prior": RANGE_OFFSET.prior_sd**2,
             "noise_forget": 1.0 - 1.0 / max(cfg.noise_window, 1.0),
+            "heading_from_fixes": motion.heading_from_fixes,
         }
         values = {k: derived[k] if k in derived else getattr(cfg, k) for k in compiled.CONFIG_DTYPE.names}
         self._cfg = np.array([tuple(values[k] for k in compiled.CONFIG_DTYPE.names)], compiled.CONFIG_DTYPE)
@@ -329,12 +342,14 @@ class Run:
         cfg = config or Config()
         self.chain = policy if isinstance(policy, Chain) else make_policy(policy)
         require_map(self.chain, radio_map)
-        self.motion = choose_motion(cfg.motion, has_odometry, cfg.q_cv)
         tags = head.tag_arms()
-        if self.motion.index.heading < 0 and np.any(tags[:, :2] != 0):
+        off_body = bool(np.any(tags[:, :2] != 0))
+        self.motion = choose_motion(cfg.motion, has_odometry, cfg.q_cv, off_body)
+        self.motion_reason = auto_motion(has_odometry, off_body)[1] if cfg.motion == "auto" else "as asked"
+        if self.motion.index.heading < 0 and off_body:
             raise UserError(
                 f"tags.csv puts tags off the body's point: --motion {self.motion.name} has no heading to turn "
-                "their lever arms with (use a model with one: odometry, odometry+offset)"
+                "their lever arms with (use a model with one: auto, cvturn, odometry)"
             )
         # Where the state has no z: the tags' mean height (multilateration fixes mix the tags' ranges).
         self.tag_height = float(np.mean(tags[:, 2]))

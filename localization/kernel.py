@@ -127,7 +127,7 @@ CONFIG_DTYPE = _aligned(
     _records(*"init_distance init_timeout divergence_fraction nis_bound sigma init_spread short_sigmas".split())
     + _records(*"short_floor init_window_rms offset_open offset_span offset_settled offset_outlier".split())
     + _records("offset_prior", "noise_forget", "noise_clip")
-    + [("divergence_window", np.int64), ("learn_noise", np.bool_)]
+    + [("divergence_window", np.int64), ("learn_noise", np.bool_), ("heading_from_fixes", np.bool_)]
 )
 
 # A self-consistent fix this far from the state (Mahalanobis^2 under P plus the fix's spread)
@@ -498,7 +498,8 @@ def initiate(row, dt, scene, model, c, f, out):
     fix (four ranges of which one is an NLoS range give a fix metres off, and a heading from it that
     never recovers). A model without a heading starts once ``len(f.fixes)`` such fixes agree
     (:func:`_agreed_start`); one with a heading takes the first fix and, after ``init_distance`` of
-    odometry travel (or ``init_timeout`` standing still), the chord to the current one."""
+    odometry travel (of the fixes' own, for a model whose heading no odometry drives) or
+    ``init_timeout`` standing still, the chord to the current one."""
     st = f.state[0]
     t = row[R_T]
     needs_heading = model.index[I_HEADING] >= 0
@@ -526,6 +527,8 @@ def initiate(row, dt, scene, model, c, f, out):
         st["have_start"], st["start_x"], st["start_y"], st["t_first_fix"] = True, fx, fy, t
         st["start_loose"] = loose
         return
+    if c["heading_from_fixes"]:  # no odometry: the way the fixes went
+        st["travelled"] = math.hypot(fx - st["start_x"], fy - st["start_y"])
     moved = st["travelled"] >= c["init_distance"]
     if moved or t - st["t_first_fix"] >= c["init_timeout"]:
         # A constant turn's chord points along the mean heading: add half the turn.

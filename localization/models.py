@@ -75,6 +75,8 @@ class MotionModel:
         Where position (and heading, if any) sit in the state.
     uses_odometry : bool
         Whether it is driven by odometry rows (the filter then feeds them, and the recording needs them).
+    heading_from_fixes : bool
+        A heading state that no odometry drives: a start takes it from the chord the fixes travel.
     compiled : Kernel of ``predict_signature``
         The prediction the filter loop runs (``localization.jit``: compiled, or as plain Python).
     """
@@ -83,6 +85,7 @@ class MotionModel:
     dim: int
     index: StateIndex
     uses_odometry: bool = False
+    heading_from_fixes: bool = False  # a heading state no odometry drives: its start is the fixes' chord
     compiled: Kernel
 
     def params(self) -> np.ndarray:
@@ -408,6 +411,64 @@ class ConstantVelocity(MotionModel):
         return np.arctan2(x[..., n + 1], x[..., n])
 
 
+@kernel(predict_signature)
+def _predict_cv_turn(x, P, u, dt, mp):
+    # ConstantTurnRate.predict in place: F = I plus dt at (x, vx), (y, vy), (heading, turn rate), so
+    # F x and F P F^T are row then column updates, as _predict_cv's.
+    m = x.shape[0]
+    for i, j in ((0, 2), (1, 3), (4, 5)):
+        x[i] += dt * x[j]
+        for c in range(m):
+            P[i, c] += dt * P[j, c]
+    for i, j in ((0, 2), (1, 3), (4, 5)):
+        for r in range(m):
+            P[r, i] += dt * P[r, j]
+    jitter = 1e-9 * max(dt, 1e-3)
+    for i, j, q in ((0, 2, mp[0]), (1, 3, mp[0]), (4, 5, mp[1])):
+        P[i, i] += q * (dt * dt * dt) / 3 + jitter
+        P[i, j] += q * (dt * dt) / 2
+        P[j, i] += q * (dt * dt) / 2
+        P[j, j] += q * dt + jitter
+    if m > 6:
+        P[6, 6] += mp[2] * dt
+
+
+class ConstantTurnRate(MotionModel):
+    """State [x, y, vx, vy, theta, omega] (+ the range offset): a constant velocity, and a body heading
+    theta of its own that turns at a constant rate omega; white-noise accelerations q [m^2/s^3] and
+    q_turn [rad^2/s^3]. For several tags on a body without odometry: the tags' lever arms turn with
+    theta, which makes it observable from the ranges alone. The heading starts from the chord of the
+    first metres the fixes travel, as an odometry model's does (``kernel.initiate``)."""
+
+    compiled = staticmethod(_predict_cv_turn)
+    heading_from_fixes = True
+
+    def __init__(self, q: float = 0.5, q_turn: float = 0.1, offset: bool = False):
+        self.q, self.q_turn, self.offset = q, q_turn, offset
+        self.dim = 6 + offset
+        self.name = "cvturn" + ("+offset" if offset else "")
+        self.index = StateIndex(x=0, y=1, heading=4, offset=6 if offset else -1)
+
+    def params(self) -> np.ndarray:
+        return np.array([self.q, self.q_turn, RANGE_OFFSET.q])
+
+    def initial_variances(self) -> np.ndarray:
+        # Speeds within ~1 m/s and turn rates within ~0.5 rad/s of rest; the offset closed.
+        return np.r_[0.0, 0.0, 1.0, 1.0, 0.0, 0.25, [0.0] * self.offset]
+
+    def predict(self, x: np.ndarray, u: None, dt: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        F = np.eye(self.dim)
+        F[0, 2] = F[1, 3] = F[4, 5] = dt
+        Q = np.zeros((self.dim, self.dim))
+        for i, j, q in ((0, 2, self.q), (1, 3, self.q), (4, 5, self.q_turn)):
+            Q[np.ix_([i, j], [i, j])] = np.array([[dt**3 / 3, dt**2 / 2], [dt**2 / 2, dt]]) * q
+            Q[i, i] += 1e-9 * max(dt, 1e-3)
+            Q[j, j] += 1e-9 * max(dt, 1e-3)
+        if self.offset:
+            Q[6, 6] = RANGE_OFFSET.q * dt
+        return F @ x, F, Q
+
+
 @dataclass(frozen=True)
 class RangeOffsetPrior:
     """The range offset state of the ``+offset`` models: once opened, a prior of ``prior_sd`` [m] (DW1000
@@ -431,6 +492,9 @@ MOTIONS: Registry[Callable[[float], MotionModel]] = Registry(
         "cv2d": lambda q_cv: ConstantVelocity(2, q_cv),
         "cv2d+offset": lambda q_cv: ConstantVelocity(2, q_cv, offset=True),
         "cv3d": lambda q_cv: ConstantVelocity(3, q_cv),
+        "cv3d+offset": lambda q_cv: ConstantVelocity(3, q_cv, offset=True),
+        "cvturn": lambda q_cv: ConstantTurnRate(q_cv),
+        "cvturn+offset": lambda q_cv: ConstantTurnRate(q_cv, offset=True),
     },
 )
 

@@ -636,3 +636,34 @@ def test_each_anchors_sigma_is_learned_from_the_log_whatever_it_was_told() -> No
     held = localize(rec, "gating", config=Config(sigma=4 * true))
     assert np.all(held.diagnostics["R"] == (4 * true) ** 2) and np.all(held.diagnostics["sigma"] == 4 * true)
     assert ate(held) > ate(learned[4.0])
+
+
+def test_several_tags_without_odometry_run_the_turn_rate_model_and_find_the_heading(tmp_path, capsys) -> None:
+    """Three tags on a robot without odometry: ``auto`` says it runs the constant-turn-rate model
+    and why; the heading comes from the lever arms (RMS < 0.25 rad after the first 5 s), the run equals
+    the filterpy replay, and the ATE is below that of the body-point tag's ranges alone."""
+    from data.recording import tag_slots
+    from tests.helpers import run_cli
+
+    tags = np.array([[0.0, 0.15, 0.35], [0.0, -0.15, 0.35], [0.0, 0.0, 0.35]])  # the last at the body's point
+    bare = replace(simulate_trajectory("nominal", 4, duration=60.0, tags=tags), odometry=None)
+    res = localize(bare, "gating")
+    assert res.motion.name == "cvturn+offset"
+    late = res.t > res.t[0] + 5.0
+    assert np.sqrt(np.mean(heading_errors(bare, res)[late] ** 2)) < 0.25
+    x, P = filterpy_replay(bare, res)
+    np.testing.assert_allclose(res.x, x, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(res.P, P, rtol=0, atol=1e-9)
+    centre = np.flatnonzero(tag_slots(bare.tags, bare.ranges) == 2)
+    one = replace(bare, ranges=bare.ranges.select(centre), tags=None, meta={**bare.meta, "tag_height": 0.35})
+    single = localize(one, "gating")
+    assert single.motion.name == "cv2d+offset"
+
+    def ate(rec, r):
+        return np.sqrt(np.mean(np.sum(position_errors(rec, r) ** 2, axis=1)))
+
+    assert ate(bare, res) < ate(one, single)
+    bare.save(tmp_path / "rec")
+    rc, out, err = run_cli(capsys, "localize", tmp_path / "rec", "--out", tmp_path / "run")
+    assert rc == 0, err
+    assert "motion auto: cvturn+offset (tags off the body's point and no odometry" in out
