@@ -73,6 +73,9 @@ class Config:
     # is impossible (ranges only ever come out long): not used, counted.
     short_sigmas: float = 5.0
     short_floor: float = 2.0
+    # ... and one longer by more than long_sigmas sigma and long_floor [m] is implausible: not used, counted.
+    long_sigmas: float = 10.0
+    long_floor: float = 1.0
     # The +offset models' range offset opens as a state once the inlying ranges of the settled
     # filter (position variance below offset_settled [m^2]) over offset_span [s] show the middle
     # anchor's mean innovation beyond offset_open sigma and 3 standard errors (kernel.offset_range);
@@ -302,7 +305,7 @@ class Localizer:
         dim = self.motion.dim
         gate = np.full(len(diag), "", dtype=object)
         for k in np.flatnonzero(diag["used"] == 0):
-            gate[k] = gate_reason(diag["gate_nis"][k], diag["gate_threshold"][k])
+            gate[k] = gate_reason(diag["gate_nis"][k], diag["gate_threshold"][k], diag["innovation"][k])
         named = {
             "anchor_id": self.anchor_ids[diag["slot"].astype(np.int64)],
             "used": diag["used"].astype(np.int64),

@@ -118,6 +118,7 @@ ANCHOR_DTYPE = _aligned(_records("noise_alpha", "noise_beta", "offset_n", "offse
 EVENTS_DTYPE = _aligned(
     _records(
         *"unknown_anchor nonfinite_range time_backwards nonfinite_odometry impossible_short_range".split(),
+        "implausible_long_range",
         dtype=np.int64,
     )
 )
@@ -126,6 +127,7 @@ EVENTS_DTYPE = _aligned(
 CONFIG_DTYPE = _aligned(
     _records(*"init_distance init_timeout divergence_fraction nis_bound sigma init_spread short_sigmas".split())
     + _records(*"short_floor init_window_rms offset_open offset_span offset_settled offset_outlier".split())
+    + _records("long_sigmas", "long_floor")
     + _records("offset_prior", "noise_forget", "noise_clip")
     + [("divergence_window", np.int64), ("learn_noise", np.bool_), ("heading_from_fixes", np.bool_)]
 )
@@ -575,6 +577,13 @@ def range_update(row, dt, scene, predict, model, stages, c, f, out):
         use = False
         gate_nis, gate_thr = nis, -c["short_sigmas"]
         f.events[0]["impossible_short_range"] += 1
+    # A range longer than predicted by both many sigma and metres is no nominal range and no
+    # multipath, and whatever the policy it is not used, and counted: a firmware outlier or a blocked
+    # range of metres, which would drag a policy that weighs every range alike (``fixed``) away.
+    elif use and y > max(c["long_sigmas"] * math.sqrt(S), c["long_floor"]):
+        use = False
+        gate_nis, gate_thr = nis, -c["long_sigmas"]
+        f.events[0]["implausible_long_range"] += 1
     offset = OFFSET_NONE if index[I_OFFSET] < 0 else (OFFSET_HELD if st["offset_open"] else OFFSET_CLOSED)
     if use:
         # (The offset's evidence is weighed against the told sigma: a learned R holds the offset too.)

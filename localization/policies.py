@@ -88,11 +88,13 @@ class Decision:
 ORACLE_NEEDS_TRUTH = "the oracle policies need the truth: a recording with 'bias' and 'los' columns (simulated)"
 
 
-def gate_reason(nis: float, threshold: float) -> str:
+def gate_reason(nis: float, threshold: float, innovation: float = 0.0) -> str:
     """Why a range was not used: the gate's NIS over its threshold; a negative threshold -k marks a
-    range more than k sigma shorter than predicted (``kernel.range_update``: impossible)."""
+    range more than k sigma shorter (or, with a positive innovation, longer) than predicted, which
+    every policy refuses (``kernel.range_update``)."""
     if threshold < 0:
-        return f"short: {np.sqrt(nis):.1f} sigma below the prediction (> {-threshold:g})"
+        kind, side = ("long", "above") if innovation > 0 else ("short", "below")
+        return f"{kind}: {np.sqrt(nis):.1f} sigma {side} the prediction (> {-threshold:g})"
     return f"nis {nis:.1f} > {threshold:.2f}"
 
 

@@ -88,6 +88,32 @@ def test_one_range_in_20_a_gross_outlier(run, policy: str) -> None:
         assert res.events["impossible_short_range"] >= 0.5 * hit.sum()
 
 
+def test_the_simulators_gross_outliers_leave_no_policy_unbounded() -> None:
+    """The simulator's firmware outliers (``[radio] outlier_rate``: one range in ten thrown 1-15 m
+    short or long, its ``bias`` with it): no classical policy, ``fixed`` included, has more than 3x
+    the default's ATE over three seeds (median), because every policy refuses a range more than
+    10 sigma and 1 m long, as it refuses one impossibly short (each counted)."""
+    sc = load_scenario("nominal")
+    sc = replace(sc, radio=replace(sc.radio, outlier_rate=0.1))
+    ate = {p: [] for p in ["gating", *POLICIES, "robust-gm"]}
+    for seed in range(3):
+        rec = simulate_trajectory(sc, seed, duration=40.0)
+        clean = simulate_trajectory("nominal", seed, duration=40.0)
+        jump = rec.ranges.range - clean.ranges.range
+        assert 0.07 < np.mean(np.abs(jump) >= 1.0) < 0.13 and np.all(rec.ranges.range > 0)
+        np.testing.assert_allclose(rec.ranges.bias - clean.ranges.bias, jump, atol=1e-12)
+        for policy in ate:
+            res = localize(rec, policy)
+            d, err = mahalanobis(rec, res)
+            ate[policy].append(np.sqrt(np.mean(err**2)))
+            if policy == "fixed":
+                assert res.events["implausible_long_range"] > 0 and res.events["impossible_short_range"] > 0
+    default = np.median(ate["gating"])
+    assert default < 0.03
+    for policy, values in ate.items():
+        assert np.median(values) <= 3.0 * default, (policy, values)
+
+
 @pytest.mark.parametrize("policy", POLICIES)
 def test_after_any_burst_every_policy_is_back_within_5_s(run, policy: str) -> None:
     """The burst below, drawn six ways: whatever the draw, back inside the 2-sigma ellipse within

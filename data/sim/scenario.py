@@ -55,6 +55,11 @@ class Radio:
     diffuse_los_db: float = 10.0  # diffuse energy below the free-space direct path, LOS
     diffuse_nlos_db: float = 3.0  # ... when the direct path is obstructed
     diffuse_onset_ns: float = 5.0  # LOS: the diffuse tail builds up over this time after the direct path
+    # Gross outliers, as firmware gives them: this share of a trajectory's ranges is thrown outlier_min
+    # to outlier_max metres short or long (long where short would not stay positive). 0: none.
+    outlier_rate: float = 0.0
+    outlier_min: float = 1.0
+    outlier_max: float = 15.0
 
 
 @dataclass(frozen=True)

@@ -18,7 +18,7 @@ from data.sim.geometry import Box, segment_box_lengths
 from data.sim.load import load_scenario
 from data.sim.materials import MATERIALS
 from data.sim.receiver import CIR_PRE, CIR_WINDOW, FULL_LENGTH, FULL_OFFSET, LEAD, WINDOW, Receiver
-from data.sim.scenario import Scenario
+from data.sim.scenario import Radio, Scenario
 
 SIMULATOR_VERSION = 2
 NOMINAL_RANGE_STD = 0.05  # [m]
@@ -186,6 +186,18 @@ def _range_table(t: np.ndarray, aidx: np.ndarray, scenario: Scenario, m: dict, e
     for k, v in (extra or {}).items():
         cols[k] = v[keep]
     return make_table(RANGES, **cols), m["cir"][keep], int((~keep).sum())
+
+
+def _with_outliers(ranges: Table, radio: Radio, rng: np.random.Generator) -> Table:
+    """``ranges`` with ``radio.outlier_rate`` of them thrown ``outlier_min``-``outlier_max`` m short or
+    long (long where short would leave less than 5 cm), their ``bias`` (the true error) with them."""
+    n = len(ranges)
+    hit = rng.random(n) < radio.outlier_rate
+    size = rng.uniform(radio.outlier_min, radio.outlier_max, n)
+    short = rng.random(n) < 0.5
+    short &= ranges.range - size > 0.05
+    jump = np.where(hit, np.where(short, -size, size), 0.0)
+    return ranges.with_columns(range=ranges.range + jump, bias=ranges.bias + jump)
 
 
 def simulate_campaign(
@@ -361,6 +373,8 @@ def simulate_trajectory(
         ]
         m = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
     ranges, cir, lost = _range_table(t_twr, aidx, sc, m, None if tags is None else {"tag_id": tags.tag_id[tidx]})
+    if sc.radio.outlier_rate > 0:
+        ranges = _with_outliers(ranges, sc.radio, np.random.default_rng(np.random.SeedSequence(seed).spawn(6)[5]))
 
     # Motion capture: millimetre position noise, a fraction of a degree in yaw.
     mc_rng = np.random.default_rng(s_mocap)
