@@ -314,6 +314,8 @@ def _localize(args: argparse.Namespace) -> None:
         )  # fmt: skip
         if view:
             view.finish(s)
+    for warning in s.warnings:
+        print(f"warning: {warning}")
     if args.motion == "auto":
         print(f"motion auto: {s.motion} ({s.motion_reason})")
     used = f"{s.used} of {s.ranges} ranges used"

@@ -85,6 +85,7 @@ class StreamSummary:
     # The motion model's other states at the run's end, (value, sd): ``Localizer.estimates``.
     estimated: dict[str, tuple[float, float]] = field(default_factory=dict)
     motion_reason: str = ""  # why the motion model (``Run.motion_reason``: auto's rule, or "as asked")
+    warnings: list[str] = field(default_factory=list)  # what the user must know of the run (``Run.warnings``)
     start: np.ndarray | None = None  # the first state's x, y, heading and t
     sigma: float = float("nan")  # the range std the run assumed [m]
 
@@ -188,6 +189,7 @@ def localize_files(
         start=start,
         sigma=r.sigma,
         motion_reason=r.motion_reason,
+        warnings=list(r.warnings),
     )
 
 

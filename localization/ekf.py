@@ -32,6 +32,7 @@ from data.recording import Recording, Table
 from localization import jit, stages
 from localization import kernel as compiled
 from localization.models import MOTIONS, RANGE_OFFSET, MotionModel
+from localization.multilateration import mirror_warning
 from localization.policies import Chain, gate_reason, make_policy, require_map
 from localization.ranges import DEFAULT_SIGMA, RangeContext, Scorer, odometry_buffer
 
@@ -309,6 +310,7 @@ class Localizer:
         named = {
             "anchor_id": self.anchor_ids[diag["slot"].astype(np.int64)],
             "used": diag["used"].astype(np.int64),
+            "ambiguous": diag["ambiguous"].astype(np.int64),
             "tag": diag["tag"].astype(np.int64),
             "gate": gate.astype(str),
         }
@@ -354,6 +356,8 @@ class Run:
                 f"tags.csv puts tags off the body's point: --motion {self.motion.name} has no heading to turn "
                 "their lever arms with (use a model with one: auto, cvturn, odometry)"
             )
+        # Said once, where the anchors cannot tell a fix from its mirror image (diagnostics mark the ranges).
+        self.warnings = [w for w in (mirror_warning(head.anchor_positions, head.anchor_ids),) if w]
         # Where the state has no z: the tags' mean height (multilateration fixes mix the tags' ranges).
         self.tag_height = float(np.mean(tags[:, 2]))
         anchors, ids = head.anchor_positions, head.anchor_ids

@@ -80,7 +80,7 @@ def _aligned(fields: list) -> np.dtype:
 # What the loop records for every range update (``ekf.DIAGNOSTIC_COLUMNS`` is read off it).
 DIAG_DTYPE = _aligned(
     _records(*"t slot range predicted innovation S nis R score used bias_correction gate_nis".split())
-    + _records("gate_threshold", "offset", "tag", "sigma")
+    + _records("gate_threshold", "offset", "tag", "sigma", "ambiguous")
 )
 # What carries over from one chunk to the next, beyond x and P.
 STATE_DTYPE = _aligned(
@@ -600,7 +600,7 @@ def range_update(row, dt, scene, predict, model, stages, c, f, out):
     dg["S"], dg["nis"], dg["R"], dg["score"] = S, nis, R, row[R_SCORE]
     dg["used"], dg["bias_correction"] = 1.0 if use else 0.0, bias
     dg["gate_nis"], dg["gate_threshold"], dg["offset"], dg["tag"] = gate_nis, gate_thr, offset, tag
-    dg["sigma"] = math.sqrt(sigma2)
+    dg["sigma"], dg["ambiguous"] = math.sqrt(sigma2), 1.0 if row[R_ENOUGH] >= 2 else 0.0
     out.filled[1] += 1
     _emit(out, t, 1.0, f.x, f.P)
 

@@ -199,7 +199,7 @@ class RangeContext:
         buf[:, kernel.R_BIAS] = bias
         buf[:, kernel.R_FIX_X : kernel.R_FIX_Y + 1] = rows.fixes
         buf[:, kernel.R_FIX_RMS] = rows.fix_rms
-        buf[:, kernel.R_ENOUGH] = rows.enough + rows.ambiguous  # 2: an ambiguous fix
+        buf[:, kernel.R_ENOUGH] = rows.enough.astype(float) + rows.ambiguous  # 2: an ambiguous fix (not bool OR)
         buf[:, kernel.R_WIN_X : kernel.R_WIN_Y + 1] = rows.window_fixes
         buf[:, kernel.R_WIN_RMS] = rows.window_rms
         buf[:, kernel.R_WIN_ENOUGH] = rows.window_enough

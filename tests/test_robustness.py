@@ -280,3 +280,26 @@ def test_a_room_with_its_anchors_on_one_wall_is_tracked_from_the_start() -> None
     gt = rec.ground_truth
     e = np.hypot(res.position[:, 0] - np.interp(res.t, gt.t, gt.x), res.position[:, 1] - np.interp(res.t, gt.t, gt.y))
     assert np.sqrt(np.mean(e**2)) < 0.2 and e.max() < 1.0  # it started 14 m behind the wall, and again
+
+
+def test_anchors_near_a_line_are_said_in_one_line_and_their_ambiguous_ranges_marked(tmp_path, capsys) -> None:
+    """Anchors on one wall (room-008): ``localize`` warns in one line that a mirror image fits as
+    well, and diagnostics.csv has the ``ambiguous`` column (1 where the range's own fix could not
+    tell the side: three of them always can't); anchors spread about the room get no warning."""
+    import csv
+
+    from localization.multilateration import mirror_warning
+    from tests.helpers import run_cli
+
+    simulate_trajectory("generate:8", 0, duration=20.0).save(tmp_path / "rec")
+    rc, out, err = run_cli(capsys, "localize", tmp_path / "rec", "--out", tmp_path / "run")
+    assert rc == 0, err
+    warnings = [line for line in out.splitlines() if line.startswith("warning: ")]
+    assert len(warnings) == 1 and "lie near one line" in warnings[0] and "mirror image" in warnings[0]
+    with open(tmp_path / "run" / "diagnostics.csv") as f:
+        assert {r["ambiguous"] for r in csv.DictReader(f)} <= {"0", "1"}
+    rec = simulate_trajectory("generate:8", 0, duration=20.0)
+    three = rec.ranges.select(np.flatnonzero(np.isin(rec.ranges.anchor_id, rec.anchor_ids[:3])))
+    res = localize(replace(rec, ranges=three, anchors=rec.anchors.select(np.arange(3))), "gating")
+    assert res.diagnostics["ambiguous"].mean() > 0.9
+    assert mirror_warning(load_scenario("nominal").anchors, np.arange(1, 5)) is None
