@@ -9,8 +9,11 @@ Soup splits a tracker:
 - :func:`odometry_event`: hold the odometry input, predict, emit a state;
 - :func:`initiate`: before a start (and after a restart), start from self-consistent fixes;
 - :func:`range_update`: predict to the range, measure (:func:`range_model`), weigh and gate (the
-  policy's compiled stages, ``localization.stages``), update (:func:`update`), and the range
-  offset's part (:func:`offset_range`);
+  policy's compiled stages, ``localization.stages``), refuse what no range can be (impossibly
+  short, implausibly long), update (:func:`update`), and the range offset's part
+  (:func:`offset_range`);
+- :func:`nominal_variance` and :func:`learn_noise`: each anchor's range variance, as told or
+  learned from its innovations;
 - :func:`watch`: detect a lost filter and send it back to :func:`initiate`.
 
 The motion model comes in as its compiled prediction (``localization.models.predict_signature``)
