@@ -518,3 +518,21 @@ def test_the_streamed_ate_is_exact_up_to_its_limit_and_within_a_bin_past_it() ->
     for k in ("rmse", "mean", "median", "p95"):
         assert got[k] == pytest.approx(want[k], rel=2e-4), k
     assert binned._held == [] and binned._counts is not None  # (the errors themselves are gone)
+
+
+def test_the_noise_studys_table_reads_each_way_against_its_own_told_true_run() -> None:
+    """eval.noise_study's table: per scenario and factor, each way's ATE over the same way's ATE
+    told the truth, seed by seed (median, worst), and the median NEES in band; known answers."""
+    from eval.noise_study import FACTORS, table
+
+    rows = [
+        {"scenario": "s", "seed": seed, "factor": f, "learned": learn, "ate": ate, "nees_in_band": band}
+        for seed, base in ((0, 0.1), (1, 0.2))
+        for learn, scale in ((True, 1.0), (False, 3.0))
+        for f in FACTORS
+        for ate, band in [((base * (1.0 + (f != 1.0) * (seed + 1) * 0.1 * scale)), 0.9 - 0.1 * seed)]
+    ]
+    lines = {line.split(" | ")[1]: line for line in table(rows).splitlines() if line.startswith("| s |")}
+    assert lines["1"] == "| s | 1 | 1.000, 1.000 | 0.85 | 1.000, 1.000 | 0.85 |"
+    # seed 0: 1.1 (learned) and 1.3 (as told); seed 1: 1.2 and 1.6
+    assert lines["4"] == "| s | 4 | 1.150, 1.200 | 0.85 | 1.450, 1.600 | 0.85 |"
