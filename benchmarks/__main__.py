@@ -365,6 +365,21 @@ def bench_localize_long(quick: bool, baseline: str = BASELINE_COMMIT) -> dict:
 HIGH_RATE_BASELINE = "cd3e6ad"
 
 
+def _same_columns(a: Path, b: Path) -> bool:
+    """Whether two CSV files hold the same text in every column both have (a later commit may add
+    diagnostics columns: diagnostics.csv's ``sigma`` and ``ambiguous``)."""
+    import csv
+
+    with open(a, newline="") as fa, open(b, newline="") as fb:
+        ra, rb = csv.reader(fa), csv.reader(fb)
+        ha, hb = next(ra), next(rb)
+        shared = [(ha.index(c), hb.index(c)) for c in ha if c in hb]
+        for x, y in zip(ra, rb, strict=False):
+            if any(x[i] != y[j] for i, j in shared):
+                return False
+        return next(ra, None) is None and next(rb, None) is None
+
+
 def bench_high_rate(quick: bool) -> dict:
     """``epsnode localize`` (gating) on a simulated 2 kHz, 8-anchor log of 10 minutes (1 with
     --quick): today's code against HIGH_RATE_BASELINE's, alternating, every state written; then
@@ -382,17 +397,15 @@ def bench_high_rate(quick: bool) -> dict:
             best = _alternating(3, d, {"old": old, "new": None}, "localize", str(d / "rec"))
         finally:
             _remove_worktree(old)
-        same = all(
-            (d / "old" / f).read_bytes() == (d / "new" / f).read_bytes()
-            for f in ("trajectory.csv", "diagnostics.csv", "trajectory.tum")
-        )
+        same = all(_same_columns(d / "old" / f, d / "new" / f) for f in ("trajectory.csv", "diagnostics.csv"))
+        same = same and (d / "old" / "trajectory.tum").read_bytes() == (d / "new" / "trajectory.tum").read_bytes()
         thin = _alternating(3, d, {"thin": None}, "localize", str(d / "rec"), "--output-rate", "100")["thin"]
         out = {
             "high_rate_ranges": n_ranges,
             f"high_rate_{minutes}min_baseline_s": best["old"][0],
             f"high_rate_{minutes}min_s": best["new"][0],
             "high_rate_speedup": best["old"][0] / best["new"][0],
-            "high_rate_outputs_byte_identical": float(same),
+            "high_rate_outputs_byte_identical": float(same),  # (in the columns both commits write)
             "high_rate_output_rate_100_s": thin[0],
             "high_rate_output_rate_100_ranges_per_s": n_ranges / thin[0],
             "high_rate_output_rate_100_peak_rss_mb": thin[1],
