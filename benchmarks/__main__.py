@@ -644,7 +644,8 @@ def main(argv: list[str] | None = None) -> int:
                 print(f"  {k:<48} {v}", flush=True)
                 continue
             line = f"  {k:<48} {v:>14.6g}"
-            if k in TARGETS:
+            # The speed targets are against each part's own baseline, not another commit's.
+            if k in TARGETS and not (args.baseline and name in ("kernel", "long") and "speedup" in k):
                 op, target = TARGETS[k]
                 ok = v >= target if op == ">=" else v <= target
                 line += f"   target {op} {target:g}  {'met' if ok else 'NOT met'}"
