@@ -26,7 +26,7 @@ import numpy as np
 
 from data.errors import UserError
 from data.recording import Recording, id_slots
-from data.truth import ranging_tag_positions, true_ranges
+from data.truth import range_errors, ranging_tag_positions
 
 # Chosen on the tuning rooms (eval/configs/rooms-tuning.toml; see eval/docs/results.md): the
 # simulator's diffuse multipath is static over about 25 cm, the filter's position error a few cm.
@@ -94,7 +94,7 @@ def map_samples(rec: Recording) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.
     pos = ranging_tag_positions(rec)
     if pos is None:
         raise UserError(f"{rec.meta.get('name', 'recording')}: a radio map needs ground truth")
-    e = rec.ranges.range - true_ranges(rec)
+    e = range_errors(rec)
     known = np.isfinite(e) & np.isfinite(pos[:, 0])
     return rec.ranges.anchor_id[known], pos[known, 0], pos[known, 1], e[known]
 

@@ -183,7 +183,7 @@ class Localizer:
         self.tags = np.ascontiguousarray(np.atleast_2d(tags), float)
         self.motion = motion
         self.chain = chain
-        self._model = (
+        self._model = compiled.Model(
             np.ascontiguousarray(motion.params(), float),
             motion.index.array(),
             np.ascontiguousarray(motion.initial_variances(), float),
@@ -299,8 +299,7 @@ class Localizer:
         """What ``kernel.run_chunk`` reads besides the streams and the outputs: the scene, the model,
         the policy's stages, the config and the filter, each function compiled or plain Python."""
         predict = self.motion.compiled.native if native else self.motion.compiled.python
-        model = compiled.Model(*self._model)
-        return self.scene, predict, model, stages.bind(self.chain.stages, native), self._cfg, self.filter
+        return self.scene, predict, self._model, stages.bind(self.chain.stages, native), self._cfg, self.filter
 
     def _chunk(self, out: np.ndarray, diag: np.ndarray) -> Chunk:
         dim = self.motion.dim

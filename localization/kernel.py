@@ -498,6 +498,13 @@ def odometry_event(row, dt, predict, model, f, out):
 
 
 @kernel()
+def _self_consistent(row, c):
+    """Whether a range row's epoch fix is self-consistent: from three or more anchors, its RMS
+    residual below 3 sigma (a fix with one NLoS range in it is metres off)."""
+    return row[R_ENOUGH] > 0 and row[R_FIX_RMS] < 3 * c["sigma"]
+
+
+@kernel()
 def initiate(row, dt, scene, model, c, f, out):
     """One range before the filter started: start, as a restart does, only from a self-consistent
     fix (four ranges of which one is an NLoS range give a fix metres off, and a heading from it that
@@ -513,7 +520,7 @@ def initiate(row, dt, scene, model, c, f, out):
     st["t_now"] = t
     fx, fy, rms = row[R_FIX_X], row[R_FIX_Y], row[R_FIX_RMS]
     enough = row[R_ENOUGH] > 0
-    consistent = enough and rms < 3 * c["sigma"]
+    consistent = _self_consistent(row, c)
     loose = False
     if not enough and row[R_WIN_ENOUGH] > 0 and row[R_WIN_RMS] < c["init_window_rms"]:
         # Ranges too sparse for a fix in the epoch window (one anchor a second, round robin):
@@ -660,10 +667,9 @@ def watch(row, nis, c, index, f):
     # policy that down-weights (robust) keeps its NIS small however far off it is, and after a
     # burst of long ranges the ranges that would pull it back look impossibly short.
     # (An ambiguous fix says nothing against the state: its mirror image may be where the robot is.)
-    rms = row[R_FIX_RMS]
-    consistent = row[R_ENOUGH] > 0 and rms < 3 * c["sigma"]
+    consistent = _self_consistent(row, c)
     if consistent and row[R_ENOUGH] < 2:
-        far = _fix_distance2(f.x, f.P, index, row[R_FIX_X], row[R_FIX_Y], rms) > FIX_FAR_D2
+        far = _fix_distance2(f.x, f.P, index, row[R_FIX_X], row[R_FIX_Y], row[R_FIX_RMS]) > FIX_FAR_D2
         st["fix_far"] = st["fix_far"] + 1 if far else 0
     nis_lost = st["nis_count"] == window and consistent and st["nis_above"] / window >= c["divergence_fraction"]
     if nis_lost or st["fix_far"] >= window:

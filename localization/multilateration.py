@@ -164,18 +164,22 @@ MIRROR_EVIDENCE = 16.0
 MIRROR_LINE = 0.25
 
 
-def _near_a_line(sv: np.ndarray) -> bool:
-    return len(sv) >= 2 and sv[1] < MIRROR_LINE * sv[0]
+def _anchor_line(anchors: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, bool]:
+    """The anchors' (x, y) centroid, singular values and directions about it, and whether they lie
+    near one line (spread across it below ``MIRROR_LINE`` of their spread along it)."""
+    xy = np.asarray(anchors, float)[:, :2]
+    c = xy.mean(axis=0)
+    _, sv, vt = np.linalg.svd(xy - c, full_matrices=False)
+    return c, sv, vt, bool(len(sv) >= 2 and sv[1] < MIRROR_LINE * sv[0])
 
 
 def mirror_warning(anchors: np.ndarray, anchor_ids: np.ndarray) -> str | None:
     """One line saying that the anchors lie near one line in (x, y), so that a fix's mirror image
     across it fits the ranges as well (:func:`multistart_fix`), or None where they do not."""
-    xy = np.asarray(anchors, float)[:, :2]
-    _, sv, _ = np.linalg.svd(xy - xy.mean(axis=0), full_matrices=False)
-    if not _near_a_line(sv):
+    _, sv, _, near = _anchor_line(anchors)
+    if not near:
         return None
-    along, across = (float(v) / np.sqrt(len(xy)) for v in sv[:2])
+    along, across = (float(v) / np.sqrt(len(anchors)) for v in sv[:2])
     ids = ", ".join(str(i) for i in np.asarray(anchor_ids))
     return (
         f"anchors {ids} lie near one line ({across:.2f} m RMS across it, {along:.2f} m along): the tag's mirror "
@@ -209,9 +213,8 @@ def multistart_fix(
     """
     n = len(ranges)
     n_used = np.sum(np.isfinite(ranges), axis=1)
-    c = anchors[:, :2].mean(axis=0)
-    _, sv, vt = np.linalg.svd(anchors[:, :2] - c, full_matrices=False)
-    if not _near_a_line(sv):
+    c, sv, vt, near = _anchor_line(anchors)
+    if not near:
         fix, rms = gauss_newton(anchors, ranges, tag_height, np.tile(c, (n, 1)))
         return fix, rms, np.zeros(n, bool), prior
     reach = max(1.0, float(sv[0]) / np.sqrt(len(anchors)))  # the anchors' RMS extent along their line
