@@ -9,7 +9,7 @@ shortest digits that round to the double and, among them, the nearest - the digi
 700 000 doubles (random bit patterns, every magnitude) and on hypothesis' edge cases.
 
 Why: the CSV outputs of a run write every number this way, and a high-rate log's run writes tens
-of millions of them: here 70-110 ns each (AMD EPYC VM), where ``repr`` takes ~1 us and pyarrow's
+of millions of them: here 45-60 ns each (AMD EPYC VM), where ``repr`` takes ~1 us and pyarrow's
 cast with the rewrites its notation needs 0.1-0.4 us.
 """
 
@@ -89,9 +89,10 @@ PAIRS = np.frombuffer("".join(f"{k:02d}" for k in range(100)).encode(), np.uint8
 
 @numba.njit(cache=True, inline="always")
 def decimal_length(v):
-    n = 1
-    while n < 20 and v >= POWERS_OF_TEN[n]:
-        n += 1
+    """The number of decimal digits of v, counted from the top: a double's are mostly 15-17."""
+    n = 20
+    while n > 1 and v < POWERS_OF_TEN[n - 1]:
+        n -= 1
     return n
 
 
@@ -336,7 +337,8 @@ def write_int(value, out, at):
     return at + n
 
 
-@numba.njit(cache=True, nogil=True)
+# Without numba's runtime: it counted references to the arrays on every number (a fifth of the time).
+@numba.njit(cache=True, nogil=True, _nrt=False)
 def format_rows(cells, kinds, text, text_offsets, sep, out, inv_t, pos_t):
     """CSV lines into ``out``; returns their length in bytes. ``cells`` (k, n) uint64 holds column j's
     values as a double's bits (``kinds[j]`` 0) or an int64's (1); a column of kind 2 + m is text,
