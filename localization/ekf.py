@@ -27,6 +27,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from data.errors import UserError
+from data.prefetch import prefetch
 from data.radiomap import RadioMap
 from data.recording import Recording, Table
 from localization import jit, stages
@@ -369,7 +370,9 @@ class Run:
 
     def chunks(self, odometry: Iterable[Table], ranges: Iterable[Table]) -> Iterator[Chunk]:
         odo = (odometry_buffer(c) for c in odometry) if self.motion.uses_odometry else iter(())
-        yield from self.localizer.run(odo, (self.context.buffer(c) for c in ranges))
+        # The range rows (their fixes, the scores) are prepared a chunk or two ahead in a thread of
+        # their own, beside the loop: both release the GIL in their compiled parts.
+        yield from self.localizer.run(odo, prefetch(self.context.buffer(c) for c in ranges))
 
     @property
     def events(self) -> dict:

@@ -66,7 +66,13 @@ class Kernel:
         if self._native is None:
             numba = _numba()
             fn = _rebound(self.py_func, lambda k: k.native)
-            options = {"cache": True, "inline": "always" if self._inline else "never", "error_model": self._error_model}
+            # nogil: a kernel touches no Python object, and the range rows' fixes run beside the loop.
+            options = {
+                "cache": True,
+                "nogil": True,
+                "inline": "always" if self._inline else "never",
+                "error_model": self._error_model,
+            }
             if not self._nrt:
                 options["_nrt"] = False
             if self._signature is None:

@@ -13,6 +13,10 @@ import numpy as np
 from localization import jit
 from localization.jit import kernel
 
+# Gauss-Newton stops once a step moves the fix less than this in x and in y [m]: converging
+# quadratically, it is then at its least-squares point to the last bits (the next step would be ~1e-18).
+STEP_TOLERANCE = 1e-9
+
 
 def gauss_newton(
     anchors: np.ndarray,
@@ -21,11 +25,16 @@ def gauss_newton(
     x0: np.ndarray,
     iterations: int = 10,
     mask: np.ndarray | None = None,
+    follow: float = 0.0,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Least-squares positions for E epochs.
 
     anchors (n, 3); ranges (E, n) with NaN for missing; x0 (E, 2) start points; ``mask`` (E, n)
-    excludes anchors. Returns positions (E, 2) and the RMS residual per epoch. Compiled where the
+    excludes anchors. Each epoch takes up to ``iterations`` steps, until one is below
+    ``STEP_TOLERANCE``. ``follow`` > 0: epochs in time order, each starting from the one before's fix
+    where that fit its ranges (RMS residual below ``follow``) rather than from its x0 - the epochs of
+    consecutive ranges share all ranges but one, and two or three steps reach the fix, where one from
+    afar takes six to ten. Returns positions (E, 2) and the RMS residual per epoch. Compiled where the
     filter's loop is (:func:`localization.jit.runs_compiled`), interpreted for a few epochs.
     """
     x = np.array(x0, float, copy=True, order="C").reshape(-1, 2)
@@ -34,7 +43,7 @@ def gauss_newton(
 
     run = _gauss_newton.native if jit.runs_compiled(len(x)) else _gauss_newton.python
     run(np.ascontiguousarray(anchors, float), np.ascontiguousarray(r).reshape(len(x), -1), float(tag_height),
-        x, int(iterations), rms)  # fmt: skip
+        x, int(iterations), rms, float(follow))  # fmt: skip
     return x, rms
 
 
@@ -102,9 +111,10 @@ def _pairwise_block(terms, k, lo, n):
 
 
 @kernel(error_model="numpy")
-def _gauss_newton(anchors, ranges, tag_height, x, iterations, rms):
-    """In place: x (E, 2) moved ``iterations`` Gauss-Newton steps from where it is, rms (E,) the
-    RMS residual at the end; ranges (E, n), NaN where an anchor is not used.
+def _gauss_newton(anchors, ranges, tag_height, x, iterations, rms, follow):
+    """In place: x (E, 2) moved by Gauss-Newton steps from where it is (or, with ``follow``, from the
+    epoch before's fix: :func:`gauss_newton`), rms (E,) the RMS residual at the end; ranges (E, n),
+    NaN where an anchor is not used.
 
     Below eight anchors numpy's sums add one term after the other, as the registers do here; from
     eight on the terms are kept and added in numpy's order (:func:`_pairwise_sum`)."""
@@ -119,6 +129,8 @@ def _gauss_newton(anchors, ranges, tag_height, x, iterations, rms):
             heard = math.isfinite(ranges[e, i])
             r[i], w[i] = (ranges[e, i], 1.0) if heard else (0.0, 0.0)
         x0, x1 = x[e, 0], x[e, 1]
+        if follow > 0 and e > 0 and rms[e - 1] < follow:
+            x0, x1 = x[e - 1, 0], x[e - 1, 1]
         for _ in range(iterations):
             a = b = c = gx = gy = 0.0
             for i in range(n):
@@ -139,8 +151,11 @@ def _gauss_newton(anchors, ranges, tag_height, x, iterations, rms):
             a += 1e-9
             c += 1e-9
             det = a * c - b * b
-            x0 += (c * gx - b * gy) / det
-            x1 += (a * gy - b * gx) / det
+            step0, step1 = (c * gx - b * gy) / det, (a * gy - b * gx) / det
+            x0 += step0
+            x1 += step1
+            if abs(step0) < STEP_TOLERANCE and abs(step1) < STEP_TOLERANCE:
+                break
         x[e, 0], x[e, 1] = x0, x1
         used = 0
         for i in range(n):
@@ -162,6 +177,9 @@ MIRROR_EVIDENCE = 16.0
 # of their spread along it (those 14 rooms: 0.002-0.12; the built-in office: 0.83). Elsewhere one
 # start from the centroid, as ever.
 MIRROR_LINE = 0.25
+# A fix starts from the one before it where that one's RMS residual was below this many sigma (the
+# kernel's self-consistency bound): from a fix that an NLoS range dragged off it starts afresh.
+FOLLOW_SIGMAS = 3.0
 
 
 def _anchor_line(anchors: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, bool]:
@@ -195,6 +213,7 @@ def multistart_fix(
     sigma: float,
     prior: np.ndarray | None = None,
     fresh: np.ndarray | None = None,
+    start: tuple[np.ndarray, float] | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray | None]:
     """:func:`gauss_newton` fixes from the anchors' centroid and from either side of the line they
     spread along: per epoch the fix, its RMS residual, whether it is ambiguous (another fix, far
@@ -209,13 +228,19 @@ def multistart_fix(
     Else the epoch is ambiguous (three anchors on a wall always are), and its fix is the one nearest
     the last unambiguous fix before it (``prior``: the one before these epochs), or without one the
     centroid start's. Where every start converges on one point the fix is the centroid start's, to
-    the bit; anchors spread in both directions (``MIRROR_LINE``) get that one start only.
+    the bit. Anchors spread in both directions (``MIRROR_LINE``) get one start only, the epochs in
+    a chain (``gauss_newton``'s ``follow``; ``start``: the fix before them and its RMS residual).
     """
     n = len(ranges)
     n_used = np.sum(np.isfinite(ranges), axis=1)
     c, sv, vt, near = _anchor_line(anchors)
     if not near:
-        fix, rms = gauss_newton(anchors, ranges, tag_height, np.tile(c, (n, 1)))
+        # One start, the epochs in a chain: each from the fix before where that one was
+        # self-consistent (``start``: the fix before these epochs, and its RMS residual).
+        x0 = np.tile(c, (n, 1))
+        if start is not None and start[1] < FOLLOW_SIGMAS * sigma:
+            x0[0] = start[0]
+        fix, rms = gauss_newton(anchors, ranges, tag_height, x0, follow=FOLLOW_SIGMAS * sigma)
         return fix, rms, np.zeros(n, bool), prior
     reach = max(1.0, float(sv[0]) / np.sqrt(len(anchors)))  # the anchors' RMS extent along their line
     starts = (c, c + reach * vt[-1], c - reach * vt[-1])

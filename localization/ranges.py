@@ -128,6 +128,7 @@ class RangeContext:
         self.chain = chain
         self.tail: Table | None = None
         self.last_sure: np.ndarray | None = None  # the last unambiguous fix (``multistart_fix``)
+        self.last_fix: tuple[np.ndarray, float] | None = None  # the last fix and its RMS residual
 
     def rows(self, chunk: Table) -> RangeRows:
         """``chunk`` with the context rows in front, its fixes computed (the tail is not moved on,
@@ -135,11 +136,12 @@ class RangeContext:
         rows = chunk if self.tail is None or not len(self.tail) else Table.concat([self.tail, chunk])
         slot = id_slots(self.anchor_ids, rows.anchor_id)
         fresh = np.arange(len(rows)) >= len(rows) - len(chunk)  # the context rows in front were seen
-        m, enough, fixes, fix_rms, ambiguous = self._fixes(rows, slot, self.window, fresh=fresh)
+        m, enough, fixes, fix_rms, ambiguous = self._fixes(rows, slot, self.window, fresh, fresh)
         w_enough, w_fixes, w_rms = enough, fixes, fix_rms
-        if self.init_window > self.window and not enough.all():
+        if self.init_window > self.window and not enough[fresh].all():
             # Rows without a fix in the epoch window get one over the longer init window.
-            _, more, more_fixes, more_rms, _ = self._fixes(rows, slot, self.init_window, ~enough, fresh, keep=False)
+            lack = ~enough & fresh
+            _, more, more_fixes, more_rms, _ = self._fixes(rows, slot, self.init_window, lack, fresh, keep=False)
             w_enough = enough | more
             w_fixes = np.where(enough[:, None], fixes, more_fixes)
             w_rms = np.where(enough, fix_rms, more_rms)
@@ -158,7 +160,9 @@ class RangeContext:
     ):
         """Each row's latest range per anchor within ``window`` and, where three or more anchors
         have one (and ``where`` holds), their fix (``multistart_fix``), its RMS residual and whether
-        it is ambiguous; ``keep``: remember the last unambiguous fix of the ``fresh`` rows."""
+        it is ambiguous; ``keep``: remember the last unambiguous fix of the ``fresh`` rows, and the
+        last fix, which the next chunk's first fix starts from (the context rows in front get none:
+        what they would get is not used, and the chain of starts stays that of one pass)."""
         finite = (slot >= 0) & np.isfinite(rows.range)
         n = len(rows)
         m = np.full((n, len(self.anchors)), np.nan)
@@ -173,11 +177,14 @@ class RangeContext:
         ambiguous = np.zeros(n, bool)
         if enough.any():
             f = None if fresh is None else fresh[enough]
+            start = self.last_fix if keep else None
             fixes[enough], fix_rms[enough], ambiguous[enough], last = multistart_fix(
-                self.anchors, m[enough], self.tag_height, self.sigma, self.last_sure, f
+                self.anchors, m[enough], self.tag_height, self.sigma, self.last_sure, f, start
             )
             if keep:
                 self.last_sure = last
+                k = np.flatnonzero(enough)[-1]
+                self.last_fix = (fixes[k], fix_rms[k])
         return m, enough, fixes, fix_rms, ambiguous
 
     def buffer(self, chunk: Table) -> np.ndarray:

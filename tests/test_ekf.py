@@ -400,13 +400,15 @@ def test_an_output_rate_writes_the_first_state_of_each_period_and_the_run_is_the
 
 def test_the_compiled_gauss_newton_is_numpys_to_the_bit() -> None:
     """The fixes' Gauss-Newton, compiled, against the numpy formula it replaced (numpy's pairwise
-    sums from eight anchors up, one term after another below): the same bits, 3 to 150 anchors."""
-    from localization.multilateration import _gauss_newton, gauss_newton
+    sums from eight anchors up, one term after another below), each epoch stopping after its first
+    step below the tolerance: the same bits, 3 to 150 anchors."""
+    from localization.multilateration import STEP_TOLERANCE, _gauss_newton, gauss_newton
 
     def numpy_fix(anchors, ranges, tag_height, x0):
         use = np.isfinite(ranges)
         r, w, x = np.where(use, ranges, 0.0), use.astype(float), np.array(x0, float)
         ax, ay, dz2 = anchors[:, 0], anchors[:, 1], (tag_height - anchors[:, 2]) ** 2
+        going = np.ones(len(x), bool)
         for _ in range(10):
             dx, dy = x[:, :1] - ax, x[:, 1:] - ay
             pred = np.sqrt(dx * dx + dy * dy + dz2)
@@ -415,8 +417,9 @@ def test_the_compiled_gauss_newton_is_numpys_to_the_bit() -> None:
             a, b = np.sum(jx * jx, axis=1) + 1e-9, np.sum(jx * jy, axis=1)
             c, gx, gy = np.sum(jy * jy, axis=1) + 1e-9, np.sum(jx * res, axis=1), np.sum(jy * res, axis=1)
             det = a * c - b * b
-            x[:, 0] += (c * gx - b * gy) / det
-            x[:, 1] += (a * gy - b * gx) / det
+            step = np.column_stack([(c * gx - b * gy) / det, (a * gy - b * gx) / det])
+            x[going] += step[going]
+            going &= np.any(np.abs(step) >= STEP_TOLERANCE, axis=1)
         pred = np.sqrt((x[:, :1] - ax) ** 2 + (x[:, 1:] - ay) ** 2 + dz2)
         return x, np.sqrt(np.sum(np.where(use, (r - pred) ** 2, 0.0), axis=1) / np.maximum(use.sum(axis=1), 1))
 
@@ -431,7 +434,7 @@ def test_the_compiled_gauss_newton_is_numpys_to_the_bit() -> None:
         want = numpy_fix(anchors, d, 0.3, x0)
         got = gauss_newton(anchors, d, 0.3, x0)
         x, rms = x0.copy(), np.empty(400)
-        _gauss_newton.python(anchors, d, 0.3, x, 10, rms)  # the body interpreted: the same bits too
+        _gauss_newton.python(anchors, d, 0.3, x, 10, rms, 0.0)  # the body interpreted: the same bits too
         for g in (got, (x, rms)):
             np.testing.assert_array_equal(g[0], want[0])
             np.testing.assert_array_equal(g[1], want[1])
@@ -667,3 +670,27 @@ def test_several_tags_without_odometry_run_the_turn_rate_model_and_find_the_head
     rc, out, err = run_cli(capsys, "localize", tmp_path / "rec", "--out", tmp_path / "run")
     assert rc == 0, err
     assert "motion auto: cvturn+offset (tags off the body's point and no odometry" in out
+
+
+def test_chained_fixes_are_the_independent_ones() -> None:
+    """Fixes of consecutive epochs along a path, each started from the one before's (``follow``),
+    are those from the centroid to a nanometre wherever they fit their ranges; an outlying epoch's
+    (an NLoS range in it: the fix the filter does not trust, where ten steps leave Gauss-Newton
+    short of a minimum from either start) fits as badly, and the next one starts from its own x0
+    again and gets the same fix too."""
+    from localization.multilateration import gauss_newton
+
+    rng = np.random.default_rng(5)
+    anchors = np.array([[0.0, 0.0, 2.0], [8.0, 0.0, 2.2], [8.0, 6.0, 1.9], [0.0, 6.0, 2.1], [4.0, 3.0, 2.6]])
+    s = np.linspace(0, 2 * np.pi, 500)
+    tags = np.column_stack([4 + 3 * np.cos(s), 3 + 2 * np.sin(s), np.full(500, 0.3)])
+    d = np.linalg.norm(tags[:, None] - anchors[None], axis=2) + rng.normal(0, 0.05, (500, 5))
+    d[::37, 2] += 3.0  # NLoS epochs: their fixes are metres off, and the next is not started from them
+    x0 = np.tile(anchors[:, :2].mean(axis=0), (500, 1))
+    alone, rms_alone = gauss_newton(anchors, d, 0.3, x0)
+    chained, rms_chained = gauss_newton(anchors, d, 0.3, x0, follow=0.15)
+    fits = rms_alone < 0.15
+    assert not fits[::37].any() and fits.mean() > 0.9
+    np.testing.assert_allclose(chained[fits], alone[fits], atol=1e-9, rtol=0)
+    np.testing.assert_allclose(rms_chained[fits], rms_alone[fits], atol=1e-9, rtol=0)
+    assert np.all(rms_chained[~fits] > 0.15)
