@@ -218,6 +218,11 @@ class Recording:
         return float(self.meta.get("tag_height", 0.0))
 
     @property
+    def height_known(self) -> bool:
+        """Whether the recording says how high its tags are: meta ``tag_height``, or ``tags.csv``."""
+        return "tag_height" in self.meta or self.tags is not None
+
+    @property
     def duration(self) -> float:
         t = [tab.t for tab in (self.ranges, self.odometry, self.ground_truth) if tab is not None and len(tab)]
         if not t:

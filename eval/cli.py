@@ -110,8 +110,9 @@ def _info(args: argparse.Namespace) -> None:
 def _simulate_args(s: argparse.ArgumentParser) -> None:
     s.add_argument(
         "scenario",
-        help="a built-in scenario (nominal, case-a, case-b, case-c), a TOML file, or a generated room: "
-        "generate:SEED (its nominal map), generate:SEED:K (its K-th change)",
+        help="a built-in scenario (nominal, case-a, case-b, case-c; static-tag and drone, with --path static "
+        "and flight), a TOML file, or a generated room: generate:SEED (its nominal map), generate:SEED:K (its K-th "
+        "change)",
     )
     s.add_argument("--kind", choices=["campaign", "trajectory"], default="campaign")
     s.add_argument("--seed", type=SEED, default=0, help="picks the day's variation and all noise")
@@ -249,6 +250,11 @@ def _localize_args(s: argparse.ArgumentParser) -> None:
         "--learn-sigma", action="store_true", help="learn each anchor's range std from the innovations as the run goes"
     )
     s.add_argument(
+        "--learn-q",
+        action="store_true",
+        help="learn the motion model's process noise from the innovations (constant-velocity and turn-rate models)",
+    )
+    s.add_argument(
         "--smooth", action="store_true", help="also smooth the run (Rauch-Tung-Striebel): the best offline trajectory"
     )
     s.add_argument(
@@ -298,7 +304,7 @@ def _localize(args: argparse.Namespace) -> None:
 
         det = EPSNoDe.load(args.model)
     policy = args.policy or (det.default_policy if det is not None else "gating")
-    config = Config(sigma=args.sigma, motion=args.motion, learn_noise=args.learn_sigma)
+    config = Config(sigma=args.sigma, motion=args.motion, learn_noise=args.learn_sigma, learn_q=args.learn_q)
     mode, target = _rerun_mode(args)
     follow = Follow(idle_s=args.idle) if args.follow else None
     view = None

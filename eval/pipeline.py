@@ -157,7 +157,7 @@ def localize_files(
                     errors.add(truth.errors(chunk.t, pos[:, :2]))
                 if smooth:
                     kept.append(chunk)
-            r.localizer.require_initialised()
+            r.require_initialised()
             result = r.result(kept) if smooth else None
             if smooth:
                 from localization.smoother import smooth as rts
@@ -195,7 +195,8 @@ def localize_files(
 
 def estimated_text(estimated: dict[str, tuple[float, float]]) -> str:
     """What the filter estimated beyond the pose, as ``localize`` prints it after ``estimated:``."""
-    return "; ".join(f"{k} {v:+.4f} (sd {sd:.4f})" for k, (v, sd) in estimated.items())
+    sd_text = {k: f" (sd {sd:.4f})" if np.isfinite(sd) else "" for k, (_, sd) in estimated.items()}  # NaN: none
+    return "; ".join(f"{k} {v:+.4f}{sd_text[k]}" for k, (v, _) in estimated.items())
 
 
 def _keeping(chunks: Iterator[Table], into: list[Table]) -> Iterator[Table]:

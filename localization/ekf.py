@@ -32,7 +32,7 @@ from data.radiomap import RadioMap
 from data.recording import Recording, Table
 from localization import jit, stages
 from localization import kernel as compiled
-from localization.models import MOTIONS, RANGE_OFFSET, MotionModel
+from localization.models import MOTIONS, NOISE_LEARNED, RANGE_OFFSET, MotionModel
 from localization.multilateration import mirror_warning
 from localization.policies import Chain, gate_reason, make_policy, require_map
 from localization.ranges import DEFAULT_SIGMA, RangeContext, Scorer, odometry_buffer
@@ -94,6 +94,13 @@ class Config:
     noise_prior_ranges: float = 10.0
     noise_window: float = 100.0
     noise_clip: float = 3.0
+    # learn_q: the motion model's process noise (a constant velocity's and turn rate's; not the
+    # odometry models', whose noise is the odometry's) times a factor learned from the innovations,
+    # q_rate a range's step (kernel.learn_process_noise), within [q_scale_min, q_scale_max].
+    learn_q: bool = False
+    q_rate: float = 0.1
+    q_scale_min: float = 1e-3
+    q_scale_max: float = 100.0
 
 
 @dataclass
@@ -131,10 +138,12 @@ def range_sigma(meta: dict, config: Config | None = None) -> float:
     return max(cfg.sigma or float(np.sqrt(meta.get("range_variance", DEFAULT_SIGMA**2))), 1e-3)
 
 
-def auto_motion(has_odometry: bool = True, tags_off_body: bool = False) -> tuple[str, str]:
+def auto_motion(has_odometry: bool = True, tags_off_body: bool = False, height_known: bool = True) -> tuple[str, str]:
     """What ``--motion auto`` runs, and why in a few words: the odometry model where there is
     odometry; the constant-turn-rate model where several tags sit off the body's point without it
-    (their lever arms turn with the heading it estimates); else a constant velocity. Each with the
+    (their lever arms turn with the heading it estimates); a 3-D constant velocity where the
+    recording does not say the tag's height (a drone, a tag on a stand: the height is a state,
+    started from 3-D fixes); else a 2-D constant velocity. Each with the
     range offset every anchor shares (an uncalibrated antenna delay) as a state. That state stays
     closed - the filter runs exactly as without it - until the settled filter's inlying innovations
     show an offset (``Config.offset_*``, ``kernel.offset_range``): the built-in scenarios' ranges
@@ -143,15 +152,21 @@ def auto_motion(has_odometry: bool = True, tags_off_body: bool = False) -> tuple
         return "odometry+offset", "the recording has odometry"
     if tags_off_body:
         return "cvturn+offset", "tags off the body's point and no odometry: the heading from their lever arms"
+    if not height_known:
+        return "cv3d+offset", "no odometry and no tag height in meta.json: the height estimated with the position"
     return "cv2d+offset", "no odometry"
 
 
 def choose_motion(
-    name: str = "auto", has_odometry: bool = True, q_cv: float = 0.5, tags_off_body: bool = False
+    name: str = "auto",
+    has_odometry: bool = True,
+    q_cv: float = 0.5,
+    tags_off_body: bool = False,
+    height_known: bool = True,
 ) -> MotionModel:
     """The motion model by name (``MOTIONS``), ``auto`` as :func:`auto_motion` says."""
     if name == "auto":
-        name = auto_motion(has_odometry, tags_off_body)[0]
+        name = auto_motion(has_odometry, tags_off_body, height_known)[0]
     if name not in MOTIONS:
         raise UserError(f"unknown motion model '{name}' (known: auto, {', '.join(MOTIONS)})")
     motion = MOTIONS[name](q_cv)
@@ -188,6 +203,7 @@ class Localizer:
             np.ascontiguousarray(motion.params(), float),
             motion.index.array(),
             np.ascontiguousarray(motion.initial_variances(), float),
+            np.ascontiguousarray(motion.noise_roles(), float),
         )
         # The loop's settings: the config's own (its field names) and those derived here.
         derived = {
@@ -196,6 +212,8 @@ class Localizer:
             "offset_prior": RANGE_OFFSET.prior_sd**2,
             "noise_forget": 1.0 - 1.0 / max(cfg.noise_window, 1.0),
             "heading_from_fixes": motion.heading_from_fixes,
+            # (a model whose process noise is the odometry's has none to learn)
+            "learn_q": cfg.learn_q and bool(np.any(self._model.roles == NOISE_LEARNED)),
         }
         values = {k: derived[k] if k in derived else getattr(cfg, k) for k in compiled.CONFIG_DTYPE.names}
         self._cfg = np.array([tuple(values[k] for k in compiled.CONFIG_DTYPE.names)], compiled.CONFIG_DTYPE)
@@ -206,8 +224,9 @@ class Localizer:
             geo = np.array([*radio_map.origin, radio_map.spacing], float)
         self.scene = compiled.Scene(self.anchors, self.tags, grid, geo)
         self.filter = compiled.new_filter(
-            motion.dim, len(self.anchors), cfg.divergence_window, cfg.init_fixes, sigma, cfg.noise_prior_ranges
-        )
+            motion.dim, len(self.anchors), cfg.divergence_window, cfg.init_fixes, sigma, cfg.noise_prior_ranges,
+            self._model,
+        )  # fmt: skip
         self.reinitialisations: list[float] = []
 
     @property
@@ -247,7 +266,14 @@ class Localizer:
             for name, i in self.motion.named_states().items()
             if not (closed and i == self.motion.index.offset)
         }
-        return out | self.learned_sigmas()
+        return out | self.learned_process_noise() | self.learned_sigmas()
+
+    def learned_process_noise(self) -> dict[str, tuple[float, float]]:
+        """The learned process noise: the factor on the model's as told (``Config.learn_q``), a point
+        estimate (sd NaN); none if not learned."""
+        if not self._cfg["learn_q"][0]:
+            return {}
+        return {"process noise / told": (float(self._state["q_scale"]), float("nan"))}
 
     def learned_sigmas(self) -> dict[str, tuple[float, float]]:
         """Each anchor's range std learned so far, and its sd (from the inverse-gamma posterior's
@@ -349,22 +375,30 @@ class Run:
         require_map(self.chain, radio_map)
         tags = head.tag_arms()
         off_body = bool(np.any(tags[:, :2] != 0))
-        self.motion = choose_motion(cfg.motion, has_odometry, cfg.q_cv, off_body)
-        self.motion_reason = auto_motion(has_odometry, off_body)[1] if cfg.motion == "auto" else "as asked"
+        known = head.height_known
+        self.motion = choose_motion(cfg.motion, has_odometry, cfg.q_cv, off_body, known)
+        self.motion_reason = auto_motion(has_odometry, off_body, known)[1] if cfg.motion == "auto" else "as asked"
         if self.motion.index.heading < 0 and off_body:
             raise UserError(
                 f"tags.csv puts tags off the body's point: --motion {self.motion.name} has no heading to turn "
                 "their lever arms with (use a model with one: auto, cvturn, odometry)"
             )
-        # Said once, where the anchors cannot tell a fix from its mirror image (diagnostics mark the ranges).
-        self.warnings = [w for w in (mirror_warning(head.anchor_positions, head.anchor_ids),) if w]
+        # Said once, where the anchors cannot tell a fix from its mirror image (diagnostics mark the
+        # ranges), and where a model without a height state runs on a height nobody gave.
+        has_z = self.motion.index.z >= 0
+        unsaid = None if known or has_z else (
+            f"the recording does not say the tag's height (meta.json tag_height): --motion {self.motion.name} "
+            f"assumes {head.tag_height:g} m; a model with a height state (cv3d) estimates it"
+        )  # fmt: skip
+        self.warnings = [w for w in (mirror_warning(head.anchor_positions, head.anchor_ids), unsaid) if w]
         # Where the state has no z: the tags' mean height (multilateration fixes mix the tags' ranges).
         self.tag_height = float(np.mean(tags[:, 2]))
         anchors, ids = head.anchor_positions, head.anchor_ids
         self.sigma = sigma = range_sigma(head.meta, cfg)
         self.context = RangeContext(
-            anchors, ids, self.tag_height, cfg.window, self.chain, scorers, cfg.init_window, head.tags, sigma
-        )
+            anchors, ids, self.tag_height, cfg.window, self.chain, scorers, cfg.init_window, head.tags, sigma,
+            height_known=known or not has_z,
+        )  # fmt: skip
         used_map = radio_map if self.chain.uses_map else None
         self.localizer = Localizer(anchors, ids, tags, self.motion, self.chain, sigma, cfg, used_map)
 
@@ -378,9 +412,17 @@ class Run:
     def events(self) -> dict:
         return self.localizer.events
 
+    def require_initialised(self) -> None:
+        """:meth:`Localizer.require_initialised`, its message followed by the run's warnings (the
+        height nobody gave, which no fix then fits, is often why)."""
+        try:
+            self.localizer.require_initialised()
+        except NeverStarted as e:
+            raise NeverStarted("; ".join([str(e), *self.warnings])) from None
+
     def result(self, chunks: list[Chunk]) -> Result:
         """The whole run from its chunks (after they all left the filter)."""
-        self.localizer.require_initialised()
+        self.require_initialised()
         dim = self.motion.dim
         t = np.concatenate([c.t for c in chunks])
         x = np.concatenate([c.x for c in chunks]).reshape(-1, dim)

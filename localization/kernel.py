@@ -24,13 +24,14 @@ filterpy's EKF to 1e-9.
 Inputs, bundled by role (``typing.NamedTuple``, which numba reads as tuples):
 
 - :class:`Streams`: the odometry buffer ``odo`` (n, 7): t, v, omega, var_v, var_omega,
-  cov_v_omega, ok (1 = finite row); the range buffer ``rng`` (n, 15): t, slot (-1 = unknown
+  cov_v_omega, ok (1 = finite row); the range buffer ``rng`` (n, 19): t, slot (-1 = unknown
   anchor), range, score (what the policy read, for the diagnostics), added variance and bias (the
   policy's state-independent part), fix x, fix y, fix RMS, enough (1 = a multilateration fix from
   three or more anchors, 2 = one with a mirror image the ranges fit as well:
   ``multilateration.multistart_fix``), the same fix over the longer init window (for starting where
-  ranges are too sparse for the first), and the tag's row in the scene's ``tags``; and whether
-  each stream has ended;
+  ranges are too sparse for the first), the tag's row in the scene's ``tags``, and each fix's
+  tag height and its variance (fitted where the height is not known: ``ranges.RangeRows``); and
+  whether each stream has ended;
 - :class:`Scene`: the anchors (n, 3), the tags (n_tags, 3): each tag's lever arm in the body frame
   and its height, and the nominal radio map ``radio_map`` (n_anchors, nx, ny) with ``map_geo``
   (origin x, y, spacing): its range corrections, read at the filter's tag position (:func:`map_bias`;
@@ -57,7 +58,7 @@ from typing import NamedTuple
 import numpy as np
 
 from localization.jit import kernel, the_loop
-from localization.models import predict_signature
+from localization.models import NOISE_LEARNED, NOISE_OTHER, predict_signature
 from localization.stages import N_STAGES, run_stages, stage_signature
 
 # -- buffers -----------------------------------------------------------------------------------------
@@ -66,7 +67,8 @@ N_ODO = 7
 R_T, R_SLOT, R_RANGE, R_SCORE, R_EXTRA_VAR, R_BIAS, R_FIX_X, R_FIX_Y, R_FIX_RMS, R_ENOUGH = range(10)
 R_WIN_X, R_WIN_Y, R_WIN_RMS, R_WIN_ENOUGH = range(10, 14)  # the same over the longer init window
 R_TAG = 14  # the ranging tag's row in ``tags`` (-1: unknown)
-N_RNG = 15
+R_FIX_Z, R_FIX_Z_VAR, R_WIN_Z, R_WIN_Z_VAR = range(15, 19)  # the fixes' heights and their variances
+N_RNG = 19
 # The model's StateIndex as an array.
 I_X, I_Y, I_Z, I_HEADING, I_OFFSET = range(5)
 
@@ -97,6 +99,8 @@ STATE_DTYPE = _aligned(
         ("start_x", np.float64),
         ("start_y", np.float64),
         ("start_rms", np.float64),
+        ("start_z", np.float64),  # and the fixes' tag height, with its variance
+        ("start_z_var", np.float64),
         ("start_loose", np.bool_),
         ("t_first_fix", np.float64),
         ("travelled", np.float64),
@@ -108,10 +112,13 @@ STATE_DTYPE = _aligned(
         ("nis_head", np.int64),
         ("nis_above", np.int64),
         ("fix_far", np.int64),
+        ("unused", np.int64),  # ranges in a row not used
         # The range offset: open, the value it opens at, its evidence's first range (NaN: none).
         ("offset_open", np.bool_),
         ("offset_value", np.float64),
         ("offset_t0", np.float64),
+        # The learned process noise: the factor on the model's (Filter.mp; learn_process_noise).
+        ("q_scale", np.float64),
     ]
 )
 # Per anchor: its range variance learned from the innovations (:func:`learn_noise`: the inverse-gamma
@@ -132,12 +139,16 @@ CONFIG_DTYPE = _aligned(
     + _records(*"short_floor init_window_rms offset_open offset_span offset_settled offset_outlier".split())
     + _records("long_sigmas", "long_floor")
     + _records("offset_prior", "noise_forget", "noise_clip")
+    + _records("q_rate", "q_scale_min", "q_scale_max")
     + [("divergence_window", np.int64), ("learn_noise", np.bool_), ("heading_from_fixes", np.bool_)]
+    + [("learn_q", np.bool_)]
 )
 
 # A self-consistent fix this far from the state (Mahalanobis^2 under P plus the fix's spread)
 # disagrees with it: chi^2(2)'s 0.999 quantile, -2 ln(1 - 0.999).
 FIX_FAR_D2 = -2.0 * np.log(1e-3)
+# A filter whose position variance (x plus y) passes this has lost the tag, whatever its NIS: (10 m)^2.
+LOST_VARIANCE = 100.0
 
 # What a range did with the model's range offset (diagnostics ``offset``): the model has none; the
 # offset is closed (held at 0, out of the filter); it opened at this range; it is open and the range
@@ -162,9 +173,10 @@ class Scene(NamedTuple):
 
 
 class Model(NamedTuple):
-    params: np.ndarray  # what its prediction (``predict``, passed beside it) reads
+    params: np.ndarray  # what its prediction (``predict``, passed beside it) reads, as told
     index: np.ndarray
     init_var: np.ndarray
+    roles: np.ndarray  # what each of params is to a learned process noise (``MotionModel.noise_roles``)
 
 
 class Filter(NamedTuple):
@@ -175,11 +187,17 @@ class Filter(NamedTuple):
     anchors: np.ndarray  # (n_anchors,) ANCHOR_DTYPE
     ring: np.ndarray  # (divergence_window,)
     events: np.ndarray  # (1,) EVENTS_DTYPE
-    fixes: np.ndarray  # (init_fixes, 3): the start's last fixes (x, y, RMS)
+    fixes: np.ndarray  # (init_fixes, 5): the start's last fixes (x, y, RMS, height, its variance)
     H: np.ndarray  # scratch: one range's Jacobian row, P H^T, the update's work (new_work)
     PHt: np.ndarray
     work: np.ndarray
     order: np.ndarray  # scratch (max(n_anchors, init_fixes), 2): what is sorted (offset evidence, medians)
+    # The model's parameters the prediction runs with (``params`` with the learned process noise), the
+    # same for the sensitivity D = dP / d(q_scale) (the learned noise at 1, other noises 0), D, scratch.
+    mp: np.ndarray
+    unit: np.ndarray
+    D: np.ndarray
+    xd: np.ndarray
 
 
 class Outputs(NamedTuple):
@@ -189,20 +207,26 @@ class Outputs(NamedTuple):
     filled: np.ndarray  # (3,) int64: rows of out, diag, reinit this chunk
 
 
-def new_filter(dim: int, n_anchors: int, window: int, init_fixes: int, sigma: float, prior_ranges: float) -> Filter:
-    """A filter that has seen nothing: standing still, with some doubt about the odometry input, and
-    each anchor's range variance sigma^2 as if ``prior_ranges`` ranges had shown it."""
+def new_filter(
+    dim: int, n_anchors: int, window: int, init_fixes: int, sigma: float, prior_ranges: float, model: Model
+) -> Filter:
+    """A filter that has seen nothing: standing still, with some doubt about the odometry input,
+    each anchor's range variance sigma^2 as if ``prior_ranges`` ranges had shown it, and the model's
+    process noise as told."""
     anchors = np.zeros(n_anchors, ANCHOR_DTYPE)
     anchors["noise_alpha"] = 0.5 * prior_ranges
     anchors["noise_beta"] = 0.5 * prior_ranges * sigma * sigma
     state = np.zeros(1, STATE_DTYPE)
     state["t_now"] = -np.inf
     state["initialised_at"] = state["offset_t0"] = np.nan
+    state["q_scale"] = 1.0
+    unit = np.where(model.roles == NOISE_OTHER, 0.0, model.params)
     return Filter(
         np.zeros(dim), np.zeros((dim, dim)), np.array([0.0, 0.0, 1e-4, 1e-3, 0.0]), state,
         anchors, np.zeros(window), np.zeros(1, EVENTS_DTYPE),
-        np.zeros((max(init_fixes, 1), 3)), np.zeros(dim), np.zeros(dim), new_work.py_func(dim),
+        np.zeros((max(init_fixes, 1), 5)), np.zeros(dim), np.zeros(dim), new_work.py_func(dim),
         np.zeros((max(n_anchors, init_fixes, 1), 2)),
+        model.params.copy(), unit, np.zeros((dim, dim)), np.zeros(dim),
     )  # fmt: skip
 
 
@@ -363,9 +387,9 @@ def _update(x, P, y, H, PHt, S, R, work, frozen, n):
 
 
 @kernel()
-def initial_P(P, index, init_var, var_heading, rms):
-    """A start's covariance: the fix's spread on position, ``var_heading`` on a heading state, the
-    model's own variances on the rest."""
+def initial_P(P, index, init_var, var_heading, rms, var_z):
+    """A start's covariance: the fix's spread on position (on a height state, at least ``var_z``,
+    a fitted height's), ``var_heading`` on a heading state, the model's own variances on the rest."""
     r = rms if math.isfinite(rms) else 0.0
     m = max(r, 0.1)
     s2 = m * m
@@ -375,6 +399,8 @@ def initial_P(P, index, init_var, var_heading, rms):
     for k in range(3):
         if index[k] >= 0:
             P[index[k], index[k]] = s2
+    if index[I_Z] >= 0:
+        P[index[I_Z], index[I_Z]] = max(s2, var_z)
     if index[I_HEADING] >= 0:
         P[index[I_HEADING], index[I_HEADING]] = var_heading
 
@@ -427,9 +453,10 @@ def _started(st, t, out):
 
 
 @kernel()
-def _agreed_start(fixes, st, fx, fy, rms, spread, order):
+def _agreed_start(fixes, st, fx, fy, rms, fz, fz_var, spread, order):
     """Keep the last ``len(fixes)`` self-consistent fixes; True once they all lie within ``spread``
-    of their median, which (with their largest RMS) is left in the state's start_x/y (start_rms).
+    of their median, which (with their largest RMS, their median height and its largest variance)
+    is left in the state's start_x/y (start_rms, start_z, start_z_var).
 
     One epoch's ranges can fit a mirror image of the tag as well as the tag (outdoors the anchors
     stand clustered); fixes that agree over several epochs do not.
@@ -437,10 +464,10 @@ def _agreed_start(fixes, st, fx, fy, rms, spread, order):
     n = st["n_fixes"]
     if n == fixes.shape[0]:
         for q in range(n - 1):
-            for col in range(3):
+            for col in range(5):
                 fixes[q, col] = fixes[q + 1, col]
         n -= 1
-    fixes[n, 0], fixes[n, 1], fixes[n, 2] = fx, fy, rms
+    fixes[n, 0], fixes[n, 1], fixes[n, 2], fixes[n, 3], fixes[n, 4] = fx, fy, rms, fz, fz_var
     n += 1
     st["n_fixes"] = n
     if n < fixes.shape[0]:
@@ -450,23 +477,29 @@ def _agreed_start(fixes, st, fx, fy, rms, spread, order):
         dx, dy = fixes[q, 0] - mx, fixes[q, 1] - my
         if math.sqrt(dx * dx + dy * dy) > spread:
             return False
-    worst = fixes[0, 2]  # (finite: only self-consistent fixes are kept)
+    worst, worst_z = fixes[0, 2], fixes[0, 4]  # (finite: only self-consistent fixes are kept)
     for q in range(1, n):
-        worst = max(worst, fixes[q, 2])
+        worst, worst_z = max(worst, fixes[q, 2]), max(worst_z, fixes[q, 4])
     st["start_x"], st["start_y"], st["start_rms"] = mx, my, worst
+    st["start_z"], st["start_z_var"] = _median(fixes, 3, n, order), worst_z
     return True
 
 
 @kernel()
-def _start(f, model, fx, fy, tag_h, heading, var_heading, rms):
+def _start(f, model, fx, fy, fz, fz_var, heading, var_heading, rms):
     x, index = f.x, model.index
     x[:] = 0.0
     x[index[I_X]], x[index[I_Y]] = fx, fy
     if index[I_Z] >= 0:
-        x[index[I_Z]] = tag_h
+        x[index[I_Z]] = fz
     if index[I_HEADING] >= 0:
         x[index[I_HEADING]] = heading
-    initial_P(f.P, index, model.init_var, var_heading, rms)
+    initial_P(f.P, index, model.init_var, var_heading, rms, fz_var)
+    # The process noise is learned afresh: a restart may follow a spell the learned noise was wrong for.
+    f.state[0]["q_scale"] = 1.0
+    for k in range(model.params.shape[0]):
+        f.mp[k] = model.params[k]
+    f.D[:, :] = 0.0
 
 
 @kernel()
@@ -477,24 +510,78 @@ def _travel(st, u, dt):
 
 
 @kernel()
-def odometry_event(row, dt, predict, model, f, out):
+def odometry_event(row, dt, predict, c, f, out):
     """One odometry row, ``dt`` after the filter's time: hold its input (the last valid one if it is
     not finite), predict a started filter and emit its state; before a start, add up the motion."""
     st = f.state[0]
     t = row[O_T]
     if row[O_OK] > 0:
-        for c in range(5):
-            f.u[c] = row[O_V + c]
+        for k in range(5):
+            f.u[k] = row[O_V + k]
     else:
         f.events[0]["nonfinite_odometry"] += 1  # hold the last valid speeds
     if not st["initialised"]:
         if st["have_start"]:
             _travel(st, f.u, dt)
     else:
-        predict(f.x, f.P, f.u, dt, model.params)
+        predict_step(predict, f, dt, c)
     st["t_now"] = t
     if st["initialised"]:
         _emit(out, t, 0.0, f.x, f.P)
+
+
+@kernel()
+def predict_step(predict, f, dt, c):
+    """The model's prediction over ``dt``, with the process noise learned so far (``f.mp``); where it
+    is learned, first the same for its sensitivity D = dP / d(q_scale), which (as P) moves with F and
+    grows by the model's noise at q_scale 1 (``f.unit``: the other noises left out)."""
+    if c["learn_q"]:
+        for i in range(f.x.shape[0]):
+            f.xd[i] = f.x[i]
+        predict(f.xd, f.D, f.u, dt, f.unit)
+    predict(f.x, f.P, f.u, dt, f.mp)
+
+
+@kernel()
+def learn_process_noise(f, model, c, nis, S):
+    """One range's evidence on the factor q_scale of the model's process noise: a step of the
+    innovation likelihood's gradient in log q_scale (recursive maximum likelihood; the sensitivity D
+    carries how S depends on it). The step is ``q_rate`` (min(NIS, 9) - 1) a, with a = q_scale
+    H D H^T / S the share of this range's S that the process noise makes: ranges explained by the
+    range noise move it little, innovations smaller than S lower it (a tag that stands still), larger
+    ones raise it; clipped to [q_scale_min, q_scale_max] of the model's own. Every plausible range
+    teaches, used or gated: a filter whose process noise is too small gates the very ranges that
+    would show it. Leaves D H^T in ``f.xd`` and returns H D H^T (for :func:`sensitivity_update`)."""
+    st = f.state[0]
+    n = f.x.shape[0]
+    hdh = 0.0
+    for i in range(n):  # f.xd = D H^T
+        v = 0.0
+        for j in range(n):
+            v += f.D[i, j] * f.H[j]
+        f.xd[i] = v
+        hdh += f.H[i] * v
+    # (at most all of S: D is the slope of P at today's factor, and the factor moved while P grew)
+    share = min(st["q_scale"] * hdh / S, 1.0)
+    scale = st["q_scale"] * math.exp(c["q_rate"] * (min(nis, 9.0) - 1.0) * share)
+    scale = min(max(scale, c["q_scale_min"]), c["q_scale_max"])
+    st["q_scale"] = scale
+    for k in range(model.params.shape[0]):
+        if model.roles[k] == NOISE_LEARNED:
+            f.mp[k] = model.params[k] * scale
+    return hdh
+
+
+@kernel()
+def sensitivity_update(f, S, frozen, hdh):
+    """D after a used range, as P: D = (I - K H) D (I - K H)^T with its gain K = P H^T / S
+    (``frozen``: no gain), from D H^T in ``f.xd`` and H D H^T = ``hdh``."""
+    n = f.x.shape[0]
+    for i in range(n):
+        ki = 0.0 if i == frozen else f.PHt[i] / S
+        for j in range(n):
+            kj = 0.0 if j == frozen else f.PHt[j] / S
+            f.D[i, j] += hdh * ki * kj - ki * f.xd[j] - f.xd[i] * kj
 
 
 @kernel()
@@ -505,7 +592,7 @@ def _self_consistent(row, c):
 
 
 @kernel()
-def initiate(row, dt, scene, model, c, f, out):
+def initiate(row, dt, model, c, f, out):
     """One range before the filter started: start, as a restart does, only from a self-consistent
     fix (four ranges of which one is an NLoS range give a fix metres off, and a heading from it that
     never recovers). A model without a heading starts once ``len(f.fixes)`` such fixes agree
@@ -519,6 +606,7 @@ def initiate(row, dt, scene, model, c, f, out):
         _travel(st, f.u, dt)
     st["t_now"] = t
     fx, fy, rms = row[R_FIX_X], row[R_FIX_Y], row[R_FIX_RMS]
+    fz, fz_var = row[R_FIX_Z], row[R_FIX_Z_VAR]
     enough = row[R_ENOUGH] > 0
     consistent = _self_consistent(row, c)
     loose = False
@@ -526,13 +614,14 @@ def initiate(row, dt, scene, model, c, f, out):
         # Ranges too sparse for a fix in the epoch window (one anchor a second, round robin):
         # each anchor's latest range over the longer window, if they still agree.
         fx, fy, rms = row[R_WIN_X], row[R_WIN_Y], row[R_WIN_RMS]
+        fz, fz_var = row[R_WIN_Z], row[R_WIN_Z_VAR]
         consistent = loose = True
     if not consistent:
         return
-    tag_h = scene.tags[0, 2]
     if not needs_heading:
-        if _agreed_start(f.fixes, st, fx, fy, rms, c["init_spread"], f.order):
-            _start(f, model, st["start_x"], st["start_y"], tag_h, 0.0, 0.0, st["start_rms"])
+        if _agreed_start(f.fixes, st, fx, fy, rms, fz, fz_var, c["init_spread"], f.order):
+            x0, y0, z0, var_z = st["start_x"], st["start_y"], st["start_z"], st["start_z_var"]
+            _start(f, model, x0, y0, z0, var_z, 0.0, 0.0, st["start_rms"])
             _started(st, t, out)
         return
     if not st["have_start"]:
@@ -547,7 +636,7 @@ def initiate(row, dt, scene, model, c, f, out):
         heading = math.atan2(fy - st["start_y"], fx - st["start_x"]) + 0.5 * st["turned"] if moved else 0.0
         # A chord between fixes from stale ranges says little of the heading: leave it open.
         known = moved and not loose and not st["start_loose"]
-        _start(f, model, fx, fy, tag_h, heading, 0.3**2 if known else np.pi**2, rms)
+        _start(f, model, fx, fy, fz, fz_var, heading, 0.3**2 if known else np.pi**2, rms)
         _started(st, t, out)
 
 
@@ -559,7 +648,7 @@ def range_update(row, dt, scene, predict, model, stages, c, f, out):
     t = row[R_T]
     index = model.index
     if dt > 0:
-        predict(f.x, f.P, f.u, dt, model.params)
+        predict_step(predict, f, dt, c)
     st["t_now"] = t
     slot, tag = int(row[R_SLOT]), int(row[R_TAG])
     if index[I_OFFSET] >= 0 and not st["offset_open"]:
@@ -583,14 +672,17 @@ def range_update(row, dt, scene, predict, model, stages, c, f, out):
     # plain filter dragged by NLoS ranges predicts its line-of-sight ranges up to a metre or so
     # too long, and dropping those would leave it only the NLoS ones. (A lost filter sees such
     # ranges too; the divergence check still reads them and restarts it.)
-    if use and y < -max(c["short_sigmas"] * math.sqrt(S), c["short_floor"]):
+    short = y < -max(c["short_sigmas"] * math.sqrt(S), c["short_floor"])
+    long = y > max(c["long_sigmas"] * math.sqrt(S), c["long_floor"])
+    hdh = learn_process_noise(f, model, c, nis, S) if c["learn_q"] and not (short or long) else 0.0
+    if use and short:
         use = False
         gate_nis, gate_thr = nis, -c["short_sigmas"]
         f.events[0]["impossible_short_range"] += 1
     # A range longer than predicted by both many sigma and metres is no nominal range and no
     # multipath, and whatever the policy it is not used, and counted: a firmware outlier or a blocked
     # range of metres, which would drag a policy that weighs every range alike (``fixed``) away.
-    elif use and y > max(c["long_sigmas"] * math.sqrt(S), c["long_floor"]):
+    elif use and long:
         use = False
         gate_nis, gate_thr = nis, -c["long_sigmas"]
         f.events[0]["implausible_long_range"] += 1
@@ -598,13 +690,16 @@ def range_update(row, dt, scene, predict, model, stages, c, f, out):
     if use:
         # (The offset's evidence is weighed against the told sigma: a learned R holds the offset too.)
         offset = offset_range(f, index, slot, c, t, y, S0, c["sigma"] * c["sigma"])
-        update(f.x, f.P, y, f.H, f.PHt, S, R, f.work, index[I_OFFSET] if offset != OFFSET_MOVED else -1)
+        frozen = index[I_OFFSET] if offset != OFFSET_MOVED else -1
+        if c["learn_q"]:
+            sensitivity_update(f, S, frozen, hdh)
+        update(f.x, f.P, y, f.H, f.PHt, S, R, f.work, frozen)
         if offset == OFFSET_OPENED:
             f.x[index[I_OFFSET]] = st["offset_value"]
             f.P[index[I_OFFSET], index[I_OFFSET]] = c["offset_prior"]
     if c["learn_noise"]:
         learn_noise(f.anchors[slot], y, S0, sigma2, c)
-    watch(row, nis, c, index, f)
+    watch(row, nis, use, c, index, f)
     dg = out.diag[out.filled[1]]
     dg["t"], dg["slot"], dg["range"], dg["predicted"], dg["innovation"] = t, slot, z, h, y
     dg["S"], dg["nis"], dg["R"], dg["score"] = S, nis, R, row[R_SCORE]
@@ -645,13 +740,16 @@ def learn_noise(anchor, y, S0, sigma2, c):
 
 
 @kernel()
-def watch(row, nis, c, index, f):
+def watch(row, nis, used, c, index, f):
     """The divergence rule, on every range, used or gated (a lost filter gates everything away), with
     the R the policy chose: the filter is lost when most of the last ``divergence_window`` NIS lie
     above the bound while the ranges give a self-consistent fix, or when that many such fixes in a
-    row disagree with the state. Lost, it starts again from scratch, as at the beginning - a fix, and
-    a heading from the next metres of motion: resetting only the position keeps a heading that may
-    be half a turn off (a robot carried and turned), and a covariance that believes it."""
+    row disagree with the state, or when that many ranges in a row were not used - ranges too
+    sparse for any epoch's fix (a drone's one range a second) leave the first two rules blind, and a
+    filter that explains none of them is lost whatever the fixes say; as is one whose position
+    variance passes ``LOST_VARIANCE``. Lost, it starts again from scratch, as at the beginning - a
+    fix, and a heading from the next metres of motion: resetting only the position keeps a heading
+    that may be half a turn off (a robot carried and turned), and a covariance that believes it."""
     st = f.state[0]
     window, bound = c["divergence_window"], c["nis_bound"]
     # The last ``window`` NIS in a ring, with a running count of those above the bound.
@@ -672,10 +770,12 @@ def watch(row, nis, c, index, f):
         far = _fix_distance2(f.x, f.P, index, row[R_FIX_X], row[R_FIX_Y], row[R_FIX_RMS]) > FIX_FAR_D2
         st["fix_far"] = st["fix_far"] + 1 if far else 0
     nis_lost = st["nis_count"] == window and consistent and st["nis_above"] / window >= c["divergence_fraction"]
-    if nis_lost or st["fix_far"] >= window:
+    st["unused"] = 0 if used else st["unused"] + 1
+    spread = f.P[index[I_X], index[I_X]] + f.P[index[I_Y], index[I_Y]]
+    if nis_lost or st["fix_far"] >= window or st["unused"] >= window or spread > LOST_VARIANCE:
         st["initialised"], st["have_start"], st["n_fixes"] = False, False, 0
         st["travelled"], st["turned"] = 0.0, 0.0
-        st["nis_count"], st["nis_head"], st["nis_above"], st["fix_far"] = 0, 0, 0, 0
+        st["nis_count"], st["nis_head"], st["nis_above"], st["fix_far"], st["unused"] = 0, 0, 0, 0, 0
 
 
 @kernel()
@@ -813,12 +913,12 @@ def _run_chunk_signature(numba):
         named(Streams, f2, t.boolean, f2, t.boolean),
         named(Scene, f2, f2, f3, f1),
         t.FunctionType(predict_signature(numba)),
-        named(Model, f1, i1, f1),
+        named(Model, f1, i1, f1, f1),
         stages,
         records(CONFIG_DTYPE),
         named(
             Filter, f1, f2, f1, records(STATE_DTYPE), records(ANCHOR_DTYPE), f1, records(EVENTS_DTYPE),
-            f2, f1, f1, f2, f2,
+            f2, f1, f1, f2, f2, f1, f1, f2, f1,
         ),
         named(Outputs, f2, records(DIAG_DTYPE), f1, i1),
     )  # fmt: skip
@@ -861,10 +961,10 @@ def run_chunk(streams, scene, predict, model, stages, cfg, f, out):
             continue
         dt = t - t_now if math.isfinite(t_now) else 0.0
         if is_odo:
-            odometry_event(row, dt, predict, model, f, out)
+            odometry_event(row, dt, predict, c, f, out)
         elif _known_range(row, f.events):
             if st["initialised"]:
                 range_update(row, dt, scene, predict, model, stages, c, f, out)
             else:
-                initiate(row, dt, scene, model, c, f, out)
+                initiate(row, dt, model, c, f, out)
     return i, j

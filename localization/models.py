@@ -62,6 +62,9 @@ class StateIndex:
         return np.array([self.x, self.y, self.z, self.heading, self.offset], np.int64)
 
 
+NOISE_NONE, NOISE_LEARNED, NOISE_OTHER = 0.0, 1.0, 2.0  # (MotionModel.noise_roles)
+
+
 class MotionModel:
     """The contract of a motion model; subclasses set the attributes and the two predictions.
 
@@ -91,6 +94,13 @@ class MotionModel:
     def params(self) -> np.ndarray:
         """The float parameters ``compiled`` reads."""
         raise NotImplementedError
+
+    def noise_roles(self) -> np.ndarray:
+        """What each of :meth:`params` is to a learned process noise (``Config.learn_q``):
+        ``NOISE_LEARNED``, a process noise intensity the learned factor scales; ``NOISE_OTHER``, another
+        noise (the range offset's walk), left as it is; ``NOISE_NONE``, no noise (a dimension). A model
+        without a learned entry (the odometry models: their noise is the odometry's) learns none."""
+        return np.full(len(self.params()), NOISE_NONE)
 
     def initial_variances(self) -> np.ndarray:
         """Variances (dim,) of a fresh start for the states that are neither position nor heading
@@ -388,6 +398,9 @@ class ConstantVelocity(MotionModel):
     def params(self) -> np.ndarray:
         return np.array([self.q, self.dims, RANGE_OFFSET.q])
 
+    def noise_roles(self) -> np.ndarray:
+        return np.array([NOISE_LEARNED, NOISE_NONE, NOISE_OTHER])
+
     def initial_variances(self) -> np.ndarray:
         # Speeds within ~1 m/s of rest; the offset closed until the ranges show one (kernel.offset_range).
         return np.r_[np.zeros(self.dims), np.ones(self.dims), [0.0] * self.offset]
@@ -451,6 +464,9 @@ class ConstantTurnRate(MotionModel):
 
     def params(self) -> np.ndarray:
         return np.array([self.q, self.q_turn, RANGE_OFFSET.q])
+
+    def noise_roles(self) -> np.ndarray:
+        return np.array([NOISE_LEARNED, NOISE_LEARNED, NOISE_OTHER])
 
     def initial_variances(self) -> np.ndarray:
         # Speeds within ~1 m/s and turn rates within ~0.5 rad/s of rest; the offset closed.

@@ -166,6 +166,76 @@ def _gauss_newton(anchors, ranges, tag_height, x, iterations, rms, follow):
         rms[e] = math.sqrt(_pairwise_sum(terms, 0, 0, n) / max(used, 1))
 
 
+def gauss_newton_3d(
+    anchors: np.ndarray, ranges: np.ndarray, x0: np.ndarray, iterations: int = 15, follow: float = 0.0
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Least-squares 3-D positions for E epochs, where the tag's height is not known: as
+    :func:`gauss_newton` (ranges (E, n), NaN for missing; x0 (E, 3); the step tolerance and
+    ``follow``), from four anchors on. Returns positions (E, 3), the RMS residual, and each fix's
+    height dilution sqrt((J^T J)^-1_zz): the height's sd per metre of range noise (anchors nearly
+    at one height see the height poorly, and not at all in their own plane)."""
+    x = np.array(x0, float, copy=True, order="C").reshape(-1, 3)
+    rms, z_dop = np.empty(len(x)), np.empty(len(x))
+    run = _gauss_newton_3d.native if jit.runs_compiled(len(x)) else _gauss_newton_3d.python
+    r = np.ascontiguousarray(ranges, float).reshape(len(x), -1)
+    run(np.ascontiguousarray(anchors, float), r, x, int(iterations), rms, z_dop, float(follow))
+    return x, rms, z_dop
+
+
+@kernel(error_model="numpy")
+def _gauss_newton_3d(anchors, ranges, x, iterations, rms, z_dop, follow):
+    """In place, as :func:`_gauss_newton` in three dimensions (the 3x3 normal equations by their
+    adjugate, with the same tiny ridge)."""
+    n = anchors.shape[0]
+    for e in range(x.shape[0]):
+        p0, p1, p2 = x[e, 0], x[e, 1], x[e, 2]
+        if follow > 0 and e > 0 and rms[e - 1] < follow:
+            p0, p1, p2 = x[e - 1, 0], x[e - 1, 1], x[e - 1, 2]
+        izz = math.inf
+        steps, done = 0, False
+        while True:  # each pass measures the fix where it is, then steps unless done
+            a00 = a01 = a02 = a11 = a12 = a22 = g0 = g1 = g2 = ss = 0.0
+            used = 0
+            for i in range(n):
+                r = ranges[e, i]
+                if not math.isfinite(r):
+                    continue
+                d0, d1, d2 = p0 - anchors[i, 0], p1 - anchors[i, 1], p2 - anchors[i, 2]
+                pred = math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
+                inv = 1.0 / max(pred, 1e-6)
+                j0, j1, j2 = d0 * inv, d1 * inv, d2 * inv
+                res = r - pred
+                a00 += j0 * j0
+                a01 += j0 * j1
+                a02 += j0 * j2
+                a11 += j1 * j1
+                a12 += j1 * j2
+                a22 += j2 * j2
+                g0 += j0 * res
+                g1 += j1 * res
+                g2 += j2 * res
+                ss += res * res
+                used += 1
+            a00 += 1e-9
+            a11 += 1e-9
+            a22 += 1e-9
+            c00, c01, c02 = a11 * a22 - a12 * a12, a02 * a12 - a01 * a22, a01 * a12 - a02 * a11
+            c11, c12, c22 = a00 * a22 - a02 * a02, a01 * a02 - a00 * a12, a00 * a11 - a01 * a01
+            det = a00 * c00 + a01 * c01 + a02 * c02
+            izz = c22 / det
+            rms[e] = math.sqrt(ss / max(used, 1))
+            if done or steps == iterations:
+                break
+            s0 = (c00 * g0 + c01 * g1 + c02 * g2) / det
+            s1 = (c01 * g0 + c11 * g1 + c12 * g2) / det
+            s2 = (c02 * g0 + c12 * g1 + c22 * g2) / det
+            p0, p1, p2 = p0 + s0, p1 + s1, p2 + s2
+            steps += 1
+            done = abs(s0) < STEP_TOLERANCE and abs(s1) < STEP_TOLERANCE and abs(s2) < STEP_TOLERANCE
+        x[e, 0], x[e, 1], x[e, 2] = p0, p1, p2
+        z_dop[e] = math.sqrt(max(izz, 0.0))
+
+
 # Two fixes more than MIRROR_DISTANCE apart are told apart by one epoch's ranges when their sums of
 # squared residuals differ by more than MIRROR_EVIDENCE sigma^2. Chosen on the nominal maps of
 # generated rooms 20-199 (gating, seed 0; neither tuning nor report rooms): filters lost for good
@@ -267,6 +337,28 @@ def multistart_fix(
     k = np.flatnonzero(sure)
     last_sure = fixes[best[k[-1]], k[-1]] if len(k) else prior
     return fixes[best, e], rmss[best, e], ambiguous, last_sure
+
+
+# Where the tag's height is not known, its first fix starts this far below the anchors' mean height:
+# anchors hang high, tags move below them, and anchors nearly at one height leave a mirror image of
+# the fix above their plane that fits as well (Gauss-Newton stays on the side it starts on).
+BELOW_ANCHORS = 1.0  # [m]
+
+
+def fix_3d(
+    anchors: np.ndarray, ranges: np.ndarray, sigma: float, start: tuple[np.ndarray, float] | None = None
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """3-D fixes where the tag's height is not known (:func:`gauss_newton_3d`), the epochs in a chain
+    as :func:`multistart_fix`'s (``start``: the fix before them and its RMS residual), the first
+    from below the anchors (``BELOW_ANCHORS``). Returns positions (E, 3), RMS residuals, and each
+    height's variance: (the RMS, at least 0.1 m, as a start takes it) times the height dilution,
+    squared."""
+    c = np.asarray(anchors, float)
+    x0 = np.tile([c[:, 0].mean(), c[:, 1].mean(), c[:, 2].mean() - BELOW_ANCHORS], (len(ranges), 1))
+    if start is not None and start[1] < FOLLOW_SIGMAS * sigma and len(start[0]) == 3:
+        x0[0] = start[0]
+    p, rms, z_dop = gauss_newton_3d(anchors, ranges, x0, follow=FOLLOW_SIGMAS * sigma)
+    return p, rms, (np.maximum(rms, 0.1) * z_dop) ** 2
 
 
 def epoch_matrix(t: np.ndarray, slot: np.ndarray, values: np.ndarray, n_slots: int, window: float) -> np.ndarray:

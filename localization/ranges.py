@@ -12,7 +12,7 @@ from data.calibration import ScoreScale, calibrate, synthetic_biases
 from data.plugins import Registry
 from data.recording import Recording, Table, id_slots, tag_slots
 from localization import kernel
-from localization.multilateration import epoch_matrix, leave_one_out_residuals, multistart_fix
+from localization.multilateration import epoch_matrix, fix_3d, leave_one_out_residuals, multistart_fix
 from localization.policies import Chain, PolicyInputs, oracle_truth, require_scores
 
 # The range std [m] where neither the user nor the recording (``range_variance``) gives one.
@@ -63,6 +63,10 @@ class RangeRows:
     window_fixes: np.ndarray
     window_rms: np.ndarray
     ambiguous: np.ndarray  # the epoch window's fix has a mirror image the ranges cannot tell from it
+    # Each fix's tag height and its variance [m, m^2]: fitted (``gauss_newton_3d``) where the height
+    # is not known, else the known height with no variance; the same over the init window.
+    heights: np.ndarray  # (n, 2)
+    window_heights: np.ndarray
 
 
 # A scorer gives each range row's error estimate [m] (NaN: none): the small interface to any detector.
@@ -115,8 +119,11 @@ class RangeContext:
         init_window: float | None = None,
         tags: Table | None = None,
         sigma: float = DEFAULT_SIGMA,
+        height_known: bool = True,
     ):
-        self.tags = tags  # the recording's tags.csv (None: one tag)
+        self.tags = tags
+        # Where the tag's height is not known, the fixes are 3-D (from four anchors on).
+        self.height_known = height_known  # the recording's tags.csv (None: one tag)
         self.sigma = sigma  # the range std the fixes' evidence is weighed in (``multistart_fix``)
         self.scorers = {**{name: make() for name, make in SCORERS.items()}, **(scorers or {})}
         require_scores(chain, self.scorers)
@@ -136,18 +143,20 @@ class RangeContext:
         rows = chunk if self.tail is None or not len(self.tail) else Table.concat([self.tail, chunk])
         slot = id_slots(self.anchor_ids, rows.anchor_id)
         fresh = np.arange(len(rows)) >= len(rows) - len(chunk)  # the context rows in front were seen
-        m, enough, fixes, fix_rms, ambiguous = self._fixes(rows, slot, self.window, fresh, fresh)
-        w_enough, w_fixes, w_rms = enough, fixes, fix_rms
+        m, enough, fixes, fix_rms, ambiguous, heights = self._fixes(rows, slot, self.window, fresh, fresh)
+        w_enough, w_fixes, w_rms, w_heights = enough, fixes, fix_rms, heights
         if self.init_window > self.window and not enough[fresh].all():
             # Rows without a fix in the epoch window get one over the longer init window.
             lack = ~enough & fresh
-            _, more, more_fixes, more_rms, _ = self._fixes(rows, slot, self.init_window, lack, fresh, keep=False)
+            _, more, more_fixes, more_rms, _, more_h = self._fixes(rows, slot, self.init_window, lack, fresh, False)
             w_enough = enough | more
             w_fixes = np.where(enough[:, None], fixes, more_fixes)
             w_rms = np.where(enough, fix_rms, more_rms)
+            w_heights = np.where(enough[:, None], heights, more_h)
         return RangeRows(
-            rows, slot, m, enough, fixes, fix_rms, self.anchors, self.tag_height, w_enough, w_fixes, w_rms, ambiguous
-        )
+            rows, slot, m, enough, fixes, fix_rms, self.anchors, self.tag_height, w_enough, w_fixes, w_rms,
+            ambiguous, heights, w_heights,
+        )  # fmt: skip
 
     def _fixes(
         self,
@@ -169,23 +178,29 @@ class RangeContext:
         idx = np.flatnonzero(finite)
         if len(idx):
             m[idx] = epoch_matrix(rows.t[idx], slot[idx], rows.range[idx], len(self.anchors), window)
-        enough = np.sum(np.isfinite(m), axis=1) >= 3
+        enough = np.sum(np.isfinite(m), axis=1) >= (3 if self.height_known else 4)
         if where is not None:
             enough &= where
         fixes = np.full((n, 2), np.nan)
         fix_rms = np.full(n, np.nan)
         ambiguous = np.zeros(n, bool)
+        heights = np.column_stack([np.full(n, self.tag_height), np.zeros(n)])
         if enough.any():
-            f = None if fresh is None else fresh[enough]
             start = self.last_fix if keep else None
-            fixes[enough], fix_rms[enough], ambiguous[enough], last = multistart_fix(
-                self.anchors, m[enough], self.tag_height, self.sigma, self.last_sure, f, start
-            )
+            if self.height_known:
+                f = None if fresh is None else fresh[enough]
+                fixes[enough], fix_rms[enough], ambiguous[enough], last = multistart_fix(
+                    self.anchors, m[enough], self.tag_height, self.sigma, self.last_sure, f, start
+                )
+                last_fix = fixes[enough][-1]
+            else:
+                p, fix_rms[enough], z_var = fix_3d(self.anchors, m[enough], self.sigma, start)
+                fixes[enough], heights[enough] = p[:, :2], np.column_stack([p[:, 2], z_var])
+                last, last_fix = self.last_sure, p[-1]
             if keep:
                 self.last_sure = last
-                k = np.flatnonzero(enough)[-1]
-                self.last_fix = (fixes[k], fix_rms[k])
-        return m, enough, fixes, fix_rms, ambiguous
+                self.last_fix = (last_fix, fix_rms[enough][-1])
+        return m, enough, fixes, fix_rms, ambiguous, heights
 
     def buffer(self, chunk: Table) -> np.ndarray:
         """Range rows of the compiled loop for ``chunk`` (see ``kernel``)."""
@@ -210,6 +225,8 @@ class RangeContext:
         buf[:, kernel.R_WIN_X : kernel.R_WIN_Y + 1] = rows.window_fixes
         buf[:, kernel.R_WIN_RMS] = rows.window_rms
         buf[:, kernel.R_WIN_ENOUGH] = rows.window_enough
+        buf[:, kernel.R_FIX_Z : kernel.R_FIX_Z_VAR + 1] = rows.heights
+        buf[:, kernel.R_WIN_Z : kernel.R_WIN_Z_VAR + 1] = rows.window_heights
         buf[:, kernel.R_TAG] = tag_slots(self.tags, rows.table)
         # The next chunk's context: the last finite row of every anchor.
         last = [np.flatnonzero(finite & (rows.slot == s)) for s in range(len(self.anchors))]

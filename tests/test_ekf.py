@@ -556,14 +556,15 @@ def _slipping(rec: Recording) -> Recording:
 
 @pytest.mark.parametrize(
     "case",
-    ["policies", "offset", "calibration", "two-tags", "no-odometry", "radio-map", "restart", "labyrinth"],
+    ["policies", "offset", "calibration", "two-tags", "no-odometry", "radio-map", "restart", "labyrinth", "flight"],
 )
 def test_the_interpreted_loop_gives_the_compiled_loops_bits(case: str, monkeypatch, request) -> None:
     """The loop's two ways of running (``localization.jit``) agree bit for bit - states,
     covariances, every diagnostic, the event counts - through each branch of the kernel: every
     stage of the policies, the range offset opening, lever arms, a model without heading, the
     radio map's reads, a lost filter's restart; and real ranges (Labyrinth: the start from the
-    longer window's fix, the offset opening on its 10 cm)."""
+    longer window's fix, the offset opening on its 10 cm); a drone's flight (3-D fixes where the
+    height is unsaid, the process noise learned)."""
     from data.radiomap import fit_radio_map
 
     rec = simulate_trajectory("case-b", 7, duration=40.0)
@@ -589,6 +590,10 @@ def test_the_interpreted_loop_gives_the_compiled_loops_bits(case: str, monkeypat
         radio_map = fit_radio_map([simulate_trajectory("nominal", s, duration=40.0) for s in (1, 2)])
         runs.append(_both_ways(monkeypatch, rec, "map+gating", radio_map=radio_map))
         assert np.any(runs[0][0].diagnostics["bias_correction"] != 0)
+    elif case == "flight":
+        flight = simulate_trajectory("drone", 3, path="flight", duration=30.0, twr_rate_hz=10.0)
+        runs.append(_both_ways(monkeypatch, flight, "gating", config=Config(learn_q=True)))
+        runs.append(_both_ways(monkeypatch, flight, "robust", config=Config(learn_q=True, learn_noise=True)))
     elif case == "restart":
         runs.append(_both_ways(monkeypatch, _slipping(simulate_trajectory("nominal", 11, duration=80.0)), "gating"))
         assert any(t > 42 for t in runs[0][0].events["reinitialisations"])

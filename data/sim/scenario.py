@@ -21,7 +21,11 @@ from data.sim.geometry import Box, Face
 from data.sim.materials import MATERIALS, Material
 from data.tomlfile import TomlTable
 
-BUILTIN = ("nominal", "case-a", "case-b", "case-c")
+BUILTIN = ("nominal", "case-a", "case-b", "case-c")  # the paper's office and its three cases
+# Built-in rooms for other platforms than the paper's robot (their trajectories: ``PATHS``' static and
+# flight): a tag on a stand behind obstacles, a drone's flight hall.
+PLATFORMS = ("static-tag", "drone")
+NAMED = BUILTIN + PLATFORMS
 
 _TOP_KEYS = {
     "name",
@@ -142,11 +146,11 @@ def _builtin_path(name: str) -> Path:
 
 def resolve(name_or_path: str | Path) -> Path:
     """A built-in scenario name or a path to a TOML file."""
-    if str(name_or_path) in BUILTIN:
+    if str(name_or_path) in NAMED:
         return _builtin_path(str(name_or_path))
     p = Path(name_or_path)
     if not p.is_file():
-        raise ScenarioError(f"{p}: no such scenario file (built-in scenarios: {', '.join(BUILTIN)})")
+        raise ScenarioError(f"{p}: no such scenario file (built-in scenarios: {', '.join(NAMED)})")
     return p
 
 
@@ -163,7 +167,7 @@ def read_document(path: Path, seen: tuple[Path, ...] = ()) -> dict:
     parent_ref = doc.pop("extends", None)
     if parent_ref is None:
         return doc
-    parent_path = _builtin_path(parent_ref) if parent_ref in BUILTIN else (path.parent / parent_ref)
+    parent_path = _builtin_path(parent_ref) if parent_ref in NAMED else (path.parent / parent_ref)
     if not parent_path.is_file():
         raise ScenarioError(f"{path.name}: extends '{parent_ref}', which is neither built in nor a file")
     parent = read_document(parent_path, (*seen, path.resolve()))

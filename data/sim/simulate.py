@@ -12,6 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from data.errors import ScenarioError
 from data.recording import ANCHORS, GRID, GROUND_TRUTH, ODOMETRY, RANGES, TAGS, Recording, Table, make_table, tag_arms
 from data.sim.channel import WAVELENGTH, BoxSet, diffuse_taps, specular_paths
 from data.sim.geometry import Box, segment_box_lengths
@@ -22,7 +23,11 @@ from data.sim.scenario import Radio, Scenario
 
 SIMULATOR_VERSION = 2
 NOMINAL_RANGE_STD = 0.05  # [m]
-PATHS = ("lawnmower", "loop", "random")
+PATHS = ("lawnmower", "loop", "random", "static", "flight")
+# Paths of a tag without wheels under it: a tag on a stand and a drone. Their recordings have no
+# odometry and do not say the tag's height (its ground truth has it).
+UNWHEELED = ("static", "flight")
+FLIGHT_HEIGHTS = (0.5, 2.5)  # [m] the flight's waypoints' heights (held 0.3 m under the ceiling)
 
 
 @dataclass(frozen=True)
@@ -255,6 +260,11 @@ def waypoints(scenario: Scenario, path: str, rng: np.random.Generator) -> np.nda
         return np.array([(x0, y0), (x1, y0), (x1, y1), (x0, y1), (x0, y0)])
     if path == "random":
         return rng.uniform([x0, y0], [x1, y1], size=(40, 2))
+    if path == "static":  # the grid's middle, where the tag stands the whole time
+        return np.array([[(x0 + x1) / 2, (y0 + y1) / 2, scenario.robot.tag_height]])
+    if path == "flight":
+        lo, hi = FLIGHT_HEIGHTS[0], min(FLIGHT_HEIGHTS[1], scenario.size[2] - 0.3)
+        return rng.uniform([x0, y0, lo], [x1, y1, hi], size=(40, 3))
     raise ValueError(f"unknown path {path!r} (known: {', '.join(PATHS)})")
 
 
@@ -285,6 +295,33 @@ def drive(wps: np.ndarray, speed: float, duration: float, dt: float = 0.01) -> d
     return {"t": np.arange(n) * dt, "x": x, "y": y, "theta": th, "v": v, "omega": w}
 
 
+def fly(wps: np.ndarray, speed: float, duration: float, dt: float = 0.01) -> dict[str, np.ndarray]:
+    """A tag without wheels through 3-D waypoints (a drone; one waypoint: a tag on a stand): its
+    velocity turns towards the next waypoint at ``speed`` with a 0.5 s lag, so the path bends
+    smoothly. The same keys as :func:`drive`, and z; the heading is the direction of travel."""
+    n = int(round(duration / dt)) + 1
+    p = np.empty((n, 3))
+    p[0] = wps[0]
+    v = np.zeros(3)
+    vs = np.zeros((n, 3))
+    target = 1 % len(wps)
+    for k in range(n - 1):
+        if len(wps) > 1 and np.linalg.norm(wps[target] - p[k]) < 0.15:
+            target = (target + 1) % len(wps)
+        want = wps[target] - p[k]
+        dist = np.linalg.norm(want)
+        desired = want / dist * min(speed, dist) if dist > 1e-9 else np.zeros(3)
+        v = v + (desired - v) * (dt / 0.5)
+        vs[k] = v
+        p[k + 1] = p[k] + v * dt
+    theta = np.unwrap(np.arctan2(vs[:, 1], vs[:, 0]))
+    speed_xy = np.hypot(vs[:, 0], vs[:, 1])
+    return {
+        "t": np.arange(n) * dt, "x": p[:, 0], "y": p[:, 1], "z": p[:, 2], "theta": theta,
+        "v": speed_xy, "omega": np.r_[np.diff(theta) / dt, 0.0],
+    }  # fmt: skip
+
+
 def simulate_trajectory(
     scenario: Scenario | str,
     seed: int,
@@ -306,12 +343,22 @@ def simulate_trajectory(
     ``tags``: several tags on the robot (a ``tags.csv`` table, or an (n, 3) array of body-frame
     x forward, y left and height z, named "1" ... "n"); the round robin then runs over every anchor
     of the first tag, then of the second, ... and the recording names them (``tags.csv``, a ranges
-    column ``tag_id``). None: one tag at the robot's centre, at the scenario's tag height."""
+    column ``tag_id``). None: one tag at the robot's centre, at the scenario's tag height.
+
+    ``path`` ``static`` or ``flight`` (``UNWHEELED``): one tag without wheels under it, standing in
+    the grid's middle or flying (:func:`fly`, at the robot's speed); the recording has no odometry
+    and does not say the tag's height."""
     sc = load_scenario(scenario) if isinstance(scenario, str) else scenario
     if path not in PATHS:
         raise ValueError(f"unknown path {path!r} (known: {', '.join(PATHS)})")
+    wheeled = path not in UNWHEELED
+    if not wheeled and tags is not None:
+        raise ScenarioError(f"--path {path} carries one tag: several tags (--tags) ride on a robot")
     s_day, s_path, s_odo, s_meas, s_mocap = np.random.SeedSequence(seed).spawn(5)
-    truth = drive(waypoints(sc, path, np.random.default_rng(s_path)), sc.robot.speed, duration)
+    wps = waypoints(sc, path, np.random.default_rng(s_path))
+    truth = drive(wps, sc.robot.speed, duration) if wheeled else fly(wps, sc.robot.speed, duration)
+    if wheeled:
+        truth["z"] = np.full(len(truth["t"]), sc.robot.tag_height)
     dt = truth["t"][1]
 
     # Wheel odometry: per-wheel radius errors and a wheel-base error make dead reckoning drift.
@@ -357,7 +404,7 @@ def simulate_trajectory(
         [
             np.interp(t_twr, truth["t"], truth["x"]) + c * lx - s * ly,
             np.interp(t_twr, truth["t"], truth["y"]) + s * lx + c * ly,
-            arms[tidx, 2],
+            arms[tidx, 2] if wheeled else np.interp(t_twr, truth["t"], truth["z"]),
         ]
     )
     sim = Simulator(sc, make_day(sc, int(np.random.default_rng(s_day).integers(2**31))))
@@ -385,25 +432,29 @@ def simulate_trajectory(
         t=truth["t"][sel],
         x=truth["x"][sel] + mc_rng.normal(0, 0.001, len(sel)),
         y=truth["y"][sel] + mc_rng.normal(0, 0.001, len(sel)),
-        z=np.full(len(sel), sc.robot.tag_height) + mc_rng.normal(0, 0.001, len(sel)),
+        z=truth["z"][sel] + mc_rng.normal(0, 0.001, len(sel)),
         yaw=np.angle(np.exp(1j * (truth["theta"][sel] + mc_rng.normal(0, np.radians(0.2), len(sel))))),
     )
+    meta = _scenario_meta(
+        sc,
+        seed,
+        "trajectory",
+        path=path,
+        duration_s=duration,
+        lost_measurements=lost,
+        person_in_room=sim.day.person is not None,
+        cir_length=int(cir.shape[1]),
+    )
+    if wheeled:
+        meta["odometry_truth"] = {"wheel_base": b_true, "scale_right": scale_r, "scale_left": scale_l}
+    else:
+        del meta["tag_height"]  # as a tag on a stand or a drone's log comes: the height unsaid
     return Recording(
         anchors=_anchor_table(sc),
         ranges=ranges,
-        odometry=odometry,
+        odometry=odometry if wheeled else None,
         ground_truth=gt,
         cir=cir,
-        meta=_scenario_meta(
-            sc,
-            seed,
-            "trajectory",
-            path=path,
-            duration_s=duration,
-            lost_measurements=lost,
-            person_in_room=sim.day.person is not None,
-            cir_length=int(cir.shape[1]),
-            odometry_truth={"wheel_base": b_true, "scale_right": scale_r, "scale_left": scale_l},
-        ),
+        meta=meta,
         tags=tags,
     )

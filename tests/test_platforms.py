@@ -1,0 +1,166 @@
+"""Platforms other than the paper's robot: a tag on a stand and a drone, whose logs carry no odometry
+and do not say the tag's height - the simulator's cases, the 3-D fixes, and what ``auto`` runs."""
+
+from __future__ import annotations
+
+import itertools
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from data.sim import simulate_trajectory
+from eval.association import associate
+from localization.ekf import Config, Run, localize
+from localization.multilateration import gauss_newton_3d
+
+
+def _ate(res, rec) -> float:
+    gt = rec.ground_truth
+    pairs = associate(res.t, res.position[:, :2], gt.t, np.column_stack([gt.x, gt.y]))
+    return float(np.sqrt(np.mean(np.sum((pairs.estimate - pairs.truth) ** 2, axis=1))))
+
+
+def test_3d_fixes_known_answers() -> None:
+    """Noise-free ranges give the tag to a nanometre, its height too; anchors at nearly one height
+    leave a mirror image above their plane, and a start below finds the tag below; their height
+    dilution is larger than that of anchors spread in height."""
+    tag = np.array([2.5, 2.0, 0.75])
+    spread = np.array([[0, 0, 0.3], [6, 0, 2.8], [6, 5, 1.2], [0, 5, 2.5], [3, -1, 0.5], [3, 6, 2.9]])
+    flat = np.column_stack([spread[:, :2], [1.6, 1.9, 1.7, 1.8, 1.75, 1.65]])
+    for anchors in (spread, flat):
+        d = np.linalg.norm(anchors - tag, axis=1)[None]
+        below = np.array([[3.0, 2.5, anchors[:, 2].mean() - 1.0]])
+        p, rms, _ = gauss_newton_3d(anchors, d, below)
+        np.testing.assert_allclose(p[0], tag, atol=1e-9)
+        assert rms[0] < 1e-9
+    d = np.linalg.norm(flat - tag, axis=1)[None]
+    above, _, _ = gauss_newton_3d(flat, d, np.array([[3.0, 2.5, 2.8]]))
+    assert above[0, 2] > 2.2  # the mirror image, above the anchors' plane
+    dop = [gauss_newton_3d(a, np.linalg.norm(a - tag, axis=1)[None], np.array([[3.0, 2.5, 0.5]]))[2][0]
+           for a in (spread, flat)]  # fmt: skip
+    assert dop[1] > dop[0]
+
+
+def test_the_static_tag_scenario() -> None:
+    """The stand behind furniture: no odometry, the height unsaid (ground truth has it), three anchors'
+    ranges 0.1-0.2 m long and the others' within 5 cm, the ranges scattering ~2 cm."""
+    rec = simulate_trajectory("static-tag", 0, path="static", duration=60.0, twr_rate_hz=2.5)
+    assert rec.odometry is None and "tag_height" not in rec.meta and not rec.height_known
+    assert np.ptp(rec.ground_truth.x) < 0.01 and abs(np.mean(rec.ground_truth.z) - 0.75) < 0.01
+    r = rec.ranges
+    bias = np.array([np.mean(r.bias[r.anchor_id == a]) for a in rec.anchor_ids])
+    scatter = np.array([np.std(r.range[r.anchor_id == a]) for a in rec.anchor_ids])
+    assert np.all((bias[:3] > 0.1) & (bias[:3] < 0.2)) and np.all(np.abs(bias[3:]) < 0.05)
+    assert np.all(scatter[3:] < 0.04)
+
+
+def test_the_flight_goes_up_and_down() -> None:
+    rec = simulate_trajectory("drone", 0, path="flight", duration=60.0, twr_rate_hz=10.0)
+    assert rec.odometry is None and not rec.height_known
+    z = rec.ground_truth.z
+    assert z.min() < 1.2 and z.max() > 1.8 and z.max() < 2.6
+    with pytest.raises(Exception, match="carries one tag"):
+        simulate_trajectory("drone", 0, path="flight", duration=5.0, tags=np.array([[0.1, 0, 0.3], [-0.1, 0, 0.3]]))
+
+
+def test_auto_runs_a_height_state_where_the_height_is_unsaid() -> None:
+    """No odometry and no tag height: ``auto`` runs cv3d+offset, started from 3-D fixes, and says why;
+    a model without a height state on such a log says what it assumes."""
+    rec = simulate_trajectory("drone", 1, path="flight", duration=30.0, twr_rate_hz=10.0)
+    run = Run(rec, False, "gating")
+    assert run.motion.name == "cv3d+offset" and "no tag height" in run.motion_reason
+    assert not run.context.height_known and run.warnings == []
+    flat = Run(rec, False, "gating", config=Config(motion="cv2d"))
+    assert any("does not say the tag's height" in w for w in flat.warnings)
+    res = localize(rec, "gating")
+    gz = np.interp(res.t, rec.ground_truth.t, rec.ground_truth.z)
+    assert np.sqrt(np.mean((res.position[:, 2] - gz) ** 2)) < 0.6  # the height followed (anchors at 2.0-2.6 m)
+
+
+@pytest.mark.parametrize("seed,rate", [(0, 20.0), (1, 5.0)])
+def test_a_drone_flight_default_is_near_the_best_model_and_policy(seed: int, rate: float) -> None:
+    """Issue 30's drone: the default's ATE within 1.2 x the best of {cv2d, cv3d} x {fixed, gating,
+    robust} (cv2d, on a height nobody gave, mostly never starts)."""
+    rec = simulate_trajectory("drone", seed, path="flight", duration=60.0, twr_rate_hz=rate)
+    default = _ate(localize(rec, "gating"), rec)
+    best = np.inf
+    for motion, policy in itertools.product(("cv2d", "cv3d"), ("fixed", "gating", "robust")):
+        try:
+            best = min(best, _ate(localize(rec, policy, config=Config(motion=motion)), rec))
+        except Exception:  # (the filter never initialised)
+            continue
+    assert default <= 1.2 * best, (default, best)
+
+
+def test_a_static_tag_makes_no_excursion() -> None:
+    """The stand: after 5 s the default never strays a metre (it did 47 m on the real log this case
+    is made after). Its ATE is about 2 x the least-squares fix of the mean ranges (a constant
+    velocity's process noise lets it follow each NLoS range): held below 2.5 x here, not yet
+    issue 30's 1.2 x."""
+    rec = simulate_trajectory("static-tag", 2, path="static", duration=120.0, twr_rate_hz=2.5)
+    res = localize(rec, "gating")
+    truth = np.array([np.mean(rec.ground_truth.x), np.mean(rec.ground_truth.y)])
+    err = np.linalg.norm(res.position[:, :2] - truth, axis=1)
+    assert err[res.t > 5].max() < 1.0
+    r = rec.ranges
+    mean = np.array([[np.mean(r.range[r.anchor_id == a]) for a in rec.anchor_ids]])
+    a = rec.anchor_positions
+    ls, _, _ = gauss_newton_3d(a, mean, np.array([[*a[:, :2].mean(axis=0), a[:, 2].mean() - 1.0]]))
+    assert np.sqrt(np.mean(err**2)) < 2.5 * np.linalg.norm(ls[0, :2] - truth)
+
+
+def test_simulate_and_localize_a_flight_from_the_command_line(tmp_path) -> None:
+    cli = [sys.executable, "-m", "eval.cli"]
+    rec = tmp_path / "flight"
+    subprocess.run(
+        [*cli, "simulate", "drone", "--kind", "trajectory", "--path", "flight", "--rate", "10", "--duration", "30",
+         "--out", str(rec)], check=True, capture_output=True,
+    )  # fmt: skip
+    p = subprocess.run([*cli, "localize", str(rec), "--out", str(tmp_path / "run")], capture_output=True, text=True)
+    assert p.returncode == 0, p.stderr
+    assert "motion auto: cv3d+offset (no odometry and no tag height in meta.json" in p.stdout
+    flat = subprocess.run(
+        [*cli, "localize", str(rec), "--motion", "cv2d", "--out", str(tmp_path / "flat")],
+        capture_output=True,
+        text=True,
+    )
+    assert flat.returncode == 2 and "Traceback" not in flat.stderr
+    assert "does not say the tag's height" in flat.stderr and not (tmp_path / "flat").exists()
+
+
+def test_the_process_noise_learned_on_a_static_tag() -> None:
+    """``learn_q``: a tag that stands still shows innovations smaller than a walking pace's process
+    noise predicts, and the factor on it falls by orders of magnitude; the ATE falls by a third."""
+    rec = simulate_trajectory("static-tag", 1, path="static", duration=120.0, twr_rate_hz=2.5)
+    truth = np.array([np.mean(rec.ground_truth.x), np.mean(rec.ground_truth.y)])
+    run = Run(rec, False, "gating", config=Config(learn_q=True))
+    learned = run.result(list(run.chunks([], [rec.ranges])))
+    told = localize(rec, "gating")
+    factor = run.localizer.estimates()["process noise / told"][0]
+    assert factor < 0.02
+    rms = [np.sqrt(np.mean(np.sum((r.position[:, :2] - truth) ** 2, axis=1))) for r in (learned, told)]
+    assert rms[0] < 0.75 * rms[1]
+
+
+def test_the_learned_process_noise_leaves_the_odometry_models_alone() -> None:
+    """An odometry model's process noise is the odometry's: ``learn_q`` changes nothing there."""
+    rec = simulate_trajectory("nominal", 2, duration=30.0)
+    a, b = localize(rec, "gating"), localize(rec, "gating", config=Config(learn_q=True))
+    np.testing.assert_array_equal(a.x, b.x)
+    np.testing.assert_array_equal(a.P, b.P)
+
+
+def test_a_filter_lost_between_sparse_ranges_starts_again() -> None:
+    """One range every half second over eight anchors: no epoch holds a fix, so the NIS and fix
+    rules cannot see the filter lose the drone (it flew off to 50 m, "0 re-initialisations"); the
+    ranges it no longer uses, or its position variance, do - it restarts and finds the drone again."""
+    rec = simulate_trajectory("drone", 2, path="flight", duration=90.0, twr_rate_hz=2.0)
+    res = localize(rec, "gating")
+    assert res.events["reinitialisations"]
+    gt = rec.ground_truth
+    late = res.t > 70.0
+    err = np.hypot(res.position[late, 0] - np.interp(res.t[late], gt.t, gt.x),
+                   res.position[late, 1] - np.interp(res.t[late], gt.t, gt.y))  # fmt: skip
+    assert err.max() < 2.0
