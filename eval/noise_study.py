@@ -109,18 +109,31 @@ def table(rows: list[dict]) -> str:
     return "\n".join(out) + "\n"
 
 
-def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m eval.noise_study", description=__doc__.splitlines()[0])
+def study_arguments(prog: str, doc: str) -> argparse.ArgumentParser:
+    """A study's command line: ``--out DIR`` and ``--seeds`` (0-4 unless given)."""
+    p = argparse.ArgumentParser(prog=f"python -m {prog}", description=doc.splitlines()[0])
     p.add_argument("--out", type=Path, required=True)
     p.add_argument("--seeds", type=seed_range, default=list(range(5)))
+    return p
+
+
+def write_study(out: Path, stem: str, data: dict, text: str) -> None:
+    """A study's rows (``OUT/STEM.json``) and tables (``OUT/STEM.md``), the folder written whole or
+    not at all; the tables printed."""
+    with atomic_dir(out) as tmp:
+        (tmp / f"{stem}.json").write_text(json.dumps(data, indent=1) + "\n")
+        (tmp / f"{stem}.md").write_text(text)
+    print(text)
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = study_arguments("eval.noise_study", __doc__)
     p.add_argument("--duration", type=float, default=60.0)
     args = p.parse_args(argv)
     rows, real = study(args.seeds, args.duration), real_logs()
-    text = table(rows) + ("\n" + real_table(real) if real else "")
-    with atomic_dir(args.out) as tmp:
-        (tmp / "noise.json").write_text(json.dumps({"simulated": rows, "real": real}, indent=1) + "\n")
-        (tmp / "noise.md").write_text(text)
-    print(text)
+    write_study(
+        args.out, "noise", {"simulated": rows, "real": real}, table(rows) + ("\n" + real_table(real) if real else "")
+    )
     return 0
 
 

@@ -18,19 +18,14 @@ odometry (the four Hanyang runs, where ``../shared/data`` is present) both ways.
 
 from __future__ import annotations
 
-import argparse
 import itertools
-import json
-from pathlib import Path
 
 import numpy as np
 
-from data.atomic import atomic_dir
 from data.errors import UserError
 from data.sim import simulate_trajectory
-from eval.arguments import seed_range
 from eval.association import associate
-from eval.noise_study import REAL, SHARED
+from eval.noise_study import REAL, SHARED, study_arguments, write_study
 from localization.ekf import Config, localize
 from localization.multilateration import BELOW_ANCHORS, gauss_newton_3d
 
@@ -129,18 +124,9 @@ def tables(static: list[dict], drone: list[dict], real: list[dict]) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m eval.platform_study", description=__doc__.splitlines()[0])
-    p.add_argument("--out", type=Path, required=True)
-    p.add_argument("--seeds", type=seed_range, default=list(range(5)))
-    args = p.parse_args(argv)
+    args = study_arguments("eval.platform_study", __doc__).parse_args(argv)
     static, drone, real = static_rows(args.seeds), drone_rows(args.seeds), real_rows()
-    text = tables(static, drone, real)
-    with atomic_dir(args.out) as tmp:
-        (tmp / "platforms.json").write_text(
-            json.dumps({"static": static, "drone": drone, "real": real}, indent=1) + "\n"
-        )
-        (tmp / "platforms.md").write_text(text)
-    print(text)
+    write_study(args.out, "platforms", {"static": static, "drone": drone, "real": real}, tables(static, drone, real))
     return 0
 
 

@@ -164,3 +164,23 @@ def test_a_filter_lost_between_sparse_ranges_starts_again() -> None:
     err = np.hypot(res.position[late, 0] - np.interp(res.t[late], gt.t, gt.x),
                    res.position[late, 1] - np.interp(res.t[late], gt.t, gt.y))  # fmt: skip
     assert err.max() < 2.0
+
+
+def test_the_platform_study_tables_known_answers(tmp_path) -> None:
+    """``eval.platform_study``'s tables from rows of known ratios: medians and worst of each way."""
+    from eval.platform_study import RATES, main, tables
+
+    ways = [("default", 0.2, 0.5), ("default", 0.3, 0.6), ("learned q", 0.12, 0.3)]
+    static = [{"seed": s, "way": w, "ate": a, "ls": 0.1, "after_5s_max": m} for s, (w, a, m) in enumerate(ways)]
+    drone = [
+        {"seed": 0, "rate": r, "way": w, "ate": a * r, "best": r, "grid": {}}
+        for r in RATES
+        for w, a in (("default", 1.5), ("learned q", 1.1))
+    ]
+    real = [{"recording": "x", "way": w, "ate": a} for w, a in (("default", 0.5), ("learned q", 0.7))]
+    text = tables(static, drone, real)
+    assert "| default | 2.50, 3.00 | 0.60 |" in text and "| learned q | 1.20, 1.20 | 0.30 |" in text
+    assert "| 5 Hz | 1.50, 1.50 | 1.10, 1.10 |" in text and "| x | 0.500 | 0.700 |" in text
+    with pytest.raises(SystemExit):
+        main(["--out", str(tmp_path / "p"), "--seeds", "x"])
+    assert not (tmp_path / "p").exists()
