@@ -530,7 +530,7 @@ def odometry_event(row, dt, predict, c, f, out):
         _emit(out, t, 0.0, f.x, f.P)
 
 
-@kernel()
+@kernel(inline=True)
 def predict_step(predict, f, dt, c):
     """The model's prediction over ``dt``, with the process noise learned so far (``f.mp``); where it
     is learned, first the same for its sensitivity D = dP / d(q_scale), which (as P) moves with F and
@@ -542,7 +542,7 @@ def predict_step(predict, f, dt, c):
     predict(f.x, f.P, f.u, dt, f.mp)
 
 
-@kernel()
+@kernel(inline=True)
 def learn_process_noise(f, model, c, nis, S):
     """One range's evidence on the factor q_scale of the model's process noise: a step of the
     innovation likelihood's gradient in log q_scale (recursive maximum likelihood; the sensitivity D
@@ -572,7 +572,7 @@ def learn_process_noise(f, model, c, nis, S):
     return hdh
 
 
-@kernel()
+@kernel(inline=True)
 def sensitivity_update(f, S, frozen, hdh):
     """D after a used range, as P: D = (I - K H) D (I - K H)^T with its gain K = P H^T / S
     (``frozen``: no gain), from D H^T in ``f.xd`` and H D H^T = ``hdh``."""
