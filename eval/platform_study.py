@@ -24,6 +24,7 @@ import numpy as np
 
 from data.errors import UserError
 from data.sim import simulate_trajectory
+from eval import metrics
 from eval.association import associate
 from eval.noise_study import REAL, SHARED, study_arguments, write_study
 from localization.ekf import Config, localize
@@ -34,14 +35,11 @@ GRID = tuple(itertools.product(("cv2d", "cv3d"), ("fixed", "gating", "robust")))
 WAYS = {"default": Config(), "learned q": Config(learn_q=True)}
 
 
-def _errors(res, rec) -> np.ndarray:
+def ate(res, rec) -> float:
+    """The run's 2-D ATE RMSE against the recording's ground truth (``eval.metrics.ate``)."""
     gt = rec.ground_truth
     pairs = associate(res.t, res.position[:, :2], gt.t, np.column_stack([gt.x, gt.y]))
-    return np.linalg.norm(pairs.estimate - pairs.truth, axis=1), pairs
-
-
-def ate(res, rec) -> float:
-    return float(np.sqrt(np.mean(_errors(res, rec)[0] ** 2)))
+    return metrics.ate(pairs.estimate, pairs.truth)["rmse"]
 
 
 def mean_range_fix(rec) -> np.ndarray:

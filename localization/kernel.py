@@ -672,8 +672,9 @@ def range_update(row, dt, scene, predict, model, stages, c, f, out):
     # plain filter dragged by NLoS ranges predicts its line-of-sight ranges up to a metre or so
     # too long, and dropping those would leave it only the NLoS ones. (A lost filter sees such
     # ranges too; the divergence check still reads them and restarts it.)
-    short = y < -max(c["short_sigmas"] * math.sqrt(S), c["short_floor"])
-    long = y > max(c["long_sigmas"] * math.sqrt(S), c["long_floor"])
+    sd = math.sqrt(S)
+    short = y < -max(c["short_sigmas"] * sd, c["short_floor"])
+    long = y > max(c["long_sigmas"] * sd, c["long_floor"])
     hdh = learn_process_noise(f, model, c, nis, S) if c["learn_q"] and not (short or long) else 0.0
     if use and short:
         use = False

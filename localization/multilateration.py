@@ -276,6 +276,18 @@ def mirror_warning(anchors: np.ndarray, anchor_ids: np.ndarray) -> str | None:
     )
 
 
+def _chained_starts(
+    first: np.ndarray, n: int, start: tuple[np.ndarray, float] | None, sigma: float
+) -> tuple[np.ndarray, float]:
+    """Start points for ``n`` epochs in a chain, and the chain's ``follow`` bound: each epoch from
+    the fix before it where that one was self-consistent (``FOLLOW_SIGMAS`` sigma), the first from
+    ``start`` (the fix before these epochs, and its RMS residual) if it was, else from ``first``."""
+    x0 = np.tile(first, (n, 1))
+    if start is not None and start[1] < FOLLOW_SIGMAS * sigma:
+        x0[0] = start[0]
+    return x0, FOLLOW_SIGMAS * sigma
+
+
 def multistart_fix(
     anchors: np.ndarray,
     ranges: np.ndarray,
@@ -305,12 +317,8 @@ def multistart_fix(
     n_used = np.sum(np.isfinite(ranges), axis=1)
     c, sv, vt, near = _anchor_line(anchors)
     if not near:
-        # One start, the epochs in a chain: each from the fix before where that one was
-        # self-consistent (``start``: the fix before these epochs, and its RMS residual).
-        x0 = np.tile(c, (n, 1))
-        if start is not None and start[1] < FOLLOW_SIGMAS * sigma:
-            x0[0] = start[0]
-        fix, rms = gauss_newton(anchors, ranges, tag_height, x0, follow=FOLLOW_SIGMAS * sigma)
+        x0, follow = _chained_starts(c, n, start, sigma)
+        fix, rms = gauss_newton(anchors, ranges, tag_height, x0, follow=follow)
         return fix, rms, np.zeros(n, bool), prior
     reach = max(1.0, float(sv[0]) / np.sqrt(len(anchors)))  # the anchors' RMS extent along their line
     starts = (c, c + reach * vt[-1], c - reach * vt[-1])
@@ -353,11 +361,10 @@ def fix_3d(
     from below the anchors (``BELOW_ANCHORS``). Returns positions (E, 3), RMS residuals, and each
     height's variance: (the RMS, at least 0.1 m, as a start takes it) times the height dilution,
     squared."""
-    c = np.asarray(anchors, float)
-    x0 = np.tile([c[:, 0].mean(), c[:, 1].mean(), c[:, 2].mean() - BELOW_ANCHORS], (len(ranges), 1))
-    if start is not None and start[1] < FOLLOW_SIGMAS * sigma and len(start[0]) == 3:
-        x0[0] = start[0]
-    p, rms, z_dop = gauss_newton_3d(anchors, ranges, x0, follow=FOLLOW_SIGMAS * sigma)
+    a = np.asarray(anchors, float)
+    below = np.array([a[:, 0].mean(), a[:, 1].mean(), a[:, 2].mean() - BELOW_ANCHORS])
+    x0, follow = _chained_starts(below, len(ranges), start, sigma)
+    p, rms, z_dop = gauss_newton_3d(anchors, ranges, x0, follow=follow)
     return p, rms, (np.maximum(rms, 0.1) * z_dop) ** 2
 
 

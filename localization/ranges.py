@@ -121,9 +121,9 @@ class RangeContext:
         sigma: float = DEFAULT_SIGMA,
         height_known: bool = True,
     ):
-        self.tags = tags
+        self.tags = tags  # the recording's tags.csv (None: one tag)
         # Where the tag's height is not known, the fixes are 3-D (from four anchors on).
-        self.height_known = height_known  # the recording's tags.csv (None: one tag)
+        self.height_known = height_known
         self.sigma = sigma  # the range std the fixes' evidence is weighed in (``multistart_fix``)
         self.scorers = {**{name: make() for name, make in SCORERS.items()}, **(scorers or {})}
         require_scores(chain, self.scorers)

@@ -11,15 +11,9 @@ import numpy as np
 import pytest
 
 from data.sim import simulate_trajectory
-from eval.association import associate
+from eval.platform_study import ate, mean_range_fix
 from localization.ekf import Config, Run, localize
 from localization.multilateration import gauss_newton_3d
-
-
-def _ate(res, rec) -> float:
-    gt = rec.ground_truth
-    pairs = associate(res.t, res.position[:, :2], gt.t, np.column_stack([gt.x, gt.y]))
-    return float(np.sqrt(np.mean(np.sum((pairs.estimate - pairs.truth) ** 2, axis=1))))
 
 
 def test_3d_fixes_known_answers() -> None:
@@ -84,11 +78,11 @@ def test_a_drone_flight_default_is_near_the_best_model_and_policy(seed: int, rat
     """Issue 30's drone: the default's ATE within 1.2 x the best of {cv2d, cv3d} x {fixed, gating,
     robust} (cv2d, on a height nobody gave, mostly never starts)."""
     rec = simulate_trajectory("drone", seed, path="flight", duration=60.0, twr_rate_hz=rate)
-    default = _ate(localize(rec, "gating"), rec)
+    default = ate(localize(rec, "gating"), rec)
     best = np.inf
     for motion, policy in itertools.product(("cv2d", "cv3d"), ("fixed", "gating", "robust")):
         try:
-            best = min(best, _ate(localize(rec, policy, config=Config(motion=motion)), rec))
+            best = min(best, ate(localize(rec, policy, config=Config(motion=motion)), rec))
         except Exception:  # (the filter never initialised)
             continue
     assert default <= 1.2 * best, (default, best)
@@ -104,11 +98,7 @@ def test_a_static_tag_makes_no_excursion() -> None:
     truth = np.array([np.mean(rec.ground_truth.x), np.mean(rec.ground_truth.y)])
     err = np.linalg.norm(res.position[:, :2] - truth, axis=1)
     assert err[res.t > 5].max() < 1.0
-    r = rec.ranges
-    mean = np.array([[np.mean(r.range[r.anchor_id == a]) for a in rec.anchor_ids]])
-    a = rec.anchor_positions
-    ls, _, _ = gauss_newton_3d(a, mean, np.array([[*a[:, :2].mean(axis=0), a[:, 2].mean() - 1.0]]))
-    assert np.sqrt(np.mean(err**2)) < 2.5 * np.linalg.norm(ls[0, :2] - truth)
+    assert np.sqrt(np.mean(err**2)) < 2.5 * np.linalg.norm(mean_range_fix(rec) - truth)
 
 
 def test_simulate_and_localize_a_flight_from_the_command_line(tmp_path) -> None:
