@@ -93,11 +93,16 @@ def _import(args: argparse.Namespace) -> None:
 
 
 def _info_args(s: argparse.ArgumentParser) -> None:
-    s.add_argument("recording", type=Path)
+    s.add_argument("recording", type=Path, help="a recording directory, or a model file (epsnode train)")
 
 
-@command("info", "summarise a recording: streams, rates, anchors, range errors", _info_args)
+@command("info", "summarise a recording (streams, rates, anchors, errors) or a model (its map's coverage)", _info_args)
 def _info(args: argparse.Namespace) -> None:
+    if args.recording.is_file():
+        from novelty.detector import EPSNoDe
+
+        print(EPSNoDe.load(args.recording).summary(str(args.recording)))
+        return
     from data import load_recording
     from data.info import summarize
 
@@ -235,7 +240,7 @@ def _localize_args(s: argparse.ArgumentParser) -> None:
         "--policy",
         type=policy_name,
         help=f"one of {', '.join(POLICIES)}; compose with '+' (default: gating, which no outlier drags away; "
-        "with --model, the model's own: map+novelty+gating, or novelty+gating for a model without a radio map)",
+        "with --model, the model's own: map+novelty-mix+gating, or novelty-mix+gating for a model without a radio map)",
     )
     s.add_argument("--model", type=Path, help="EPSNoDe model for the novelty and map policies")
     s.add_argument(

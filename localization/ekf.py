@@ -218,11 +218,14 @@ class Localizer:
         values = {k: derived[k] if k in derived else getattr(cfg, k) for k in compiled.CONFIG_DTYPE.names}
         self._cfg = np.array([tuple(values[k] for k in compiled.CONFIG_DTYPE.names)], compiled.CONFIG_DTYPE)
         if radio_map is None:
-            grid, geo = np.zeros((len(self.anchors), 0, 0)), np.zeros(3)
+            grid, var, geo = np.zeros((len(self.anchors), 0, 0)), np.zeros((len(self.anchors), 0, 0)), np.zeros(3)
         else:
             grid = np.ascontiguousarray(radio_map.for_anchors(self.anchor_ids))
+            var = np.zeros((len(self.anchors), 0, 0))  # no cells: R holds no map variance
+            if chain.uses_map_variance:
+                var = np.ascontiguousarray(radio_map.for_anchors(self.anchor_ids, radio_map.variance()))
             geo = np.array([*radio_map.origin, radio_map.spacing], float)
-        self.scene = compiled.Scene(self.anchors, self.tags, grid, geo)
+        self.scene = compiled.Scene(self.anchors, self.tags, grid, var, geo)
         self.filter = compiled.new_filter(
             motion.dim, len(self.anchors), cfg.divergence_window, cfg.init_fixes, sigma, cfg.noise_prior_ranges,
             self._model,

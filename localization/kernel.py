@@ -34,9 +34,10 @@ Inputs, bundled by role (``typing.NamedTuple``, which numba reads as tuples):
   whether each stream has ended;
 - :class:`Scene`: the anchors (n, 3), the tags (n_tags, 3): each tag's lever arm in the body frame
   and its height, and the nominal radio map ``radio_map`` (n_anchors, nx, ny) with ``map_geo``
-  (origin x, y, spacing): its range corrections, read at the filter's tag position (:func:`map_bias`;
+  (origin x, y, spacing): its range corrections, read at the filter's tag position (:func:`map_value`;
   no cells: no map). Its value joins the policy's bias, so the diagnostics' ``bias_correction``
-  holds both;
+  holds both; and ``map_var``, the same shape or no cells, the correction's variance there, which
+  joins R and the nominal variance the gate tests against (the ``map-var`` policy);
 - ``predict``, the motion model's compiled prediction, and :class:`Model`: its parameters, state
   index and start variances;
 - ``localization.stages.Stages``: the policy's stages;
@@ -169,6 +170,7 @@ class Scene(NamedTuple):
     anchors: np.ndarray
     tags: np.ndarray
     radio_map: np.ndarray
+    map_var: np.ndarray
     map_geo: np.ndarray
 
 
@@ -280,11 +282,12 @@ def range_model(x, anchor, index, tag, H):
 
 
 @kernel()
-def map_bias(grid, geo, slot, px, py):
-    """The radio map's correction [m] of anchor ``slot``'s range at the tag position (px, py): its
-    grid (``data.radiomap.RadioMap``, ``geo`` = origin x, y and spacing) read bilinearly, edges
-    held; 0 without a map (a grid of no cells). Its slope is left out of H: the map is a
-    correction of the range at the estimate, not a model the filter linearises."""
+def map_value(grid, geo, slot, px, py):
+    """The radio map's value for anchor ``slot``'s range at the tag position (px, py) - its
+    correction [m], or the correction's variance - from its grid (``data.radiomap.RadioMap``,
+    ``geo`` = origin x, y and spacing) read bilinearly, edges held; 0 without a map (a grid of no
+    cells). Its slope is left out of H: the map is a correction of the range at the estimate, not a
+    model the filter linearises."""
     nx, ny = grid.shape[1], grid.shape[2]
     if nx < 2 or ny < 2:
         return 0.0
@@ -658,11 +661,16 @@ def range_update(row, dt, scene, predict, model, stages, c, f, out):
     S0 = innovation_variance(f.P, f.H, f.PHt)
     y0 = z - h
     bias = row[R_BIAS]
+    sigma2 = nominal_variance(f.anchors[slot], c)
+    # A nominal range's variance: the anchor's sigma^2, and with ``map-var`` the map's variance at
+    # the tag's place (its whole bias spread where the survey never went).
+    nominal = sigma2
     if scene.radio_map.shape[1] > 0:
         px, py = tag_xy(f.x, index, scene.tags[tag])
-        bias += map_bias(scene.radio_map, scene.map_geo, slot, px, py)
-    sigma2 = nominal_variance(f.anchors[slot], c)
-    R, use, gate_nis, gate_thr = run_stages(stages, y0, S0, sigma2 + row[R_EXTRA_VAR], bias, sigma2)
+        bias += map_value(scene.radio_map, scene.map_geo, slot, px, py)
+        if scene.map_var.shape[1] > 0:
+            nominal += map_value(scene.map_var, scene.map_geo, slot, px, py)
+    R, use, gate_nis, gate_thr = run_stages(stages, y0, S0, nominal + row[R_EXTRA_VAR], bias, nominal)
     y = y0 - bias
     S = S0 + R
     nis = y * y / S
@@ -912,7 +920,7 @@ def _run_chunk_signature(numba):
     stages = named(Stages, t.UniTuple(t.FunctionType(stage_signature(numba)), N_STAGES), f2)
     return t.UniTuple(t.int64, 2)(
         named(Streams, f2, t.boolean, f2, t.boolean),
-        named(Scene, f2, f2, f3, f1),
+        named(Scene, f2, f2, f3, f3, f1),
         t.FunctionType(predict_signature(numba)),
         named(Model, f1, i1, f1, f1),
         stages,

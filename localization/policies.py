@@ -24,9 +24,12 @@ gating          reject when the NIS y^2 / S exceeds the chi^2(1) quantile at ``g
 robust          iterated M-estimator on the normalised post-fit residual (Huber; robust-gm: Geman-McClure)
 residual        R = sigma^2 + err^2, err the calibrated leave-one-anchor-out multilateration residual
 novelty         R = sigma^2 + err^2, err the detector's error estimate of the range
+novelty-mix     the same inflation where the innovation agrees: a max-mixture of a nominal and a
+                positively biased NLoS likelihood, the score's prior on NLoS (``ScoreMixture``)
 bias            the range corrected by the detector's error estimate: z - err (``novelty+bias``)
 map             the range corrected by the nominal radio map at the filter's tag position
                 (``data.radiomap``, fitted with the model on its recordings' ground truth)
+map-var         R (and the gate's nominal variance) + the radio map's variance at the tag position
 oracle          the simulator's truth: the true error of every range whose line of sight is blocked
                 is removed, R = sigma^2 (a perfect detector and bias estimate)
 oracle-r        the novelty rule fed that truth: R = sigma^2 + b^2, b the true error of a blocked
@@ -107,6 +110,7 @@ class Policy:
     reads: str | None = None
     needs_truth = False
     uses_map = False
+    uses_map_variance = False  # whether R holds the radio map's variance at the tag position
 
     def columns(self, inputs: PolicyInputs) -> tuple[np.ndarray, np.ndarray] | None:
         """Added variance [m^2] and bias [m] per range row, or None for none."""
@@ -207,6 +211,50 @@ class ScoreInflation(Policy):
         return np.where(np.isfinite(err), err**2, 0.0), np.zeros(len(err))
 
 
+# P(non-nominal) of a range whose score is above its nominal q95 (err > 0), before its innovation is
+# seen: the mixture's prior (``novelty-mix``; chosen on the tuning rooms, eval/docs/results.md).
+PRIOR_FLAGGED = 0.5
+
+
+@dataclass
+class ScoreMixture(ScoreInflation):
+    """The score as evidence, not as a variance: a max-mixture of two likelihoods, the score their prior.
+
+    A range whose error estimate err is above 0 is either nominal, y ~ N(0, S0 + R_nominal), or
+    NLoS: y ~ N(err, S0 + R_nominal + err^2), positively biased by about what the score estimates
+    (NLoS only lengthens a range). With the prior ``prior`` on NLoS, the component with the larger
+    posterior weight is taken (Olson & Agarwal's max-mixture): NLoS inflates R as ``novelty`` does,
+    nominal keeps R_nominal - the innovation overrules a score that flags a range the state says is
+    fine. A range whose score looks nominal (err = 0) keeps R_nominal."""
+
+    reads: str = "novelty"
+    prior: float = PRIOR_FLAGGED
+
+    @property
+    def name(self) -> str:
+        return f"{self.reads}-mix"
+
+    def stage(self) -> Stage:
+        return Stage(max_mixture, (math.log(self.prior / (1.0 - self.prior)),))
+
+
+@kernel(stage_signature)
+def max_mixture(y, S0, R, bias, R_nominal, p):
+    """:class:`ScoreMixture`'s stage (p: the prior's log-odds). err^2 is what the chain before it
+    added to R_nominal (its ``columns``)."""
+    extra = R - R_nominal
+    if extra <= 0.0:
+        return R, 1.0, math.nan, math.nan
+    err = math.sqrt(extra)
+    yb = y - bias
+    s_nominal = S0 + R_nominal
+    s_nlos = s_nominal + extra
+    d = yb - err
+    # log of pi N(yb; err, s_nlos) - log of (1 - pi) N(yb; 0, s_nominal)
+    log_ratio = p[0] - 0.5 * (d * d / s_nlos - yb * yb / s_nominal + math.log(s_nlos / s_nominal))
+    return (R if log_ratio > 0.0 else R_nominal), 1.0, math.nan, math.nan
+
+
 class BiasFromScore(Policy):
     """Subtract the error the novelty scores estimate (NLoS biases are positive, so it is >= 0).
 
@@ -232,6 +280,16 @@ class MapCorrection(Policy):
 
     name = "map"
     uses_map = True
+
+
+class MapVariance(Policy):
+    """Add the radio map's variance at the filter's tag position to R, and to the nominal variance
+    the gate tests against (``RadioMap.variance``): small where the survey went, the anchor's whole
+    bias spread where it never did. It does not correct: compose it with ``map``."""
+
+    name = "map-var"
+    uses_map = True
+    uses_map_variance = True
 
 
 def oracle_truth(rows: Table) -> np.ndarray:
@@ -280,8 +338,10 @@ POLICIES: Registry[Callable[[], Policy]] = Registry(
         "robust-gm": lambda: Robust(kernel="geman-mcclure"),
         "residual": lambda: ScoreInflation("residual"),
         "novelty": lambda: ScoreInflation("novelty"),
+        "novelty-mix": lambda: ScoreMixture("novelty"),
         "bias": BiasFromScore,
         "map": MapCorrection,
+        "map-var": MapVariance,
         "oracle": Oracle,
         "oracle-r": OracleWeight,
     },
@@ -311,6 +371,10 @@ class Chain:
     @property
     def uses_map(self) -> bool:
         return any(p.uses_map for p in self.parts)
+
+    @property
+    def uses_map_variance(self) -> bool:
+        return any(p.uses_map_variance for p in self.parts)
 
     def columns(self, inputs: PolicyInputs) -> tuple[np.ndarray, np.ndarray]:
         """Added variance and bias per row: the sum over the parts (the state-independent part)."""

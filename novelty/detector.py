@@ -49,7 +49,7 @@ from novelty.vectors import Vectors, build_vectors
 
 MODEL_FORMAT = "epsnode-model"
 # 2: the novelty policy's score scale is part of the model; 3: one scale per score; 4: the radio map
-MODEL_VERSION = 4
+MODEL_VERSION = 5
 
 # Steps of the network's own imputation of a missing anchor (its inputs <- their reconstruction).
 # 10, 30 and 100 give the same case-B ATE to 0.01 mm (0.0148 m over the ablation's ten seeds); 1 gives 0.0149.
@@ -102,6 +102,7 @@ class Scores:
     block: np.ndarray  # (V, n_anchors)
     total: np.ndarray  # (V,)
     vectors: Vectors = field(repr=False)
+    held_out: np.ndarray | None = None  # per row: :meth:`EPSNoDe.held_out_errors` of its anchor (if asked)
 
 
 @njit(cache=True)
@@ -339,7 +340,7 @@ class EPSNoDe:
         """The policy ``epsnode localize --model`` runs with this model: the composition that won
         across the tuning rooms (eval/docs/results.md), without the map where the model has none."""
         self._check_fitted()
-        return "map+novelty+gating" if self.radio_map_ is not None else "novelty+gating"
+        return "map+novelty-mix+gating" if self.radio_map_ is not None else "novelty-mix+gating"
 
     def _policy_scores(self, e: np.ndarray, block: np.ndarray) -> list[np.ndarray]:
         """The scores the error estimate is fitted on: e_i, and the block score where the block
@@ -416,14 +417,31 @@ class EPSNoDe:
         block = np.column_stack([np.sqrt(np.sum(diff[:, b] ** 2, axis=1)) for b in self.features_.blocks()])
         return np.abs(diff[:, cols] * self.scale_[cols]), block
 
+    def held_out_errors(self, x: np.ndarray) -> np.ndarray:
+        """Per-anchor |range - its reconstruction| [m] for feature rows ``x`` (V, N), each anchor
+        with its own inputs left out: replaced by the network's reconstruction from the others'
+        (``IMPUTE_STEPS`` times), so that an anchor is judged by what the other anchors say it should
+        read, and its own error cannot pull its reconstruction towards itself."""
+        self._check_fitted()
+        z = (x - self.mean_) / self.scale_
+        cols = self.features_.range_columns
+        out = np.empty((len(x), len(cols)))
+        for k, block in enumerate(self.features_.blocks()):
+            zk = z.copy()
+            for _ in range(IMPUTE_STEPS):
+                zk[:, block] = self.reconstruct_standardised(zk)[:, block]
+            out[:, k] = np.abs(z[:, cols[k]] - zk[:, cols[k]]) * self.scale_[cols[k]]
+        return out
+
     def score_samples(self, x: np.ndarray) -> np.ndarray:
         """e_total for feature rows ``x``. Larger means more novel (scikit-learn's outlier detectors
         use the opposite sign; here the score is the paper's error)."""
         e, _ = self.anchor_scores(x)
         return np.sqrt(np.sum(e**2, axis=1))
 
-    def score_recording(self, rec: Recording) -> Scores:
-        """Scores of every vector and of every range row of ``rec``."""
+    def score_recording(self, rec: Recording, held_out: bool = False) -> Scores:
+        """Scores of every vector and of every range row of ``rec`` (with ``held_out``, also each
+        row's :meth:`held_out_errors`: an anchor's reconstruction n_anchors x ``IMPUTE_STEPS`` times)."""
         self._check_fitted()
         if not np.array_equal(np.sort(rec.anchor_ids), np.sort(self.anchor_ids_)):
             raise FeatureError(
@@ -438,11 +456,14 @@ class EPSNoDe:
         anchor = np.full((n_v, n_s), np.nan)
         block = np.full((n_v, n_s), np.nan)
         error = np.full((n_v, n_s), np.nan)
+        left_out = np.full((n_v, n_s), np.nan)
         if len(keep):
             e, b = self.anchor_scores(x)
             anchor[keep[:, None], slot_map[None, :]] = e
             block[keep[:, None], slot_map[None, :]] = b
             error[keep[:, None], slot_map[None, :]] = self._error_estimate(x, e, b)
+            if held_out:
+                left_out[keep[:, None], slot_map[None, :]] = self.held_out_errors(x)
         total = np.sqrt(np.sum(anchor**2, axis=1))
         owner = vec.owner
         ok = owner >= 0
@@ -452,7 +473,45 @@ class EPSNoDe:
         score[ok] = anchor[owner[ok], vec.slot_of_row[ok]]
         row_error[ok] = error[owner[ok], vec.slot_of_row[ok]]
         e_total[ok] = total[owner[ok]]
-        return Scores(score, row_error, e_total, anchor, block, total, vec)
+        row_held_out = None
+        if held_out:
+            row_held_out = np.full(len(owner), np.nan)
+            row_held_out[ok] = left_out[owner[ok], vec.slot_of_row[ok]]
+        return Scores(score, row_error, e_total, anchor, block, total, vec, row_held_out)
+
+    def summary(self, name: str = "") -> str:
+        """What ``epsnode info MODEL`` prints: the network, its training, and where its radio map knows."""
+        self._check_fitted()
+        cfg, r = self.config_, self.result_
+        lines = [
+            f"model {name}".rstrip(),
+            f"  network       EPSNoDe_{cfg.features.upper()} N={self.n_features_in_} E1={cfg.e1} E2={cfg.e2}, "
+            f"seed {cfg.seed}, {r.epochs} epochs (best {r.best_epoch + 1})",
+            f"  anchors       {', '.join(str(a) for a in self.anchor_ids_)}",
+            f"  policy        {self.default_policy}",
+        ]
+        m = self.radio_map_
+        if m is None:
+            return "\n".join([*lines, "  radio map     none (a nominal recording had no ground truth)"])
+        nx, ny = m.bias.shape[1:]
+        x1, y1 = m.origin + (np.array([nx, ny]) - 1) * m.spacing
+        lines.append(
+            f"  radio map     {nx} x {ny} cells of {m.spacing:g} m, x {m.origin[0]:.2f}..{x1:.2f} m, "
+            f"y {m.origin[1]:.2f}..{y1:.2f} m"
+        )
+        if m.density is None:
+            return "\n".join(lines)
+        lines.append(
+            f"  covered       {m.covered():.0%} of its area (every anchor >= {m.prior_ranges:g} training ranges "
+            "near: the survey outweighs the prior)"
+        )
+        for k, a in enumerate(m.anchor_ids):
+            known = float(np.mean(m.density[k] >= m.prior_ranges))
+            lines.append(
+                f"  anchor {a!s:<6} bias spread {np.sqrt(m.spread[k]) * 100:.1f} cm, largest correction "
+                f"{np.abs(m.bias[k]).max() * 100:.1f} cm, covered {known:.0%}"
+            )
+        return "\n".join(lines)
 
     # -- persistence -----------------------------------------------------------------------------
     def _payload(self) -> dict:

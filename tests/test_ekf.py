@@ -276,6 +276,19 @@ def test_policies_known_answers() -> None:
     d = res.decide(Context(5.0, 0.05, 0.01, 0.0025, score=float(scale.error(0.6))))
     assert d.R == pytest.approx(0.0025 + 1.0) and d.use
     assert res.decide(Context(5.0, 0.01, 0.01, 0.0025, score=float(scale.error(0.09)))).R == 0.0025  # nominal
+    # The mixture (prior 0.5 on NLoS for a flagged range): the innovation decides whether the
+    # score's inflation holds. log-odds of NLoS = -(y - e)^2 / 2(S + e^2) + y^2 / 2S - log((S + e^2) / S) / 2.
+    mix = make_policy("novelty-mix+gating")
+    S, e = 0.01 + 0.0025, 0.3
+
+    def nlos_log_odds(y: float) -> float:
+        return -0.5 * ((y - e) ** 2 / (S + e * e) - y * y / S + np.log((S + e * e) / S))
+
+    assert nlos_log_odds(0.02) < 0 and mix.decide(Context(5.0, 0.02, 0.01, 0.0025, score=e)).R == 0.0025  # overruled
+    assert nlos_log_odds(0.25) > 0
+    assert mix.decide(Context(5.0, 0.25, 0.01, 0.0025, score=e)).R == pytest.approx(0.0025 + e * e)  # NLoS: inflated
+    assert not mix.decide(Context(5.0, 1.0, 0.01, 0.0025, score=e)).use  # the gate still rejects
+    assert mix.decide(Context(5.0, 0.25, 0.01, 0.0025, score=0.0)).R == 0.0025  # nominal score: nominal
     corrected = make_policy("novelty+bias").decide(Context(5.0, 1.0, 0.01, 0.0025, score=0.4))
     assert corrected.bias == 0.4 and corrected.R == pytest.approx(0.0025 + 0.16)  # removed, and still inflated
     assert make_policy("novelty+bias").decide(Context(5.0, 1.0, 0.01, 0.0025)).bias == 0  # no score: as it is

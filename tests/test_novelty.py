@@ -115,6 +115,20 @@ def test_a_range_beyond_the_trained_biases_does_not_leak_into_the_others(rng_mod
     np.testing.assert_array_equal(rng_model.anchor_errors(bad[:7]), err[:7])  # row by row: any batch
 
 
+def test_an_anchor_left_out_of_its_own_reconstruction_shows_its_whole_error(rng_model) -> None:
+    rec = simulate_campaign("nominal", 78)
+    x = rec.ranges.range[build_vectors(rec, window=rng_model.config_.window).rows]
+    bad = x.copy()
+    bad[:, 1] += 0.5
+    clean, held = rng_model.held_out_errors(x), rng_model.held_out_errors(bad)
+    # The other anchors say what anchor 1 should read: its 0.5 m shows nearly whole, where its own
+    # reconstruction (which sees the error among its inputs) absorbs more of it.
+    grew = np.median(held[:, 1] - clean[:, 1])
+    own = np.median(rng_model.anchor_scores(bad)[0][:, 1] - rng_model.anchor_scores(x)[0][:, 1])
+    assert grew > 0.35 and grew > own
+    np.testing.assert_array_equal(rng_model.held_out_errors(bad[:5]), held[:5])  # row by row
+
+
 def test_model_file_round_trip_and_bad_files(rng_model, cases, tmp_path: Path, capsys) -> None:
     path = rng_model.save(tmp_path / "m.pt")
     again = EPSNoDe.load(path)

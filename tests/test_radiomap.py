@@ -69,7 +69,7 @@ def test_a_recording_without_ground_truth_has_no_map() -> None:
 def test_the_filter_reads_the_map_as_the_map_reads_itself(px: float, py: float, slot: int, seed: int) -> None:
     g = np.random.default_rng(seed).normal(0, 0.1, (3, 9, 7))
     m = RadioMap(np.array([4, 5, 6]), np.array([0.2, -0.3]), 0.5, g)
-    compiled = kernel.map_bias(np.ascontiguousarray(g), np.array([0.2, -0.3, 0.5]), slot, px, py)
+    compiled = kernel.map_value(np.ascontiguousarray(g), np.array([0.2, -0.3, 0.5]), slot, px, py)
     assert compiled == pytest.approx(m.at(np.array([4 + slot]), np.array([px]), np.array([py]))[0], abs=1e-12)
 
 
@@ -98,10 +98,46 @@ def test_the_map_of_a_room_halves_the_error_the_filter_cannot_average(room) -> N
     assert np.sqrt(np.mean(rest[los] ** 2)) < 0.85 * np.sqrt(np.mean(e[los] ** 2))
 
 
+def test_the_map_knows_where_it_knows() -> None:
+    rec, field = _with_errors(399, lambda x: 0.05 + 0.02 * x)
+    aid, tx, ty, e = map_samples(rec)
+    m = fit_radio_map([rec])
+    # tau^2: the mean square of the place's own error at the training ranges (no noise here: e itself).
+    np.testing.assert_allclose(m.spread, np.mean(field**2), rtol=0.05)
+    var = m.variance()
+    # Where the survey never went (the grid's corner, 4 bandwidths away), the whole spread; where
+    # it went often, a small share of it: tau^2 n0 / (n + n0).
+    np.testing.assert_allclose(var[:, 0, 0], m.spread, rtol=1e-6)
+    k = 0
+    i, j = np.unravel_index(np.argmax(m.density[k]), m.density[k].shape)
+    n = m.density[k, i, j]
+    assert n > 5 and var[k, i, j] == pytest.approx(m.spread[k] * 5 / (n + 5)) and var[k, i, j] < 0.5 * m.spread[k]
+    assert 0.0 < m.covered() < 1.0
+    back = RadioMap.from_state(m.state())
+    assert np.array_equal(back.variance(), var) and back.covered() == m.covered()
+
+
+def test_map_var_adds_the_maps_variance_to_r_where_the_map_corrects() -> None:
+    rec, _ = _with_errors(300, lambda x: np.full(len(x), 0.07))
+    ids = rec.anchor_ids
+    shape = (len(ids), 40, 40)
+    # A map that knows nothing anywhere (density 0): its variance is the spread everywhere.
+    m = RadioMap(ids, np.array([-10.0, -10.0]), 1.0, np.zeros(shape), np.zeros(shape), np.full(len(ids), 0.04))
+    plain, wide = localize(rec, "map+fixed", radio_map=m), localize(rec, "map+map-var+fixed", radio_map=m)
+    sigma2 = plain.diagnostics["sigma"] ** 2
+    np.testing.assert_allclose(plain.diagnostics["R"], sigma2, rtol=1e-12)
+    np.testing.assert_allclose(wide.diagnostics["R"], sigma2 + 0.04, rtol=1e-12)
+    with pytest.raises(UserError, match="needs a radio map"):
+        localize(rec, "map-var+fixed")
+
+
 def test_state_round_trip_and_bad_grids() -> None:
     m = RadioMap(np.array([1, 2]), np.array([0.0, 1.0]), 0.1, np.zeros((2, 3, 4)))
     back = RadioMap.from_state(m.state())
     assert np.array_equal(back.bias, m.bias) and back.spacing == m.spacing
+    assert back.density is None and not back.variance().any() and back.covered() == 1.0  # a map by hand: exact
+    with pytest.raises(UserError, match="together"):
+        RadioMap(np.array([1, 2]), np.zeros(2), 0.1, np.zeros((2, 3, 4)), density=np.zeros((2, 3, 4)))
     with pytest.raises(UserError, match="shape"):
         RadioMap(np.array([1, 2]), np.zeros(2), 0.1, np.zeros((3, 3, 4)))
     with pytest.raises(UserError, match="finite"):
@@ -113,17 +149,23 @@ def test_the_model_keeps_its_map_and_chooses_its_policy(room, tmp_path, capsys) 
 
     train, test = room
     det = EPSNoDe("rng", epochs=2, seed=0).fit(train)
-    assert det.radio_map_ is not None and det.default_policy == "map+novelty+gating"
+    assert det.radio_map_ is not None and det.default_policy == "map+novelty-mix+gating"
     back = EPSNoDe.load(det.save(tmp_path / "m.pt"))
     assert np.array_equal(back.radio_map_.bias, det.radio_map_.bias)
     assert np.array_equal(back.radio_map_.origin, det.radio_map_.origin)
+    assert np.array_equal(back.radio_map_.variance(), det.radio_map_.variance())
+    rc, out, _ = run_cli(capsys, "info", tmp_path / "m.pt")
+    assert rc == 0 and "policy        map+novelty-mix+gating" in out
+    assert f"covered       {det.radio_map_.covered():.0%} of its area" in out and out.count("bias spread") == len(
+        det.radio_map_.anchor_ids
+    )
     blind = EPSNoDe("rng", epochs=2, seed=0).fit([replace(r, ground_truth=None) for r in train])
-    assert blind.radio_map_ is None and blind.default_policy == "novelty+gating"
+    assert blind.radio_map_ is None and blind.default_policy == "novelty-mix+gating"
     assert EPSNoDe.load(blind.save(tmp_path / "blind.pt")).radio_map_ is None
     # The command line runs the model's policy unless told otherwise.
     test.save(tmp_path / "rec")
     rc, out, _ = run_cli(capsys, "localize", tmp_path / "rec", "--model", tmp_path / "m.pt", "--out", tmp_path / "run")
-    assert rc == 0 and "policy map+novelty+gating" in out
+    assert rc == 0 and "policy map+novelty-mix+gating" in out
     blind_run = ("--model", tmp_path / "blind.pt", "--policy", "map+gating", "--out", tmp_path / "r2")
     rc, out, err = run_cli(capsys, "localize", tmp_path / "rec", *blind_run)
     assert rc == 2 and "needs a radio map" in err and not (tmp_path / "r2").exists()
@@ -138,6 +180,10 @@ def test_a_mapped_run_is_filterpy_arithmetic_and_reads_the_map_at_its_prior_stat
     x, P = filterpy_replay(test, res)
     np.testing.assert_allclose(res.x, x, rtol=0, atol=1e-9)
     np.testing.assert_allclose(res.P, P, rtol=0, atol=1e-9)
+    wide = localize(test, "map+map-var+gating", radio_map=m)  # R from the map's variance: the same arithmetic
+    x, P = filterpy_replay(test, wide)
+    np.testing.assert_allclose(wide.x, x, rtol=0, atol=1e-9)
+    assert np.mean(wide.diagnostics["R"]) > np.mean(res.diagnostics["R"])
     # Each range's correction is the map at the state it updated (the prior: the state before, moved
     # to the range's time), not at the state after.
     inputs, d = held_inputs(test, res), res.diagnostics

@@ -10,7 +10,7 @@ import pytest
 from data import ScenarioError
 from data.sim import load_scenario
 from data.sim.generate import CHANGES, LARGE, MODERATE, RoomSpec, blocked_links, generate_room, write_room
-from eval.ablation.rooms import across_rooms, room_rows
+from eval.ablation.rooms import across_rooms, room_rows, without_novelty
 from tests.helpers import run_cli
 
 
@@ -81,8 +81,10 @@ def test_room_report_pairs_by_map_and_seed_against_the_rooms_best_classical_poli
                 _row(room, changed, "robust", "-", seed, 0.25 * scale),
                 _row(room, changed, "oracle", "-", seed, 0.10 * scale),
                 _row(room, changed, "novelty", "rng", seed, (0.16 if room == "room-a" else 0.44) * scale),
+                _row(room, changed, "map+gating", "rng", seed, 0.20 * scale),
+                _row(room, changed, "map+novelty-mix+gating", "rng", seed, 0.15 * scale),
             ]
-    per_room = {r.room: r for r in room_rows(rows)}
+    per_room = {r.room: r for r in room_rows(rows) if r.policy == "novelty"}
     assert per_room["room-a"].best_classical == "gating" and per_room["room-a"].pairs == 2
     assert per_room["room-a"].changed_ratio == pytest.approx(0.8)
     assert per_room["room-b"].changed_ratio == pytest.approx(2.2)
@@ -91,6 +93,12 @@ def test_room_report_pairs_by_map_and_seed_against_the_rooms_best_classical_poli
     (a,) = across_rooms(list(per_room.values()))
     assert a.rooms == 2 and a.changed_median == pytest.approx(1.5) and a.worst_room == "room-b"
     assert a.share_at_or_below == 0.5 and a.rooms_above_110 == 1 and a.nominal_nees_median == pytest.approx(0.8)
+    # Novelty's own share: the chain against itself without its novelty part (map+gating; novelty
+    # alone against nothing, NaN).
+    assert np.isnan(a.without_novelty_median)
+    mixed = [r for r in room_rows(rows) if r.policy == "map+novelty-mix+gating"]
+    assert [r.without_novelty for r in mixed] == pytest.approx([0.75, 0.75])
+    assert without_novelty("map+novelty+residual+gating") == "map+residual+gating" and without_novelty("gating") is None
 
 
 def test_ablate_runs_generated_rooms_with_a_detector_per_room(tmp_path: Path, capsys) -> None:

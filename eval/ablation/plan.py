@@ -21,7 +21,7 @@ from eval.ablation.methods import method
 if TYPE_CHECKING:
     pass
 
-CACHE_VERSION = 8
+CACHE_VERSION = 9
 TRAINING_PATHS = ("lawnmower", "loop", "random")
 
 

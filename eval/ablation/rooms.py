@@ -25,6 +25,7 @@ class RoomRow:
     nominal_ratio: float  # nominal map: / fixed (NaN without a nominal run)
     nominal_nees: float  # nominal map: share of states with NEES in its 95 % band
     pairs: int  # (map, seed) pairs behind changed_ratio
+    without_novelty: float = float("nan")  # changed maps: / the same chain without its novelty part
 
 
 @dataclass(frozen=True)
@@ -41,6 +42,8 @@ class AcrossRooms:
     nominal_median: float
     nominal_worst: float
     nominal_nees_median: float
+    without_novelty_median: float = float("nan")
+    without_novelty_worst: float = float("nan")
 
 
 # What the default novelty policy must reach across the report rooms (the rooms report's bars).
@@ -53,6 +56,25 @@ BARS = (
     ("nominal: worst room / fixed", "nominal_worst", "<=", 1.05),
     ("nominal: median NEES in band", "nominal_nees_median", ">=", 0.90),
 )
+# ... and across the random-path report rooms, where the test paths leave the survey (issue 31).
+OFF_SURVEY_BARS = (
+    ("changed: median / best classical", "changed_median", "<=", 0.80),
+    ("changed: share of rooms <= 1.0", "share_at_or_below", ">=", 0.90),
+    ("changed: worst room / best classical", "changed_worst", "<=", 1.05),
+    ("changed: median / without novelty", "without_novelty_median", "<=", 0.92),
+    ("changed: worst room / without novelty", "without_novelty_worst", "<=", 1.05),
+    ("nominal: median / fixed", "nominal_median", "<=", 0.90),
+    ("nominal: worst room / fixed", "nominal_worst", "<=", 1.0),
+    ("nominal: median NEES in band", "nominal_nees_median", ">=", 0.90),
+)
+
+
+def without_novelty(policy: str) -> str | None:
+    """The same chain without its novelty parts (``map+novelty-mix+gating`` -> ``map+gating``), or
+    None for a chain without one, or of nothing else."""
+    parts = policy.split("+")
+    rest = [p for p in parts if not p.startswith("novelty")]
+    return "+".join(rest) if rest and len(rest) < len(parts) else None
 
 
 def _runs(rows: list[dict], policy: str, variant: str, changed: bool) -> dict[tuple, float]:
@@ -86,6 +108,9 @@ def room_rows(rows: list[dict]) -> list[RoomRow]:
         for policy, variant in sorted({(r["policy"], r["variant"]) for r in here if r["variant"] != "-"}):
             mine = _runs(here, policy, variant, True)
             ratio, pairs = _ratio(mine, classical[best])
+            plain = without_novelty(policy)
+            # (the chain without novelty reads the same detector's map, or none: variant "-")
+            base = _runs(here, plain, variant, True) or _runs(here, plain, "-", True) if plain else {}
             nominal = [r for r in here if r["policy"] == policy and r["variant"] == variant and r["scenario"] == room]
             nees = np.array([r["nees_in_band"] for r in nominal], float)
             out.append(
@@ -99,6 +124,7 @@ def room_rows(rows: list[dict]) -> list[RoomRow]:
                     _ratio(_runs(here, policy, variant, False), nominal_fixed)[0],
                     float(np.nanmean(nees)) if np.isfinite(nees).any() else float("nan"),
                     pairs,
+                    _ratio(mine, base)[0],
                 )  # fmt: skip
             )
     return out
@@ -111,6 +137,7 @@ def across_rooms(rows: list[RoomRow]) -> list[AcrossRooms]:
         changed = np.array([r.changed_ratio for r in rs])
         worst = int(np.nanargmax(changed)) if np.isfinite(changed).any() else 0
         nominal = np.array([r.nominal_ratio for r in rs])
+        plain = np.array([r.without_novelty for r in rs])
         out.append(
             AcrossRooms(
                 policy,
@@ -125,6 +152,8 @@ def across_rooms(rows: list[RoomRow]) -> list[AcrossRooms]:
                 _median(nominal),
                 _max(nominal),
                 _median(np.array([r.nominal_nees for r in rs])),
+                _median(plain),
+                _max(plain),
             )  # fmt: skip
         )
     return out
@@ -161,41 +190,44 @@ def summarize_rooms(rows: list[dict]) -> str:
         f"(lowest mean among {', '.join(CLASSICAL)}), paired by map and seed; its nominal map: over `fixed`.",
         "",
         "| policy | variant | rooms | changed median | worst (room) | rooms <= 1.0 | rooms > 1.10 "
-        "| / oracle median | nominal median | nominal worst | nominal NEES in band |",
-        "|---|---|---|---|---|---|---|---|---|---|---|",
+        "| / oracle median | / without novelty: median, worst | nominal median | nominal worst "
+        "| nominal NEES in band |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     summary = across_rooms(per_room)
     for a in summary:
         lines.append(
             f"| {a.policy} | {a.variant} | {a.rooms} | {a.changed_median:.3f} | {a.changed_worst:.3f} ({a.worst_room}) "
-            f"| {a.share_at_or_below:.0%} | {a.rooms_above_110} | {a.oracle_median:.3f} | {a.nominal_median:.3f} "
+            f"| {a.share_at_or_below:.0%} | {a.rooms_above_110} | {a.oracle_median:.3f} "
+            f"| {a.without_novelty_median:.3f}, {a.without_novelty_worst:.3f} | {a.nominal_median:.3f} "
             f"| {a.nominal_worst:.3f} | {a.nominal_nees_median:.2f} |"
         )
     spread = _seed_spread(summary)
     if spread:
         lines += ["", "Over detector training seeds (variants v/s0, v/s1, ...), changed median / best classical:", ""]
         lines += [f"- {p} {v}: {lo:.3f} to {hi:.3f} over {n} seeds" for (p, v), (lo, hi, n) in spread.items()]
-    lines += ["", "Bars, per policy: met or not.", "", "| bar | target | " + " | ".join(
-        f"{a.policy} {a.variant}" for a in summary) + " |", "|---|---|" + "---|" * len(summary)]  # fmt: skip
-    for label, key, op, target in BARS:
-        cells = []
-        for a in summary:
-            v = getattr(a, key)
-            ok = np.isfinite(v) and (v <= target if op == "<=" else v >= target)
-            cells.append(f"{v:.3f} {'met' if ok else 'NOT met'}")
-        lines.append(f"| {label} | {op} {target:g} | " + " | ".join(cells) + " |")
+    for title, bars in (("the lawnmower report rooms'", BARS), ("the random-path report rooms'", OFF_SURVEY_BARS)):
+        lines += ["", f"Bars ({title}), per policy: met or not.", "", "| bar | target | " + " | ".join(
+            f"{a.policy} {a.variant}" for a in summary) + " |", "|---|---|" + "---|" * len(summary)]  # fmt: skip
+        for label, key, op, target in bars:
+            cells = []
+            for a in summary:
+                v = getattr(a, key)
+                ok = np.isfinite(v) and (v <= target if op == "<=" else v >= target)
+                cells.append(f"{v:.3f} {'met' if ok else 'NOT met'}")
+            lines.append(f"| {label} | {op} {target:g} | " + " | ".join(cells) + " |")
     lines += [
         "",
         "## Per room",
         "",
-        "| room | policy | variant | best classical | changed / classical | pairs | / oracle | nominal / fixed "
-        "| nominal NEES |",
-        "|---|---|---|---|---|---|---|---|---|",
+        "| room | policy | variant | best classical | changed / classical | pairs | / oracle | / without novelty "
+        "| nominal / fixed | nominal NEES |",
+        "|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in per_room:
         lines.append(
             f"| {r.room} | {r.policy} | {r.variant} | {r.best_classical} | {r.changed_ratio:.3f} | {r.pairs} "
-            f"| {r.oracle_ratio:.3f} | {r.nominal_ratio:.3f} | {r.nominal_nees:.2f} |"
+            f"| {r.oracle_ratio:.3f} | {r.without_novelty:.3f} | {r.nominal_ratio:.3f} | {r.nominal_nees:.2f} |"
         )
     return "\n".join(lines)
 
