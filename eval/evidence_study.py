@@ -1,6 +1,6 @@
 """Which per-range evidence predicts a range's error best, measured before any feature is changed.
 
-    python -m eval.evidence_study CONFIG --work DIR --out OUT
+    python -m eval.evidence_study CONFIG --work DIR --out OUT [--variant rng-fp]
 
 On the rooms of an ablation config (the tuning rooms: ``eval/configs/rooms-tuning-random.toml``,
 ``rooms-tuning.toml``), with the recordings and detectors its ``epsnode ablate CONFIG --out DIR``
@@ -21,6 +21,9 @@ leave-one-anchor-out multilateration residual, and from the CIR: ``fp deficit`` 
 power [dB]), ``rise time`` (samples from the first path to the strongest), ``-kurtosis`` of the
 CIR window, and ``fp share`` (minus the first path's amplitude over the window's peak): each
 signed so that larger means more suspect.
+Where ``../shared/data`` holds Kolakowski's labelled CIR logs (real DW1000 links in a furnished
+apartment), the CIR predictors are measured there too: AUROC for the NLoS label, and for a range
+error above the threshold beyond the line-of-sight links' median (the ranging's constant offset).
 Writes OUT/evidence.json and OUT/evidence.md.
 """
 
@@ -37,7 +40,7 @@ from data.recording import Recording, load_recording
 from data.truth import range_errors, ranging_tag_positions
 from eval.ablation.config import load_config
 from eval.ablation.plan import prepare
-from eval.noise_study import write_study
+from eval.noise_study import SHARED, write_study
 from localization.ranges import range_residual_scores
 from novelty.detector import EPSNoDe
 from novelty.evaluation import BIAS_THRESHOLD, detection
@@ -88,16 +91,17 @@ def evidence(rec: Recording, detector: EPSNoDe) -> dict[str, np.ndarray]:
     return out
 
 
-def room_rows(config: Path, work: Path) -> list[dict]:
+def room_rows(config: Path, work: Path, variant: str = "rng-fp") -> list[dict]:
     """Per test recording of ``config`` (made under ``work``): its room, whether its map changed,
-    and per range its anchor, novel error and every predictor."""
-    cfg = replace(load_config(config), policies=["novelty"])
+    and per range its anchor, novel error and every predictor, the detector's from its ``variant``
+    (the first training seed's, where several were trained)."""
+    cfg = replace(load_config(config), policies=["novelty"], variants=[variant])
     units, _ = prepare(cfg, work, progress=False)
     rows, seen = [], set()
     for u in units:
-        if (u.recording, u.model) in seen or not u.simulated:
+        if u.recording in seen or not u.simulated:
             continue
-        seen.add((u.recording, u.model))
+        seen.add(u.recording)
         rec, det = load_recording(u.recording), EPSNoDe.load(u.model)
         rows.append(
             {
@@ -149,11 +153,36 @@ def measure(rows: list[dict]) -> list[dict]:
     return out
 
 
-def table(results: list[dict], config: Path) -> str:
+CIR_PREDICTORS = PREDICTORS[4:]
+KOLAKOWSKI = SHARED / "kolakowski-cirs-2018"
+
+
+def real_rows() -> list[dict]:
+    """The CIR predictors on Kolakowski's real links (none where the folder is absent)."""
+    if not KOLAKOWSKI.exists():
+        return []
+    from data.importers import import_kolakowski
+
+    rec = import_kolakowski(KOLAKOWSKI, progress=False)
+    ev = cir_evidence(rec)
+    nlos = np.asarray(rec.ranges.channel) > 0
+    # DistRaw carries the ranging's constant offset: the error beyond the line-of-sight links' median.
+    err = range_errors(rec)
+    long = err - np.median(err[~nlos]) > BIAS_THRESHOLD
+    out = []
+    for name in CIR_PREDICTORS:
+        a, b = detection(ev[name], nlos), detection(ev[name], long)
+        out.append({"predictor": name, "ranges": a["n"], "nlos": a["positives"], "auroc_nlos": a["auroc"],
+                    "long": b["positives"], "auroc_long": b["auroc"]})  # fmt: skip
+    return out
+
+
+def table(results: list[dict], config: Path, real: list[dict], variant: str = "rng-fp") -> str:
     lines = [
-        f"Evidence for novel ranges (novel error > {BIAS_THRESHOLD:g} m) on the changed maps of {config}:",
+        f"Evidence for novel ranges (novel error > {BIAS_THRESHOLD:g} m) on the changed maps of {config} "
+        f"(the detector's: {variant}):",
         "",
-        "| predictor | ranges | novel | AUROC pooled | AUROC per anchor (median) | (room, anchor) pairs "
+        "| predictor | ranges | novel | AUROC pooled | AUROC per anchor (median) | (recording, anchor) pairs "
         "| Spearman with size (novel ranges) |",
         "|---|---|---|---|---|---|---|",
     ]
@@ -162,6 +191,20 @@ def table(results: list[dict], config: Path) -> str:
             f"| {r['predictor']} | {r['ranges']} | {r['novel']} | {r['auroc_pooled']:.3f} "
             f"| {r['auroc_per_anchor_median']:.3f} | {r['anchor_pairs']} | {r['spearman_size']:.3f} |"
         )
+    if real:
+        lines += [
+            "",
+            "The CIR's summaries on Kolakowski's real links (DW1000, a furnished apartment):",
+            "",
+            f"| predictor | ranges | NLoS | AUROC for NLoS | error > LoS median + {BIAS_THRESHOLD:g} m "
+            "| AUROC for that error |",
+            "|---|---|---|---|---|---|",
+        ]
+        lines += [
+            f"| {r['predictor']} | {r['ranges']} | {r['nlos']} | {r['auroc_nlos']:.3f} | {r['long']} "
+            f"| {r['auroc_long']:.3f} |"
+            for r in real
+        ]
     return "\n".join(lines) + "\n"
 
 
@@ -170,9 +213,11 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("config", type=Path)
     p.add_argument("--work", type=Path, required=True, help="the ablation's folder (recordings, models)")
     p.add_argument("--out", type=Path, required=True)
+    p.add_argument("--variant", default="rng-fp", help="the detector whose scores are read (default rng-fp)")
     args = p.parse_args(argv)
-    results = measure(room_rows(args.config, args.work))
-    write_study(args.out, "evidence", {"config": str(args.config), "predictors": results}, table(results, args.config))
+    results, real = measure(room_rows(args.config, args.work, args.variant)), real_rows()
+    data = {"config": str(args.config), "variant": args.variant, "predictors": results, "kolakowski": real}
+    write_study(args.out, "evidence", data, table(results, args.config, real, args.variant))
     return 0
 
 

@@ -161,3 +161,21 @@ def test_a_recording_the_filter_never_starts_on_is_reported_and_the_sweep_goes_o
     summary = (tmp_path / "out" / "summary.md").read_text()
     assert "never started" in summary and "room-204-1-metal-shelf seed 1" in summary
     assert "| room-204-1-metal-shelf |" not in summary
+
+
+def test_the_paired_table_holds_every_policy_that_reads_the_detector() -> None:
+    """Novelty policies are found by what they read, not by their name's parts: the mixture rule,
+    with the map, with a gate, is paired with the best classical policy like ``novelty``."""
+    from eval.ablation.report import paired_rows
+
+    rows = [
+        _row("", "case-c", p, v, seed, ate)
+        for seed in (0, 1, 2)
+        for p, v, ate in (
+            ("fixed", "-", 0.10), ("gating", "-", 0.02), ("oracle", "-", 0.015), ("map+gating", "rng", 0.019),
+            ("novelty-mix+gating", "rng", 0.018), ("map+novelty-mix+gating", "rng", 0.017),
+        )
+    ]  # fmt: skip
+    paired = {r.policy: r for r in paired_rows(rows)}
+    assert set(paired) == {"novelty-mix+gating", "map+novelty-mix+gating"}
+    assert paired["map+novelty-mix+gating"].best_classical == "gating"

@@ -81,6 +81,11 @@ class FilterPolicy:
         return "residual" in self.chain.reads
 
     @property
+    def reads_novelty(self) -> bool:
+        """It reads the detector's error estimates (a novelty policy, whatever its rule)."""
+        return "novelty" in self.chain.reads
+
+    @property
     def reads_score(self) -> bool:
         """It reads an error estimate for every range (novelty's or the residual's): a score panel."""
         return bool(self.chain.reads)
@@ -116,7 +121,7 @@ class FilterPolicy:
 class Baseline:
     """A method without the filter; its ``track`` gives times and positions."""
 
-    needs_model = reads_residual = logged = needs_odometry = False
+    needs_model = reads_residual = reads_novelty = logged = needs_odometry = False
 
     def variants(self, variants: Sequence[str], item: Source) -> list[str]:
         return [] if self.needs_odometry and not item.has_odometry else ["-"]

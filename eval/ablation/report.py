@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 
 from data.atomic import atomic_file
-from eval.ablation.methods import BASELINES, CLASSICAL
+from eval.ablation.methods import BASELINES, CLASSICAL, method
 from eval.ablation.runner import RESULT_COLUMNS, started
 from eval.metrics import paired_comparison
 
@@ -95,7 +95,7 @@ def paired_rows(rows: list[dict]) -> list[PairedRow]:
     by_seed = {k: {r["seed"]: r["ate_rmse"] for r in rs} for k, rs in _groups(rows).items()}
     out = []
     for (sc, pol, var), runs in by_seed.items():
-        if "novelty" not in pol.split("+"):
+        if not method(pol).reads_novelty:
             continue
         classical = {p: np.mean(list(by_seed[(sc, p, "-")].values())) for p in CLASSICAL if (sc, p, "-") in by_seed}
         best = min(classical, key=classical.get) if classical else None
