@@ -19,11 +19,11 @@ none. The grid is 2-D (the tag's x, y; a ground robot's tag height does not chan
 The map also knows where it knows. Read as a Bayesian estimate - the place's bias b drawn from
 N(0, tau^2), each nearby training range an observation of it - the shrinkage above is the posterior
 mean, and the posterior variance is tau^2 n0 / (n + n0), n = sum_j K(c - p_j) / K(0) the survey's
-density at c in ranges (``density``). tau^2 is each anchor's mean square nominal error over the
-whole survey (``spread``): what a range of that anchor is off by at a place the map cannot say.
-:meth:`RadioMap.variance` is that grid; the filter adds it to R where it subtracts the correction
-(``kernel.range_update``), so a range at a place the survey never went keeps its full nominal
-uncertainty instead of the told sigma alone.
+density at c in ranges (``density``). tau^2 is each anchor's bias spread (``spread``): the mean
+square of the unshrunk kernel mean at its training ranges - the place's own error, without the noise
+the kernel averages away. :meth:`RadioMap.variance` is that grid; with the ``map-var`` policy the
+filter adds it to R where it subtracts the correction (``kernel.range_update``), so a range at a
+place the survey never went keeps the anchor's whole bias spread beside the told sigma.
 """
 
 from __future__ import annotations
@@ -57,7 +57,7 @@ class RadioMap:
     spacing: float
     bias: np.ndarray  # (n_anchors, nx, ny)
     density: np.ndarray | None = None  # (n_anchors, nx, ny): kernel-weighted training ranges near the cell
-    spread: np.ndarray | None = None  # (n_anchors,): tau^2, the mean square nominal error
+    spread: np.ndarray | None = None  # (n_anchors,): tau^2, each anchor's bias spread [m^2]
     prior_ranges: float = PRIOR_RANGES
 
     def __post_init__(self) -> None:
@@ -83,14 +83,6 @@ class RadioMap:
         share = np.divide(n0, n + n0, out=np.ones(n.shape), where=n + n0 > 0)  # no prior, no ranges: all prior
         return np.asarray(self.spread)[:, None, None] * share
 
-    def variance_change(self) -> np.ndarray:
-        """(n_anchors, nx, ny): what the correction does to a nominal range's variance [m^2]: it
-        removes the place's bias (variance tau^2) and adds its own error (:meth:`variance`), so
-        -tau^2 n / (n + n0): nothing where the survey never went (zeros without a density)."""
-        if self.density is None:
-            return np.zeros(self.bias.shape)
-        return self.variance() - np.asarray(self.spread)[:, None, None]
-
     def for_anchors(self, anchor_ids: np.ndarray, grid: np.ndarray | None = None) -> np.ndarray:
         """A grid (default: the corrections) in the order of ``anchor_ids`` (a recording's): zeros
         for an anchor the map lacks."""
@@ -100,12 +92,14 @@ class RadioMap:
         out[slot >= 0] = g[slot[slot >= 0]]
         return out
 
-    def covered(self) -> float:
-        """The share of the grid's area where every anchor's correction rests more on the survey
-        than on the prior (density >= n0: its variance below half of tau^2); 1 without a density."""
+    def covered(self, anchor: int | None = None) -> float:
+        """The share of the grid's area where the correction rests more on the survey than on the
+        prior (density >= n0: its variance below half of tau^2) - every anchor's, or the one at
+        index ``anchor``; 1 without a density."""
         if self.density is None:
             return 1.0
-        return float(np.mean(np.all(np.asarray(self.density) >= self.prior_ranges, axis=0)))
+        known = np.asarray(self.density) >= self.prior_ranges
+        return float(np.mean(np.all(known, axis=0) if anchor is None else known[anchor]))
 
     def at(self, anchor_ids: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
         """The correction of each (anchor, tag position) [m]: the same bilinear read as the filter's

@@ -44,20 +44,21 @@ from eval.noise_study import SHARED, write_study
 from localization.ranges import range_residual_scores
 from novelty.detector import EPSNoDe
 from novelty.evaluation import BIAS_THRESHOLD, detection
-from novelty.features import CIR_PRE, cir_windows
+from novelty.features import CIR_PRE, cir_windows, first_path_deficit
 
 # An anchor's AUROC is read where it has this many novel ranges and this many others: fewer make it noise.
 MIN_PER_CLASS = 30
-PREDICTORS = ("score", "e_i", "held-out e_i", "residual", "fp deficit", "rise time", "-kurtosis", "fp share")
+CIR_PREDICTORS = ("fp deficit", "rise time", "-kurtosis", "fp share")
+PREDICTORS = ("score", "e_i", "held-out e_i", "residual", *CIR_PREDICTORS)
 
 
 def cir_evidence(rec: Recording) -> dict[str, np.ndarray]:
     """The CIR's summaries per range row (NaN everywhere without CIRs)."""
     n = len(rec.ranges)
     r = rec.ranges
-    out = {k: np.full(n, np.nan) for k in ("fp deficit", "rise time", "-kurtosis", "fp share")}
+    out = {k: np.full(n, np.nan) for k in CIR_PREDICTORS}
     if "rx_power" in r and "fp_power" in r:
-        out["fp deficit"] = np.asarray(r.rx_power, float) - np.asarray(r.fp_power, float)
+        out["fp deficit"] = first_path_deficit(rec)
     if rec.cir is None or "cir_row" not in r:
         return out
     rows = np.flatnonzero(np.asarray(r.cir_row) >= 0)
@@ -153,7 +154,6 @@ def measure(rows: list[dict]) -> list[dict]:
     return out
 
 
-CIR_PREDICTORS = PREDICTORS[4:]
 KOLAKOWSKI = SHARED / "kolakowski-cirs-2018"
 
 

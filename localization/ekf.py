@@ -217,11 +217,10 @@ class Localizer:
         }
         values = {k: derived[k] if k in derived else getattr(cfg, k) for k in compiled.CONFIG_DTYPE.names}
         self._cfg = np.array([tuple(values[k] for k in compiled.CONFIG_DTYPE.names)], compiled.CONFIG_DTYPE)
-        if radio_map is None:
-            grid, var, geo = np.zeros((len(self.anchors), 0, 0)), np.zeros((len(self.anchors), 0, 0)), np.zeros(3)
-        else:
+        none = np.zeros((len(self.anchors), 0, 0))  # a grid of no cells: no map, or no map variance in R
+        grid, var, geo = none, none, np.zeros(3)
+        if radio_map is not None:
             grid = np.ascontiguousarray(radio_map.for_anchors(self.anchor_ids))
-            var = np.zeros((len(self.anchors), 0, 0))  # no cells: R holds no map variance
             if chain.uses_map_variance:
                 var = np.ascontiguousarray(radio_map.for_anchors(self.anchor_ids, radio_map.variance()))
             geo = np.array([*radio_map.origin, radio_map.spacing], float)

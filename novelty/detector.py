@@ -456,7 +456,7 @@ class EPSNoDe:
         anchor = np.full((n_v, n_s), np.nan)
         block = np.full((n_v, n_s), np.nan)
         error = np.full((n_v, n_s), np.nan)
-        left_out = np.full((n_v, n_s), np.nan)
+        left_out = np.full((n_v, n_s), np.nan) if held_out else None
         if len(keep):
             e, b = self.anchor_scores(x)
             anchor[keep[:, None], slot_map[None, :]] = e
@@ -506,10 +506,9 @@ class EPSNoDe:
             "near: the survey outweighs the prior)"
         )
         for k, a in enumerate(m.anchor_ids):
-            known = float(np.mean(m.density[k] >= m.prior_ranges))
             lines.append(
                 f"  anchor {a!s:<6} bias spread {np.sqrt(m.spread[k]) * 100:.1f} cm, largest correction "
-                f"{np.abs(m.bias[k]).max() * 100:.1f} cm, covered {known:.0%}"
+                f"{np.abs(m.bias[k]).max() * 100:.1f} cm, covered {m.covered(k):.0%}"
             )
         return "\n".join(lines)
 

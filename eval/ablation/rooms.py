@@ -9,7 +9,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from eval.ablation.methods import CLASSICAL
+from eval.ablation.methods import CLASSICAL, method
 
 
 @dataclass(frozen=True)
@@ -70,11 +70,15 @@ OFF_SURVEY_BARS = (
 
 
 def without_novelty(policy: str) -> str | None:
-    """The same chain without its novelty parts (``map+novelty-mix+gating`` -> ``map+gating``), or
-    None for a chain without one, or of nothing else."""
-    parts = policy.split("+")
-    rest = [p for p in parts if not p.startswith("novelty")]
-    return "+".join(rest) if rest and len(rest) < len(parts) else None
+    """The same method without the chain's parts that read the detector's error estimates
+    (``map+novelty-mix+gating`` -> ``map+gating``), or None for one without such a part, or of
+    nothing else. The parts are asked what they read; the motion (``@...``) is kept."""
+    m = method(policy)
+    if not m.reads_novelty:
+        return None
+    chain, at, motion = policy.partition("@")
+    kept = [name for name, part in zip(chain.split("+"), m.chain.parts, strict=True) if part.reads != "novelty"]
+    return "+".join(kept) + at + motion if kept else None
 
 
 def _runs(rows: list[dict], policy: str, variant: str, changed: bool) -> dict[tuple, float]:
