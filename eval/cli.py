@@ -116,8 +116,8 @@ def _simulate_args(s: argparse.ArgumentParser) -> None:
     s.add_argument(
         "scenario",
         help="a built-in scenario (nominal, case-a, case-b, case-c; static-tag and drone, with --path static "
-        "and flight), a TOML file, or a generated room: generate:SEED (its nominal map), generate:SEED:K (its K-th "
-        "change)",
+        "and flight; anchor-line: anchors near one line), a TOML file, or a generated room: generate:SEED (its "
+        "nominal map), generate:SEED:K (its K-th change)",
     )
     s.add_argument("--kind", choices=["campaign", "trajectory"], default="campaign")
     s.add_argument("--seed", type=SEED, default=0, help="picks the day's variation and all noise")

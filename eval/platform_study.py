@@ -1,4 +1,5 @@
-"""Platforms other than the paper's robot: a tag on a stand and a drone, run as a new user would.
+"""Platforms other than the paper's robot (a tag on a stand, a drone), anchors near one line, several
+tags without odometry and gross outliers, each run as a new user would (the defaults, no flags).
 
     python -m eval.platform_study --out DIR [--seeds 0-4]
 
@@ -12,25 +13,41 @@ carry no odometry and do not say the tag's height):
   20 Hz in all, 90 s: the default's ATE over the best of {cv2d, cv3d} x {fixed, gating, robust}.
 
 Each with the process noise learned (``--learn-q``) beside the default, and the real logs without
-odometry (the four Hanyang runs, where ``../shared/data`` is present) both ways. Writes
-``DIR/platforms.json`` and ``DIR/platforms.md``.
+odometry (the four Hanyang runs, where ``../shared/data`` is present) both ways. Then:
+
+- **anchors near one line** (``anchor-line.toml``: four anchors within 12 cm of a line across an
+  empty hall, random paths on both sides of it, 60 s), with odometry and without, for ``gating``
+  (the default), ``fixed`` and ``robust``: the share of the time after the first 5 s that the
+  estimate is on the tag's side (counted where the tag is >= 0.5 m from the line), and how much of
+  the wrong side's time ``diagnostics`` marks ``side_open``;
+- **three tags without odometry** (0.15 m apart across the nominal robot, 60 s): ATE and heading RMS
+  after 5 s, against the centre tag's own ranges alone;
+- **gross outliers** (the nominal room, one range in ten 1-15 m short or long, 60 s): each policy's
+  ATE over the default's.
+
+Writes ``DIR/platforms.json`` and ``DIR/platforms.md``.
 """
 
 from __future__ import annotations
 
 import itertools
+from dataclasses import replace
 
 import numpy as np
 
 from data.errors import UserError
-from data.sim import simulate_trajectory
+from data.recording import tag_slots
+from data.sim import load_scenario, simulate_trajectory
 from eval import metrics
 from eval.association import associate
 from eval.noise_study import REAL, SHARED, study_arguments, write_study
 from localization.ekf import Config, localize
-from localization.multilateration import BELOW_ANCHORS, gauss_newton_3d
+from localization.multilateration import BELOW_ANCHORS, gauss_newton_3d, mirror_line, mirror_warning
 
 RATES = (2.0, 5.0, 20.0)
+SIDE_POLICIES = ("gating", "fixed", "robust")
+OUTLIER_POLICIES = ("gating", "fixed", "robust", "robust-gm", "residual")
+THREE_TAGS = np.array([[0.0, 0.15, 0.35], [0.0, -0.15, 0.35], [0.0, 0.0, 0.35]])  # the last at the body's point
 GRID = tuple(itertools.product(("cv2d", "cv3d"), ("fixed", "gating", "robust")))
 WAYS = {"default": Config(), "learned q": Config(learn_q=True)}
 
@@ -81,6 +98,61 @@ def drone_rows(seeds: list[int]) -> list[dict]:
     return rows
 
 
+def wrong_side(est: np.ndarray, truth: np.ndarray, point: np.ndarray, direction: np.ndarray) -> np.ndarray:
+    """Where an estimate (n, 2) lies nearer the mirror image of the truth across the line than the
+    truth itself, counted only where the truth is >= 0.5 m from the line (nearer, the two are one)."""
+    d = truth - point
+    mirror = point + 2 * (d @ direction)[:, None] * direction[None] - d
+    far = np.linalg.norm(truth - mirror, axis=1) >= 1.0
+    return far & (np.linalg.norm(est - truth, axis=1) > np.linalg.norm(est - mirror, axis=1))
+
+
+def side_rows(seeds: list[int]) -> list[dict]:
+    rows = []
+    for seed, odometry in itertools.product(seeds, (True, False)):
+        rec = simulate_trajectory("anchor-line", seed, path="random", duration=60.0)
+        rec = rec if odometry else replace(rec, odometry=None)
+        point, direction = mirror_line(rec.anchor_positions)
+        for policy in SIDE_POLICIES:
+            res = localize(rec, policy)
+            d, gt = res.diagnostics, rec.ground_truth
+            truth = np.column_stack([np.interp(d["t"], gt.t, gt.x), np.interp(d["t"], gt.t, gt.y)])
+            wrong = wrong_side(res.position[res.kind == 1, :2], truth, point, direction)[d["t"] > res.t[0] + 5.0]
+            marked = d["side_open"][d["t"] > res.t[0] + 5.0] == 1
+            rows.append({"seed": seed, "odometry": odometry, "policy": policy, "ate": ate(res, rec),
+                         "wrong": int(wrong.sum()), "ranges": len(wrong), "wrong_marked": int((wrong & marked).sum()),
+                         "flips": res.events["side_flips"], "restarts": len(res.events["reinitialisations"]),
+                         "warned": mirror_warning(rec.anchor_positions, rec.anchor_ids) is not None})  # fmt: skip
+    return rows
+
+
+def tags_rows(seeds: list[int]) -> list[dict]:
+    rows = []
+    for seed in seeds:
+        bare = replace(simulate_trajectory("nominal", seed, duration=60.0, tags=THREE_TAGS), odometry=None)
+        res = localize(bare, "gating")
+        gt = bare.ground_truth
+        yaw = np.interp(res.t, gt.t, np.unwrap(gt.yaw))
+        late = res.t > res.t[0] + 5.0
+        heading = np.angle(np.exp(1j * (res.heading - yaw)))[late]
+        centre = np.flatnonzero(tag_slots(bare.tags, bare.ranges) == 2)
+        one = replace(bare, ranges=bare.ranges.select(centre), tags=None, meta={**bare.meta, "tag_height": 0.35})
+        rows.append({"seed": seed, "motion": res.motion.name, "ate": ate(res, bare),
+                     "heading_rms_deg": float(np.degrees(np.sqrt(np.mean(heading**2)))),
+                     "one_tag": ate(localize(one, "gating"), one)})  # fmt: skip
+    return rows
+
+
+def outlier_rows(seeds: list[int]) -> list[dict]:
+    sc = load_scenario("nominal")
+    sc = replace(sc, radio=replace(sc.radio, outlier_rate=0.1))
+    rows = []
+    for seed in seeds:
+        rec = simulate_trajectory(sc, seed, duration=60.0)
+        rows.append({"seed": seed, **{p: ate(localize(rec, p), rec) for p in OUTLIER_POLICIES}})
+    return rows
+
+
 def real_rows() -> list[dict]:
     from data.importers import IMPORTERS
 
@@ -93,7 +165,55 @@ def real_rows() -> list[dict]:
     return rows
 
 
-def tables(static: list[dict], drone: list[dict], real: list[dict]) -> str:
+def side_table(side: list[dict]) -> list[str]:
+    if not side:
+        return []
+    out = [
+        "",
+        "| anchors near a line | policy | side right after 5 s (pooled; worst run) | runs >= 99 % "
+        "| wrong side marked side_open | ATE median, worst [m] | side flips | warned |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for odometry, policy in itertools.product((True, False), SIDE_POLICIES):
+        mine = [r for r in side if (r["odometry"], r["policy"]) == (odometry, policy)]
+        wrong, n = sum(r["wrong"] for r in mine), sum(r["ranges"] for r in mine)
+        right = [1 - r["wrong"] / r["ranges"] for r in mine]
+        marked = f"{sum(r['wrong_marked'] for r in mine) / wrong:.2f}" if wrong else "–"
+        ates = [r["ate"] for r in mine]
+        out.append(
+            f"| {'odometry' if odometry else 'no odometry'} | {policy} | {1 - wrong / n:.4f}; {min(right):.3f} | "
+            f"{sum(x >= 0.99 for x in right)} of {len(mine)} | {marked} | {np.median(ates):.3f}, {max(ates):.3f} | "
+            f"{sum(r['flips'] for r in mine)} | {sum(r['warned'] for r in mine)} of {len(mine)} |"
+        )
+    return out
+
+
+def tags_table(tags: list[dict]) -> list[str]:
+    if not tags:
+        return []
+    ratio = np.array([r["ate"] / r["one_tag"] for r in tags])
+    ates, heading = [r["ate"] for r in tags], [r["heading_rms_deg"] for r in tags]
+    return [
+        "",
+        "| three tags, no odometry | motion | ATE [m] (median, worst) | / the centre tag's ranges alone "
+        "(median, worst) | heading RMS after 5 s [deg] (median, worst) |",
+        "|---|---|---|---|---|",
+        f"| seeds {tags[0]['seed']}-{tags[-1]['seed']} | {tags[0]['motion']} | {np.median(ates):.3f}, {max(ates):.3f} "
+        f"| {np.median(ratio):.2f}, {ratio.max():.2f} | {np.median(heading):.1f}, {max(heading):.1f} |",
+    ]
+
+
+def outlier_table(outliers: list[dict]) -> list[str]:
+    if not outliers:
+        return []
+    out = ["", "| gross outliers (1 in 10) | ATE median [m] | / the default's (median, worst seed) |", "|---|---|---|"]
+    for p in OUTLIER_POLICIES:
+        ratio = np.array([r[p] / r["gating"] for r in outliers])
+        out.append(f"| {p} | {np.median([r[p] for r in outliers]):.3f} | {np.median(ratio):.2f}, {ratio.max():.2f} |")
+    return out
+
+
+def tables(static: list[dict], drone: list[dict], real: list[dict], side=(), tags=(), outliers=()) -> str:
     out = ["| static tag | ATE / least squares of the mean ranges (median, worst) | largest error after 5 s [m] |",
            "|---|---|---|"]  # fmt: skip
     for way in WAYS:
@@ -118,13 +238,16 @@ def tables(static: list[dict], drone: list[dict], real: list[dict]) -> str:
         for name in dict.fromkeys(r["recording"] for r in real):
             cells = [f"{r['ate']:.3f}" for way in WAYS for r in real if (r["recording"], r["way"]) == (name, way)]
             out.append(f"| {name} | " + " | ".join(cells) + " |")
+    out += side_table(side) + tags_table(tags) + outlier_table(outliers)
     return "\n".join(out) + "\n"
 
 
 def main(argv: list[str] | None = None) -> int:
     args = study_arguments("eval.platform_study", __doc__).parse_args(argv)
     static, drone, real = static_rows(args.seeds), drone_rows(args.seeds), real_rows()
-    write_study(args.out, "platforms", {"static": static, "drone": drone, "real": real}, tables(static, drone, real))
+    side, tags, outliers = side_rows(args.seeds), tags_rows(args.seeds), outlier_rows(args.seeds)
+    data = {"static": static, "drone": drone, "real": real, "side": side, "tags": tags, "outliers": outliers}
+    write_study(args.out, "platforms", data, tables(static, drone, real, side, tags, outliers))
     return 0
 
 

@@ -33,7 +33,7 @@ from data.recording import Recording, Table
 from localization import jit, stages
 from localization import kernel as compiled
 from localization.models import MOTIONS, NOISE_LEARNED, RANGE_OFFSET, MotionModel
-from localization.multilateration import mirror_warning
+from localization.multilateration import mirror_line, mirror_warning
 from localization.policies import Chain, gate_reason, make_policy, require_map
 from localization.ranges import DEFAULT_SIGMA, RangeContext, Scorer, odometry_buffer
 
@@ -60,6 +60,10 @@ class Config:
     q_cv: float = 0.5  # constant-velocity acceleration noise [m^2/s^3]
     init_distance: float = 0.4  # odometry travel before the heading is initialised [m]
     init_timeout: float = 5.0  # initialise without heading after this long standing still [s]
+    # A fix with a mirror image across the anchors' line that fits as well (an ambiguous fix) starts
+    # the filter only after this long without a sure one [s]; the state's side stays open (diagnostics
+    # ``side_open``) until a sure fix agrees with it.
+    init_sure_wait: float = 5.0
     divergence_window: int = 30
     divergence_fraction: float = 0.8
     window: float = 0.5  # epoch window for multilateration fixes [s]
@@ -224,7 +228,9 @@ class Localizer:
             if chain.uses_map_variance:
                 var = np.ascontiguousarray(radio_map.for_anchors(self.anchor_ids, radio_map.variance()))
             geo = np.array([*radio_map.origin, radio_map.spacing], float)
-        self.scene = compiled.Scene(self.anchors, self.tags, grid, var, geo)
+        line = mirror_line(self.anchors)
+        J, b = motion.reflection(*line) if line is not None else (np.zeros((0, 0)), np.zeros(0))
+        self.scene = compiled.Scene(self.anchors, self.tags, grid, var, geo, J, b)
         self.filter = compiled.new_filter(
             motion.dim, len(self.anchors), cfg.divergence_window, cfg.init_fixes, sigma, cfg.noise_prior_ranges,
             self._model,
@@ -339,6 +345,7 @@ class Localizer:
             "anchor_id": self.anchor_ids[diag["slot"].astype(np.int64)],
             "used": diag["used"].astype(np.int64),
             "ambiguous": diag["ambiguous"].astype(np.int64),
+            "side_open": diag["side_open"].astype(np.int64),
             "tag": diag["tag"].astype(np.int64),
             "gate": gate.astype(str),
         }

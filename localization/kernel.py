@@ -86,7 +86,7 @@ def _aligned(fields: list) -> np.dtype:
 # What the loop records for every range update (``ekf.DIAGNOSTIC_COLUMNS`` is read off it).
 DIAG_DTYPE = _aligned(
     _records(*"t slot range predicted innovation S nis R score used bias_correction gate_nis".split())
-    + _records("gate_threshold", "offset", "tag", "sigma", "ambiguous")
+    + _records("gate_threshold", "offset", "tag", "sigma", "ambiguous", "side_open")
 )
 # What carries over from one chunk to the next, beyond x and P.
 STATE_DTYPE = _aligned(
@@ -107,6 +107,13 @@ STATE_DTYPE = _aligned(
         ("travelled", np.float64),
         ("turned", np.float64),
         ("n_fixes", np.int64),
+        # The side of the anchors' line: the first self-consistent fix of this start's attempt (NaN:
+        # none yet), and whether the state's side is still open - no sure fix (one whose mirror image
+        # fits clearly worse) has been seen since the attempt began, nor agreed with the state since.
+        ("t_wait", np.float64),
+        ("t_moved", np.float64),  # when the heading's chord first reached init_distance (NaN: not yet)
+        ("side_llr", np.float64),  # anchors near a line: the log-likelihood of the mirror image over the state
+        ("side_open", np.bool_),
         # The divergence rule: the NIS ring's fill, head and count above the bound; how many
         # self-consistent fixes in a row disagreed with the state.
         ("nis_count", np.int64),
@@ -130,6 +137,7 @@ EVENTS_DTYPE = _aligned(
     _records(
         *"unknown_anchor nonfinite_range time_backwards nonfinite_odometry impossible_short_range".split(),
         "implausible_long_range",
+        "side_flips",
         dtype=np.int64,
     )
 )
@@ -140,7 +148,7 @@ CONFIG_DTYPE = _aligned(
     + _records(*"short_floor init_window_rms offset_open offset_span offset_settled offset_outlier".split())
     + _records("long_sigmas", "long_floor")
     + _records("offset_prior", "noise_forget", "noise_clip")
-    + _records("q_rate", "q_scale_min", "q_scale_max")
+    + _records("q_rate", "q_scale_min", "q_scale_max", "init_sure_wait")
     + [("divergence_window", np.int64), ("learn_noise", np.bool_), ("heading_from_fixes", np.bool_)]
     + [("learn_q", np.bool_)]
 )
@@ -150,6 +158,12 @@ CONFIG_DTYPE = _aligned(
 FIX_FAR_D2 = -2.0 * np.log(1e-3)
 # A filter whose position variance (x plus y) passes this has lost the tag, whatever its NIS: (10 m)^2.
 LOST_VARIANCE = 100.0
+# The side of anchors near a line (:func:`side_evidence`): the evidence forgets over ~SIDE_WINDOW
+# ranges (about a second of a 40 Hz round robin); the filter turns to its mirror image once that
+# explains them SIDE_FLIP (ln 100) better, and its side is decided once it explains them SIDE_SURE
+# (ln 10) better than its mirror image. Chosen on anchor-line.toml seeds 0-4 among windows 25-200 and
+# bounds ln 20-ln 1000 (eval/docs/results.md); room-1004 of the tuning rooms never turns with any.
+SIDE_WINDOW, SIDE_FLIP, SIDE_SURE = 50.0, 4.605170185988092, 2.302585092994046
 
 # What a range did with the model's range offset (diagnostics ``offset``): the model has none; the
 # offset is closed (held at 0, out of the filter); it opened at this range; it is open and the range
@@ -172,6 +186,10 @@ class Scene(NamedTuple):
     radio_map: np.ndarray
     map_var: np.ndarray
     map_geo: np.ndarray
+    # Anchors near a line: the state's mirror image across it, x' = mirror_J x + mirror_b
+    # (``MotionModel.reflection``); (0, 0) and (0,) where the anchors are spread.
+    mirror_J: np.ndarray
+    mirror_b: np.ndarray
 
 
 class Model(NamedTuple):
@@ -220,8 +238,9 @@ def new_filter(
     anchors["noise_beta"] = 0.5 * prior_ranges * sigma * sigma
     state = np.zeros(1, STATE_DTYPE)
     state["t_now"] = -np.inf
-    state["initialised_at"] = state["offset_t0"] = np.nan
+    state["initialised_at"] = state["offset_t0"] = state["t_wait"] = state["t_moved"] = np.nan
     state["q_scale"] = 1.0
+    state["side_open"] = True
     unit = np.where(model.roles == NOISE_OTHER, 0.0, model.params)
     return Filter(
         np.zeros(dim), np.zeros((dim, dim)), np.array([0.0, 0.0, 1e-4, 1e-3, 0.0]), state,
@@ -500,6 +519,7 @@ def _start(f, model, fx, fy, fz, fz_var, heading, var_heading, rms):
     initial_P(f.P, index, model.init_var, var_heading, rms, fz_var)
     # The process noise is learned afresh: a restart may follow a spell the learned noise was wrong for.
     f.state[0]["q_scale"] = 1.0
+    f.state[0]["side_llr"] = 0.0
     for k in range(model.params.shape[0]):
         f.mp[k] = model.params[k]
     f.D[:, :] = 0.0
@@ -621,6 +641,16 @@ def initiate(row, dt, model, c, f, out):
         consistent = loose = True
     if not consistent:
         return
+    # A fix the anchors cannot tell from its mirror image starts nothing while a sure one may yet
+    # come (``init_sure_wait``): a start on the wrong side holds until motion gives it away.
+    # (The longer window's fix is not solved from both sides: it is taken as sure.)
+    if math.isnan(st["t_wait"]):
+        st["t_wait"] = t
+    if loose or row[R_ENOUGH] == 1:
+        st["side_open"] = False
+    elif st["side_open"] and t - st["t_wait"] < c["init_sure_wait"]:
+        return
+    ambiguous = not loose and row[R_ENOUGH] >= 2
     if not needs_heading:
         if _agreed_start(f.fixes, st, fx, fy, rms, fz, fz_var, c["init_spread"], f.order):
             x0, y0, z0, var_z = st["start_x"], st["start_y"], st["start_z"], st["start_z_var"]
@@ -634,6 +664,12 @@ def initiate(row, dt, model, c, f, out):
     if c["heading_from_fixes"]:  # no odometry: the way the fixes went
         st["travelled"] = math.hypot(fx - st["start_x"], fy - st["start_y"])
     moved = st["travelled"] >= c["init_distance"]
+    if moved and math.isnan(st["t_moved"]):
+        st["t_moved"] = t
+    # An ambiguous fix at the chord's end may be the mirror image of where the tag went (it followed
+    # the side of a sure fix the tag has since crossed away from): end the chord on a sure one.
+    if moved and ambiguous and t - st["t_moved"] < c["init_sure_wait"]:
+        return
     if moved or t - st["t_first_fix"] >= c["init_timeout"]:
         # A constant turn's chord points along the mean heading: add half the turn.
         heading = math.atan2(fy - st["start_y"], fx - st["start_x"]) + 0.5 * st["turned"] if moved else 0.0
@@ -641,6 +677,64 @@ def initiate(row, dt, model, c, f, out):
         known = moved and not loose and not st["start_loose"]
         _start(f, model, fx, fy, fz, fz_var, heading, 0.3**2 if known else np.pi**2, rms)
         _started(st, t, out)
+
+
+@kernel(inline=True)
+def side_evidence(f, scene, index, tag, anchor, y, S):
+    """One range's evidence between the state and its mirror image across the anchors' line, a
+    hypothesis the ranges barely tell apart (the twin of a bank of two filters, whose second member
+    is tied to the first by the reflection): the log-likelihood ratio of the mirror image, forgetting
+    over ``SIDE_WINDOW`` ranges, each range's NIS clipped at 9 (an NLoS range or outlier moves it a
+    bounded step). Where it passes ``SIDE_FLIP`` the state turns to its mirror image (x, P and the
+    learned noise's sensitivity D reflected; counted as ``side_flips``); the side stays open
+    (``side_open``) until the state explains the ranges ``SIDE_SURE`` better than its mirror image.
+    ``y``, ``S``: the range's innovation and its variance under the nominal R. True if it turned."""
+    st = f.state[0]
+    J, b = scene.mirror_J, scene.mirror_b
+    ix, iy = index[I_X], index[I_Y]
+    px, py = tag_xy(f.x, index, tag)
+    mx = J[ix, ix] * px + J[ix, iy] * py + b[ix]
+    my = J[iy, ix] * px + J[iy, iy] * py + b[iy]
+    z = f.x[index[I_Z]] if index[I_Z] >= 0 else tag[2]
+    dz2 = (z - anchor[2]) * (z - anchor[2])
+    here = math.sqrt((px - anchor[0]) ** 2 + (py - anchor[1]) ** 2 + dz2)
+    there = math.sqrt((mx - anchor[0]) ** 2 + (my - anchor[1]) ** 2 + dz2)
+    ym = y - (there - here)  # the same range's innovation at the mirror image
+    term = 0.5 * (min(y * y / S, 9.0) - min(ym * ym / S, 9.0))
+    llr = (1.0 - 1.0 / SIDE_WINDOW) * st["side_llr"] + term
+    if llr > SIDE_FLIP:
+        n = f.x.shape[0]
+        for i in range(n):  # x' = J x + b; P' = J P J^T (and D' = J D J^T), through the scratch xd/work
+            v = b[i]
+            for k in range(n):
+                v += J[i, k] * f.x[k]
+            f.xd[i] = v
+        for i in range(n):
+            f.x[i] = f.xd[i]
+        _reflect_covariance(f.P, J, f.work)
+        _reflect_covariance(f.D, J, f.work)
+        f.events[0]["side_flips"] += 1
+    st["side_llr"] = -llr if llr > SIDE_FLIP else llr
+    st["side_open"] = st["side_llr"] > -SIDE_SURE
+    return llr > SIDE_FLIP
+
+
+@kernel(inline=True)
+def _reflect_covariance(P, J, work):
+    """P = J P J^T in place (``work``: (dim, dim) scratch or larger)."""
+    n = P.shape[0]
+    for i in range(n):
+        for j in range(n):
+            v = 0.0
+            for k in range(n):
+                v += J[i, k] * P[k, j]
+            work[i, j] = v
+    for i in range(n):
+        for j in range(n):
+            v = 0.0
+            for k in range(n):
+                v += work[i, k] * J[j, k]
+            P[i, j] = v
 
 
 @kernel()
@@ -665,6 +759,11 @@ def range_update(row, dt, scene, predict, model, stages, c, f, out):
     # A nominal range's variance: the anchor's sigma^2, and with ``map-var`` the map's variance at
     # the tag's place (its whole bias spread where the survey never went).
     nominal = sigma2
+    twin = scene.mirror_J.shape[0] > 0
+    if twin and side_evidence(f, scene, index, scene.tags[tag], scene.anchors[slot], y0 - bias, S0 + sigma2):
+        h = range_model(f.x, scene.anchors[slot], index, scene.tags[tag], f.H)  # the state turned
+        S0 = innovation_variance(f.P, f.H, f.PHt)
+        y0 = z - h
     if scene.radio_map.shape[1] > 0:
         px, py = tag_xy(f.x, index, scene.tags[tag])
         bias += map_value(scene.radio_map, scene.map_geo, slot, px, py)
@@ -715,6 +814,7 @@ def range_update(row, dt, scene, predict, model, stages, c, f, out):
     dg["used"], dg["bias_correction"] = 1.0 if use else 0.0, bias
     dg["gate_nis"], dg["gate_threshold"], dg["offset"], dg["tag"] = gate_nis, gate_thr, offset, tag
     dg["sigma"], dg["ambiguous"] = math.sqrt(sigma2), 1.0 if row[R_ENOUGH] >= 2 else 0.0
+    dg["side_open"] = 1.0 if st["side_open"] else 0.0
     out.filled[1] += 1
     _emit(out, t, 1.0, f.x, f.P)
 
@@ -778,12 +878,15 @@ def watch(row, nis, used, c, index, f):
     if consistent and row[R_ENOUGH] < 2:
         far = _fix_distance2(f.x, f.P, index, row[R_FIX_X], row[R_FIX_Y], row[R_FIX_RMS]) > FIX_FAR_D2
         st["fix_far"] = st["fix_far"] + 1 if far else 0
+        if not far:  # a sure fix where the state is: its side is the tag's
+            st["side_open"] = False
     nis_lost = st["nis_count"] == window and consistent and st["nis_above"] / window >= c["divergence_fraction"]
     st["unused"] = 0 if used else st["unused"] + 1
     spread = f.P[index[I_X], index[I_X]] + f.P[index[I_Y], index[I_Y]]
     if nis_lost or st["fix_far"] >= window or st["unused"] >= window or spread > LOST_VARIANCE:
         st["initialised"], st["have_start"], st["n_fixes"] = False, False, 0
         st["travelled"], st["turned"] = 0.0, 0.0
+        st["t_wait"], st["t_moved"], st["side_open"] = np.nan, np.nan, True
         st["nis_count"], st["nis_head"], st["nis_above"], st["fix_far"], st["unused"] = 0, 0, 0, 0, 0
 
 
@@ -920,7 +1023,7 @@ def _run_chunk_signature(numba):
     stages = named(Stages, t.UniTuple(t.FunctionType(stage_signature(numba)), N_STAGES), f2)
     return t.UniTuple(t.int64, 2)(
         named(Streams, f2, t.boolean, f2, t.boolean),
-        named(Scene, f2, f2, f3, f3, f1),
+        named(Scene, f2, f2, f3, f3, f1, f2, f1),
         t.FunctionType(predict_signature(numba)),
         named(Model, f1, i1, f1, f1),
         stages,

@@ -111,6 +111,32 @@ class MotionModel:
         """Return (x_pred, F, Q) for moving ``dt`` seconds with input ``u``, in numpy."""
         raise NotImplementedError
 
+    def reflection(self, point: np.ndarray, direction: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The state's mirror image across the vertical plane through the line at ``point`` along the
+        unit ``direction`` in (x, y), as x' = J x + b: the position reflected, a heading theta turned
+        to 2 phi - theta (phi the line's angle), and what :meth:`reflected_vectors` and
+        :meth:`reflected_rates` name; height, range offset and calibration stay. The twin hypothesis
+        of anchors near a line (``kernel.side_evidence``)."""
+        c, (ux, uy) = np.asarray(point, float), direction
+        R = np.array([[ux * ux - uy * uy, 2 * ux * uy], [2 * ux * uy, uy * uy - ux * ux]])
+        J, b = np.eye(self.dim), np.zeros(self.dim)
+        for i, j in [(self.index.x, self.index.y), *self.reflected_vectors()]:
+            J[np.ix_([i, j], [i, j])] = R
+        b[[self.index.x, self.index.y]] = c - R @ c
+        for k in [self.index.heading] if self.index.heading >= 0 else []:
+            J[k, k], b[k] = -1.0, 2.0 * np.arctan2(uy, ux)
+        for k in self.reflected_rates():
+            J[k, k] = -1.0
+        return J, b
+
+    def reflected_vectors(self) -> list[tuple[int, int]]:
+        """Pairs of states that are an (x, y) vector beside the position (a velocity)."""
+        return []
+
+    def reflected_rates(self) -> list[int]:
+        """States that change sign in a mirror image (a turn rate)."""
+        return []
+
     def named_states(self) -> dict[str, int]:
         """The states beyond position, velocity and heading, by what a run reports them as."""
         return {"range offset [m]": self.index.offset} if self.index.offset >= 0 else {}
@@ -417,6 +443,9 @@ class ConstantVelocity(MotionModel):
             Q[2 * n, 2 * n] = RANGE_OFFSET.q * dt
         return F @ x, F, Q
 
+    def reflected_vectors(self) -> list[tuple[int, int]]:
+        return [(self.dims, self.dims + 1)]
+
     def heading(self, x: np.ndarray) -> np.ndarray:
         """The direction of travel: the velocity's angle (the state holds no heading of its own)."""
         x = np.asarray(x)
@@ -467,6 +496,12 @@ class ConstantTurnRate(MotionModel):
 
     def noise_roles(self) -> np.ndarray:
         return np.array([NOISE_LEARNED, NOISE_LEARNED, NOISE_OTHER])
+
+    def reflected_vectors(self) -> list[tuple[int, int]]:
+        return [(2, 3)]
+
+    def reflected_rates(self) -> list[int]:
+        return [5]
 
     def initial_variances(self) -> np.ndarray:
         # Speeds within ~1 m/s and turn rates within ~0.5 rad/s of rest; the offset closed.

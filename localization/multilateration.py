@@ -261,6 +261,13 @@ def _anchor_line(anchors: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarra
     return c, sv, vt, bool(len(sv) >= 2 and sv[1] < MIRROR_LINE * sv[0])
 
 
+def mirror_line(anchors: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+    """The line the anchors lie near in (x, y), as its point (their centroid) and unit direction;
+    None where they do not (``MIRROR_LINE``)."""
+    c, _, vt, near = _anchor_line(anchors)
+    return (c, vt[0]) if near else None
+
+
 def mirror_warning(anchors: np.ndarray, anchor_ids: np.ndarray) -> str | None:
     """One line saying that the anchors lie near one line in (x, y), so that a fix's mirror image
     across it fits the ranges as well (:func:`multistart_fix`), or None where they do not."""
@@ -271,8 +278,9 @@ def mirror_warning(anchors: np.ndarray, anchor_ids: np.ndarray) -> str | None:
     ids = ", ".join(str(i) for i in np.asarray(anchor_ids))
     return (
         f"anchors {ids} lie near one line ({across:.2f} m RMS across it, {along:.2f} m along): the tag's mirror "
-        "image across it fits the ranges almost as well, so the side may be wrong; the filter follows the side "
-        "its fixes last told, and diagnostics.csv marks the ranges whose own fix could not tell (ambiguous = 1)"
+        "image across it fits the ranges almost as well: the filter weighs its mirror image against it on every "
+        "range and turns to it when the ranges say so (side_flips); diagnostics.csv marks the ranges while the "
+        "side is undecided (side_open = 1) and those whose own fix could not tell (ambiguous = 1)"
     )
 
 

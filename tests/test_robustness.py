@@ -7,6 +7,8 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from data import ODOMETRY, RANGES, make_table
 from data.sim import load_scenario, simulate_trajectory
@@ -303,3 +305,62 @@ def test_anchors_near_a_line_are_said_in_one_line_and_their_ambiguous_ranges_mar
     res = localize(replace(rec, ranges=three, anchors=rec.anchors.select(np.arange(3))), "gating")
     assert res.diagnostics["ambiguous"].mean() > 0.9
     assert mirror_warning(load_scenario("nominal").anchors, np.arange(1, 5)) is None
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    name=st.sampled_from(["odometry+calib+offset", "cv2d+offset", "cv3d", "cvturn+offset"]),
+    angle=st.floats(-np.pi, np.pi),
+    point=st.tuples(st.floats(-5, 5), st.floats(-5, 5)),
+    seed=st.integers(0, 2**16),
+)
+def test_a_states_mirror_image_is_its_reflection_and_twice_is_itself(name, angle, point, seed) -> None:
+    """``MotionModel.reflection``: the position reflected across the line (a point on it stays), the
+    velocity with it, the heading to 2 phi - theta, a turn rate negated, height and offset kept; the
+    tag's ranges to anchors on the line are the same from the mirror image; twice is the identity."""
+    from localization.models import MOTIONS, range_model
+
+    model = MOTIONS[name](0.5)
+    u = np.array([np.cos(angle), np.sin(angle)])
+    c = np.array(point)
+    J, b = model.reflection(c, u)
+    x = np.random.default_rng(seed).normal(size=model.dim)
+    m = J @ x + b
+    np.testing.assert_allclose(J @ m + b, x, atol=1e-9)
+    i = model.index
+    p, q = x[[i.x, i.y]] - c, m[[i.x, i.y]] - c
+    np.testing.assert_allclose(p @ u, q @ u, atol=1e-9)  # along the line: kept
+    np.testing.assert_allclose(p @ [-u[1], u[0]], -(q @ [-u[1], u[0]]), atol=1e-9)  # across: negated
+    if i.heading >= 0:
+        np.testing.assert_allclose(np.exp(1j * m[i.heading]), np.exp(1j * (2 * angle - x[i.heading])), atol=1e-9)
+    for k in {*range(model.dim)} - {i.x, i.y, i.heading, *sum(model.reflected_vectors(), ()), *model.reflected_rates()}:
+        assert m[k] == x[k]
+    for a in (c + 2.0 * u, c - 3.0 * u):
+        anchor = np.array([*a, 2.0])
+        assert abs(range_model(x, anchor, model, 0.35)[0] - range_model(m, anchor, model, 0.35)[0]) < 1e-9
+
+
+@pytest.mark.parametrize("odometry", [True, False])
+def test_anchors_near_a_line_the_filter_keeps_to_the_tags_side(odometry: bool) -> None:
+    """Four anchors within 12 cm of one line (``anchor-line``), random paths on both sides of it: the
+    start waits for a sure fix, and the mirror image weighed on every range turns a filter that took
+    the wrong side (``side_flips``): after the first 5 s the estimate is on the tag's side >= 99 % of
+    the time over seeds 0-4 (before: a start on the mirror side for 5-10 s, ATE 0.4 m in the median)."""
+    from eval.platform_study import ate, wrong_side
+    from localization.multilateration import mirror_line
+
+    wrong = n = 0
+    ates = []
+    for seed in range(5):
+        rec = simulate_trajectory("anchor-line", seed, path="random", duration=60.0)
+        rec = rec if odometry else replace(rec, odometry=None)
+        res = localize(rec, "gating")
+        d, gt = res.diagnostics, rec.ground_truth
+        truth = np.column_stack([np.interp(d["t"], gt.t, gt.x), np.interp(d["t"], gt.t, gt.y)])
+        late = d["t"] > res.t[0] + 5.0
+        w = wrong_side(res.position[res.kind == 1, :2], truth, *mirror_line(rec.anchor_positions))[late]
+        wrong, n = wrong + w.sum(), n + len(w)
+        ates.append(ate(res, rec))
+        assert set(np.unique(d["side_open"])) <= {0, 1}
+    assert wrong / n <= 0.01, wrong / n
+    assert np.median(ates) < 0.1, ates

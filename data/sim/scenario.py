@@ -23,8 +23,9 @@ from data.tomlfile import TomlTable
 
 BUILTIN = ("nominal", "case-a", "case-b", "case-c")  # the paper's office and its three cases
 # Built-in rooms for other platforms than the paper's robot (their trajectories: ``PATHS``' static and
-# flight): a tag on a stand behind obstacles, a drone's flight hall.
-PLATFORMS = ("static-tag", "drone")
+# flight): a tag on a stand behind obstacles, a drone's flight hall; and a hall whose anchors lie near
+# one line (every fix has a mirror image across it).
+PLATFORMS = ("static-tag", "drone", "anchor-line")
 NAMED = BUILTIN + PLATFORMS
 
 _TOP_KEYS = {
