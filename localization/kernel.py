@@ -109,7 +109,8 @@ STATE_DTYPE = _aligned(
         ("n_fixes", np.int64),
         # The side of the anchors' line: the first self-consistent fix of this start's attempt (NaN:
         # none yet), and whether the state's side is still open - no sure fix (one whose mirror image
-        # fits clearly worse) has been seen since the attempt began, nor agreed with the state since.
+        # fits clearly worse) has been seen since the attempt began, nor agreed with the state since
+        # it started or last turned to its mirror image (side_evidence).
         ("t_wait", np.float64),
         ("t_moved", np.float64),  # when the heading's chord first reached init_distance (NaN: not yet)
         ("side_llr", np.float64),  # anchors near a line: the log-likelihood of the mirror image over the state
@@ -685,9 +686,12 @@ def side_evidence(f, scene, index, tag, anchor, y, S):
     hypothesis the ranges barely tell apart (the twin of a bank of two filters, whose second member
     is tied to the first by the reflection): the log-likelihood ratio of the mirror image, forgetting
     over ``SIDE_WINDOW`` ranges, each range's NIS clipped at 9 (an NLoS range or outlier moves it a
-    bounded step). Where it passes ``SIDE_FLIP`` the state turns to its mirror image (x, P and the
-    learned noise's sensitivity D reflected; counted as ``side_flips``); the side stays open
-    (``side_open``) until the state explains the ranges ``SIDE_SURE`` better than its mirror image.
+    bounded step), and never below -``SIDE_FLIP`` (a barrier, as Page's CUSUM has: evidence piled up
+    on one side of the line must not delay the turn once the tag has crossed it). Where it passes
+    ``SIDE_FLIP`` the state turns to its mirror image (x, P and the learned noise's sensitivity D
+    reflected; counted as ``side_flips``), and its side is open again until a sure fix agrees with it
+    (:func:`watch`). A range is marked ``side_open`` while that is so, or while the state explains
+    the ranges less than ``SIDE_SURE`` better than its mirror image.
     ``y``, ``S``: the range's innovation and its variance under the nominal R. True if it turned."""
     st = f.state[0]
     J, b = scene.mirror_J, scene.mirror_b
@@ -701,7 +705,7 @@ def side_evidence(f, scene, index, tag, anchor, y, S):
     there = math.sqrt((mx - anchor[0]) ** 2 + (my - anchor[1]) ** 2 + dz2)
     ym = y - (there - here)  # the same range's innovation at the mirror image
     term = 0.5 * (min(y * y / S, 9.0) - min(ym * ym / S, 9.0))
-    llr = (1.0 - 1.0 / SIDE_WINDOW) * st["side_llr"] + term
+    llr = max((1.0 - 1.0 / SIDE_WINDOW) * st["side_llr"] + term, -SIDE_FLIP)
     if llr > SIDE_FLIP:
         n = f.x.shape[0]
         for i in range(n):  # x' = J x + b; P' = J P J^T (and D' = J D J^T), through the scratch xd/work
@@ -714,8 +718,8 @@ def side_evidence(f, scene, index, tag, anchor, y, S):
         _reflect_covariance(f.P, J, f.work)
         _reflect_covariance(f.D, J, f.work)
         f.events[0]["side_flips"] += 1
+        st["side_open"] = True  # until a sure fix agrees with the turned state
     st["side_llr"] = -llr if llr > SIDE_FLIP else llr
-    st["side_open"] = st["side_llr"] > -SIDE_SURE
     return llr > SIDE_FLIP
 
 
@@ -814,7 +818,8 @@ def range_update(row, dt, scene, predict, model, stages, c, f, out):
     dg["used"], dg["bias_correction"] = 1.0 if use else 0.0, bias
     dg["gate_nis"], dg["gate_threshold"], dg["offset"], dg["tag"] = gate_nis, gate_thr, offset, tag
     dg["sigma"], dg["ambiguous"] = math.sqrt(sigma2), 1.0 if row[R_ENOUGH] >= 2 else 0.0
-    dg["side_open"] = 1.0 if st["side_open"] else 0.0
+    undecided = st["side_open"] or (twin and st["side_llr"] > -SIDE_SURE)
+    dg["side_open"] = 1.0 if undecided else 0.0
     out.filled[1] += 1
     _emit(out, t, 1.0, f.x, f.P)
 

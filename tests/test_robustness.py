@@ -345,12 +345,13 @@ def test_anchors_near_a_line_the_filter_keeps_to_the_tags_side(odometry: bool) -
     """Four anchors within 12 cm of one line (``anchor-line``), random paths on both sides of it: the
     start waits for a sure fix, and the mirror image weighed on every range turns a filter that took
     the wrong side (``side_flips``): after the first 5 s the estimate is on the tag's side >= 99 % of
-    the time over seeds 0-4 (before: a start on the mirror side for 5-10 s, ATE 0.4 m in the median)."""
+    the time over seeds 0-4 (before: a start on the mirror side for 5-10 s, ATE 0.4 m in the median),
+    and every range it is on the wrong side is marked ``side_open`` (which marks few others)."""
     from eval.platform_study import ate, wrong_side
     from localization.multilateration import mirror_line
 
     wrong = n = 0
-    ates = []
+    ates, marked, marked_right = [], [], []
     for seed in range(5):
         rec = simulate_trajectory("anchor-line", seed, path="random", duration=60.0)
         rec = rec if odometry else replace(rec, odometry=None)
@@ -362,5 +363,8 @@ def test_anchors_near_a_line_the_filter_keeps_to_the_tags_side(odometry: bool) -
         wrong, n = wrong + w.sum(), n + len(w)
         ates.append(ate(res, rec))
         assert set(np.unique(d["side_open"])) <= {0, 1}
+        marked += list(d["side_open"][late][w])
+        marked_right += list(d["side_open"][late][~w])
     assert wrong / n <= 0.01, wrong / n
     assert np.median(ates) < 0.1, ates
+    assert np.all(np.array(marked) == 1) and np.mean(marked_right) < 0.2, (np.mean(marked), np.mean(marked_right))
