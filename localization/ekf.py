@@ -58,7 +58,9 @@ class Config:
     sigma: float | None = None  # range std [m]; default from meta range_variance, else 0.05
     motion: str = "auto"
     q_cv: float = 0.5  # constant-velocity acceleration noise [m^2/s^3]
-    init_distance: float = 0.4  # odometry travel before the heading is initialised [m]
+    # Odometry travel before the heading is initialised [m]; for a heading no odometry drives, the
+    # fixes' chord, at least long enough for its direction to be known to 0.3 rad (kernel.initiate).
+    init_distance: float = 0.4
     init_timeout: float = 5.0  # initialise without heading after this long standing still [s]
     # A fix with a mirror image across the anchors' line that fits as well (an ambiguous fix) starts
     # the filter only after this long without a sure one [s]; the state's side stays open (diagnostics
@@ -216,6 +218,8 @@ class Localizer:
             "offset_prior": RANGE_OFFSET.prior_sd**2,
             "noise_forget": 1.0 - 1.0 / max(cfg.noise_window, 1.0),
             "heading_from_fixes": motion.heading_from_fixes,
+            # A fix from several tags' ranges lands anywhere among them (the largest lever arm squared).
+            "tag_spread2": float(np.max(np.sum(self.tags[:, :2] ** 2, axis=1))),
             # (a model whose process noise is the odometry's has none to learn)
             "learn_q": cfg.learn_q and bool(np.any(self._model.roles == NOISE_LEARNED)),
         }

@@ -149,7 +149,7 @@ CONFIG_DTYPE = _aligned(
     + _records(*"short_floor init_window_rms offset_open offset_span offset_settled offset_outlier".split())
     + _records("long_sigmas", "long_floor")
     + _records("offset_prior", "noise_forget", "noise_clip")
-    + _records("q_rate", "q_scale_min", "q_scale_max", "init_sure_wait")
+    + _records("q_rate", "q_scale_min", "q_scale_max", "init_sure_wait", "tag_spread2")
     + [("divergence_window", np.int64), ("learn_noise", np.bool_), ("heading_from_fixes", np.bool_)]
     + [("learn_q", np.bool_)]
 )
@@ -660,11 +660,16 @@ def initiate(row, dt, model, c, f, out):
         return
     if not st["have_start"]:
         st["have_start"], st["start_x"], st["start_y"], st["t_first_fix"] = True, fx, fy, t
-        st["start_loose"] = loose
+        st["start_loose"], st["start_rms"] = loose, rms
         return
-    if c["heading_from_fixes"]:  # no odometry: the way the fixes went
+    need = c["init_distance"]
+    if c["heading_from_fixes"]:  # no odometry: the way the fixes went, far enough to know it to 0.3 rad
+        # (the two fixes' errors - at least sigma, else their RMS residual; with several tags, anywhere
+        # among them: ``tag_spread2`` - across the chord)
+        spread = max(st["start_rms"], c["sigma"]) ** 2 + max(rms, c["sigma"]) ** 2 + 2.0 * c["tag_spread2"]
         st["travelled"] = math.hypot(fx - st["start_x"], fy - st["start_y"])
-    moved = st["travelled"] >= c["init_distance"]
+        need = max(need, math.sqrt(spread) / 0.3)
+    moved = st["travelled"] >= need
     if moved and math.isnan(st["t_moved"]):
         st["t_moved"] = t
     # An ambiguous fix at the chord's end may be the mirror image of where the tag went (it followed
@@ -676,7 +681,8 @@ def initiate(row, dt, model, c, f, out):
         heading = math.atan2(fy - st["start_y"], fx - st["start_x"]) + 0.5 * st["turned"] if moved else 0.0
         # A chord between fixes from stale ranges says little of the heading: leave it open.
         known = moved and not loose and not st["start_loose"]
-        _start(f, model, fx, fy, fz, fz_var, heading, 0.3**2 if known else np.pi**2, rms)
+        spread_rms = math.sqrt(rms * rms + c["tag_spread2"])  # the fix lands anywhere among the tags
+        _start(f, model, fx, fy, fz, fz_var, heading, 0.3**2 if known else np.pi**2, spread_rms)
         _started(st, t, out)
 
 

@@ -6,6 +6,7 @@ from __future__ import annotations
 import itertools
 import subprocess
 import sys
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -174,3 +175,19 @@ def test_the_platform_study_tables_known_answers(tmp_path) -> None:
     with pytest.raises(SystemExit):
         main(["--out", str(tmp_path / "p"), "--seeds", "x"])
     assert not (tmp_path / "p").exists()
+
+
+def test_several_tags_start_from_a_chord_longer_than_the_fixes_spread() -> None:
+    """Three tags 0.15 m off the body's point, no odometry: an epoch's fix mixes the tags' ranges and
+    lands anywhere among them, so a 0.4 m chord between two fixes can point anywhere (seed 6 started
+    80 deg off and was 1.12 x the centre tag's own ATE). The chord now runs until its direction is
+    known to 0.3 rad (0.75 m here): below one tag's ATE on seeds 5-7."""
+    from data.recording import tag_slots
+    from eval.platform_study import THREE_TAGS
+
+    for seed in (5, 6, 7):
+        bare = replace(simulate_trajectory("nominal", seed, duration=60.0, tags=THREE_TAGS), odometry=None)
+        res = localize(bare, "gating")
+        centre = np.flatnonzero(tag_slots(bare.tags, bare.ranges) == 2)
+        one = replace(bare, ranges=bare.ranges.select(centre), tags=None, meta={**bare.meta, "tag_height": 0.35})
+        assert ate(res, bare) < 0.8 * ate(localize(one, "gating"), one), seed
