@@ -80,7 +80,7 @@ class Config:
     # A range shorter than predicted by more than short_sigmas sigma (sqrt S) and short_floor [m]
     # is impossible (ranges only ever come out long): not used, counted.
     short_sigmas: float = 5.0
-    short_floor: float = 2.0
+    short_floor: float = 1.0
     # ... and one longer by more than long_sigmas sigma and long_floor [m] is implausible: not used, counted.
     long_sigmas: float = 10.0
     long_floor: float = 1.0

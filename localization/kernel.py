@@ -785,10 +785,12 @@ def range_update(row, dt, scene, predict, model, stages, c, f, out):
     nis = y * y / S
     # No physics shortens a range: NLoS and multipath only lengthen it. A range far shorter than
     # the prediction (a firmware outlier, -7 to -19 m on the outdoor Hanyang runs) is impossible
-    # whatever the policy: it is not used, and counted. "Far" is both many sigma and metres: a
-    # plain filter dragged by NLoS ranges predicts its line-of-sight ranges up to a metre or so
-    # too long, and dropping those would leave it only the NLoS ones. (A lost filter sees such
-    # ranges too; the divergence check still reads them and restarts it.)
+    # whatever the policy: it is not used, and counted. "Far" is both many sigma and a metre: a
+    # plain filter dragged by NLoS ranges predicts its line-of-sight ranges too long, and dropping
+    # those would leave it only the NLoS ones (at 1 m rather than 2, `fixed` refuses the simulator's
+    # short outliers of 1-2 m, and no built-in case, tuning room or real log loses a range it
+    # needs: eval/docs/results.md). (A lost filter sees such ranges too; the divergence check still
+    # reads them and restarts it.)
     sd = math.sqrt(S)
     short = y < -max(c["short_sigmas"] * sd, c["short_floor"])
     long = y > max(c["long_sigmas"] * sd, c["long_floor"])
