@@ -688,17 +688,17 @@ def initiate(row, dt, model, c, f, out):
 
 @kernel(inline=True)
 def side_evidence(f, scene, index, tag, anchor, y, S):
-    """One range's evidence between the state and its mirror image across the anchors' line, a
+    """One used range's evidence between the state and its mirror image across the anchors' line, a
     hypothesis the ranges barely tell apart (the twin of a bank of two filters, whose second member
     is tied to the first by the reflection): the log-likelihood ratio of the mirror image, forgetting
-    over ``SIDE_WINDOW`` ranges, each range's NIS clipped at 9 (an NLoS range or outlier moves it a
-    bounded step), and never below -``SIDE_FLIP`` (a barrier, as Page's CUSUM has: evidence piled up
-    on one side of the line must not delay the turn once the tag has crossed it). Where it passes
-    ``SIDE_FLIP`` the state turns to its mirror image (x, P and the learned noise's sensitivity D
-    reflected; counted as ``side_flips``), and its side is open again until a sure fix agrees with it
-    (:func:`watch`). A range is marked ``side_open`` while that is so, or while the state explains
-    the ranges less than ``SIDE_SURE`` better than its mirror image.
-    ``y``, ``S``: the range's innovation and its variance under the nominal R. True if it turned."""
+    over ``SIDE_WINDOW`` ranges, each range's NIS clipped at 9, and never below -``SIDE_FLIP`` (a
+    barrier, as Page's CUSUM has: evidence piled up on one side of the line must not delay the turn
+    once the tag has crossed it). Only ranges the filter takes count: an NLoS range its policy
+    refuses can favour either side. True where it passes ``SIDE_FLIP``: the state is to turn to its
+    mirror image (:func:`turn_to_mirror`), which now holds the evidence. A range is marked
+    ``side_open`` while the side is open (:func:`watch`) or while the state explains the ranges less
+    than ``SIDE_SURE`` better than its mirror image. ``y``, ``S``: the range's innovation and its
+    variance under the nominal R."""
     st = f.state[0]
     J, b = scene.mirror_J, scene.mirror_b
     ix, iy = index[I_X], index[I_Y]
@@ -712,21 +712,28 @@ def side_evidence(f, scene, index, tag, anchor, y, S):
     ym = y - (there - here)  # the same range's innovation at the mirror image
     term = 0.5 * (min(y * y / S, 9.0) - min(ym * ym / S, 9.0))
     llr = max((1.0 - 1.0 / SIDE_WINDOW) * st["side_llr"] + term, -SIDE_FLIP)
-    if llr > SIDE_FLIP:
-        n = f.x.shape[0]
-        for i in range(n):  # x' = J x + b; P' = J P J^T (and D' = J D J^T), through the scratch xd/work
-            v = b[i]
-            for k in range(n):
-                v += J[i, k] * f.x[k]
-            f.xd[i] = v
-        for i in range(n):
-            f.x[i] = f.xd[i]
-        _reflect_covariance(f.P, J, f.work)
-        _reflect_covariance(f.D, J, f.work)
-        f.events[0]["side_flips"] += 1
-        st["side_open"] = True  # until a sure fix agrees with the turned state
     st["side_llr"] = -llr if llr > SIDE_FLIP else llr
     return llr > SIDE_FLIP
+
+
+@kernel(inline=True)
+def turn_to_mirror(f, scene):
+    """The state turns to its mirror image: x' = J x + b, P' = J P J^T and the learned noise's
+    sensitivity D' = J D J^T (through the scratch xd / work); counted as ``side_flips``, and its side
+    open until a sure fix agrees with it."""
+    J, b = scene.mirror_J, scene.mirror_b
+    n = f.x.shape[0]
+    for i in range(n):
+        v = b[i]
+        for k in range(n):
+            v += J[i, k] * f.x[k]
+        f.xd[i] = v
+    for i in range(n):
+        f.x[i] = f.xd[i]
+    _reflect_covariance(f.P, J, f.work)
+    _reflect_covariance(f.D, J, f.work)
+    f.events[0]["side_flips"] += 1
+    f.state[0]["side_open"] = True
 
 
 @kernel(inline=True)
@@ -769,11 +776,6 @@ def range_update(row, dt, scene, predict, model, stages, c, f, out):
     # A nominal range's variance: the anchor's sigma^2, and with ``map-var`` the map's variance at
     # the tag's place (its whole bias spread where the survey never went).
     nominal = sigma2
-    twin = scene.mirror_J.shape[0] > 0
-    if twin and side_evidence(f, scene, index, scene.tags[tag], scene.anchors[slot], y0 - bias, S0 + sigma2):
-        h = range_model(f.x, scene.anchors[slot], index, scene.tags[tag], f.H)  # the state turned
-        S0 = innovation_variance(f.P, f.H, f.PHt)
-        y0 = z - h
     if scene.radio_map.shape[1] > 0:
         px, py = tag_xy(f.x, index, scene.tags[tag])
         bias += map_value(scene.radio_map, scene.map_geo, slot, px, py)
@@ -807,6 +809,10 @@ def range_update(row, dt, scene, predict, model, stages, c, f, out):
         gate_nis, gate_thr = nis, -c["long_sigmas"]
         f.events[0]["implausible_long_range"] += 1
     offset = OFFSET_NONE if index[I_OFFSET] < 0 else (OFFSET_HELD if st["offset_open"] else OFFSET_CLOSED)
+    # The mirror image's evidence from the ranges the filter takes (an NLoS range it gates away can
+    # favour either side); a turn to it follows this range's update.
+    twin = scene.mirror_J.shape[0] > 0
+    turn = twin and use and side_evidence(f, scene, index, scene.tags[tag], scene.anchors[slot], y, S0 + nominal)
     if use:
         # (The offset's evidence is weighed against the told sigma: a learned R holds the offset too.)
         offset = offset_range(f, index, slot, c, t, y, S0, c["sigma"] * c["sigma"])
@@ -817,6 +823,8 @@ def range_update(row, dt, scene, predict, model, stages, c, f, out):
         if offset == OFFSET_OPENED:
             f.x[index[I_OFFSET]] = st["offset_value"]
             f.P[index[I_OFFSET], index[I_OFFSET]] = c["offset_prior"]
+    if turn:
+        turn_to_mirror(f, scene)
     if c["learn_noise"]:
         learn_noise(f.anchors[slot], y, S0, sigma2, c)
     watch(row, nis, use, c, index, f)
