@@ -114,6 +114,7 @@ STATE_DTYPE = _aligned(
         ("t_wait", np.float64),
         ("t_moved", np.float64),  # when the heading's chord first reached init_distance (NaN: not yet)
         ("side_llr", np.float64),  # anchors near a line: the log-likelihood of the mirror image over the state
+        ("t_near_line", np.float64),  # when the state was last within half MIRROR_DISTANCE of that line
         ("side_open", np.bool_),
         # The divergence rule: the NIS ring's fill, head and count above the bound; how many
         # self-consistent fixes in a row disagreed with the state.
@@ -165,6 +166,9 @@ LOST_VARIANCE = 100.0
 # (ln 10) better than its mirror image. Chosen on anchor-line.toml seeds 0-4 among windows 25-200 and
 # bounds ln 20-ln 1000 (eval/docs/results.md); room-1004 of the tuning rooms never turns with any.
 SIDE_WINDOW, SIDE_FLIP, SIDE_SURE = 50.0, 4.605170185988092, 2.302585092994046
+# A state turns only while its side is open or within SIDE_RECENT [s] of passing within half the
+# mirror distance of the line (its mirror image then within MIRROR_NEAR2 = 1 m^2 of it).
+SIDE_RECENT, MIRROR_NEAR2 = 5.0, 1.0
 
 # What a range did with the model's range offset (diagnostics ``offset``): the model has none; the
 # offset is closed (held at 0, out of the filter); it opened at this range; it is open and the range
@@ -521,6 +525,7 @@ def _start(f, model, fx, fy, fz, fz_var, heading, var_heading, rms):
     # The process noise is learned afresh: a restart may follow a spell the learned noise was wrong for.
     f.state[0]["q_scale"] = 1.0
     f.state[0]["side_llr"] = 0.0
+    f.state[0]["t_near_line"] = -np.inf
     for k in range(model.params.shape[0]):
         f.mp[k] = model.params[k]
     f.D[:, :] = 0.0
@@ -710,10 +715,16 @@ def side_evidence(f, scene, index, tag, anchor, y, S):
     here = math.sqrt((px - anchor[0]) ** 2 + (py - anchor[1]) ** 2 + dz2)
     there = math.sqrt((mx - anchor[0]) ** 2 + (my - anchor[1]) ** 2 + dz2)
     ym = y - (there - here)  # the same range's innovation at the mirror image
+    if (mx - px) ** 2 + (my - py) ** 2 < MIRROR_NEAR2:
+        st["t_near_line"] = st["t_now"]
     term = 0.5 * (min(y * y / S, 9.0) - min(ym * ym / S, 9.0))
     llr = max((1.0 - 1.0 / SIDE_WINDOW) * st["side_llr"] + term, -SIDE_FLIP)
-    st["side_llr"] = -llr if llr > SIDE_FLIP else llr
-    return llr > SIDE_FLIP
+    # Only a state whose side is open, or that passed near the line of late, turns: a tag held on one
+    # side (anchors along a wall) whose ranges an NLoS obstacle bends stays where it is.
+    recent = st["side_open"] or st["t_now"] - st["t_near_line"] < SIDE_RECENT
+    turn = llr > SIDE_FLIP and recent
+    st["side_llr"] = -llr if turn else min(llr, SIDE_FLIP)
+    return turn
 
 
 @kernel(inline=True)
