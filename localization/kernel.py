@@ -749,20 +749,21 @@ def turn_to_mirror(f, scene):
 
 @kernel(inline=True)
 def _reflect_covariance(P, J, work):
-    """P = J P J^T in place (``work``: (dim, dim) scratch or larger)."""
-    n = P.shape[0]
+    """P = J P J^T in place, J a reflection (symmetric: J^T = J); ``work``: (dim, dim) scratch or larger."""
+    _product(J, P, work)
+    _product(work, J, P)
+
+
+@kernel(inline=True)
+def _product(A, B, out):
+    """out = A B for square (n, n) A and B (``out`` may be larger), without allocating."""
+    n = B.shape[0]
     for i in range(n):
         for j in range(n):
             v = 0.0
             for k in range(n):
-                v += J[i, k] * P[k, j]
-            work[i, j] = v
-    for i in range(n):
-        for j in range(n):
-            v = 0.0
-            for k in range(n):
-                v += work[i, k] * J[j, k]
-            P[i, j] = v
+                v += A[i, k] * B[k, j]
+            out[i, j] = v
 
 
 @kernel()
