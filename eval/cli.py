@@ -334,8 +334,9 @@ def _localize(args: argparse.Namespace) -> None:
     msg = (
         f"wrote {args.out}: {s.states} states ({s.motion} model, policy {policy}), {used}; initialised at "
         f"t={ev['initialised_at']:.2f} s, {len(ev['reinitialisations'])} re-initialisations"
+        + (f", {ev['side_flips']} turns to the mirror image across the anchors' line" if ev.get("side_flips") else "")
     )
-    skipped = {k: v for k, v in ev.items() if isinstance(v, int) and v}
+    skipped = {k: v for k, v in ev.items() if isinstance(v, int) and v and k != "side_flips"}
     print(msg + (f"; skipped {skipped}" if skipped else ""))
     if s.estimated:
         print("estimated: " + estimated_text(s.estimated))

@@ -368,3 +368,16 @@ def test_anchors_near_a_line_the_filter_keeps_to_the_tags_side(odometry: bool) -
     assert wrong / n <= 0.01, wrong / n
     assert np.median(ates) < 0.1, ates
     assert np.all(np.array(marked) == 1) and np.mean(marked_right) < 0.2, (np.mean(marked), np.mean(marked_right))
+
+
+def test_localize_says_how_often_the_state_turned_across_the_line(tmp_path, capsys) -> None:
+    """``localize`` on anchors near a line: the warning, and the turns to the mirror image said as
+    such in the summary line, not among the skipped rows."""
+    from tests.helpers import run_cli
+
+    simulate_trajectory("anchor-line", 0, path="random", duration=60.0).save(tmp_path / "rec")
+    rc, out, err = run_cli(capsys, "localize", tmp_path / "rec", "--out", tmp_path / "run")
+    assert rc == 0, err
+    wrote = next(line for line in out.splitlines() if line.startswith("wrote "))
+    assert "turns to the mirror image across the anchors' line" in wrote and "side_flips" not in wrote
+    assert sum(line.startswith("warning: ") and "lie near one line" in line for line in out.splitlines()) == 1
