@@ -302,6 +302,7 @@ def _localize(args: argparse.Namespace) -> None:
     from data.follow import Follow
     from eval.pipeline import estimated_text, localize_files
     from localization.ekf import Config
+    from localization.kernel import SKIPPED_EVENTS
 
     det = None
     if args.model:
@@ -336,7 +337,7 @@ def _localize(args: argparse.Namespace) -> None:
         f"t={ev['initialised_at']:.2f} s, {len(ev['reinitialisations'])} re-initialisations"
         + (f", {ev['side_flips']} turns to the mirror image across the anchors' line" if ev.get("side_flips") else "")
     )
-    skipped = {k: v for k, v in ev.items() if isinstance(v, int) and v and k != "side_flips"}
+    skipped = {k: ev[k] for k in SKIPPED_EVENTS if ev[k]}
     print(msg + (f"; skipped {skipped}" if skipped else ""))
     if s.estimated:
         print("estimated: " + estimated_text(s.estimated))

@@ -36,7 +36,7 @@ from dataclasses import replace
 import numpy as np
 
 from data.errors import UserError
-from data.recording import tag_slots
+from data.recording import Recording, tag_slots
 from data.sim import load_scenario, simulate_trajectory
 from eval import metrics
 from eval.association import associate
@@ -126,6 +126,12 @@ def side_rows(seeds: list[int]) -> list[dict]:
     return rows
 
 
+def centre_tag_alone(rec: Recording) -> Recording:
+    """A recording of ``THREE_TAGS`` cut to the ranges of the tag at the body's point, as one tag."""
+    centre = np.flatnonzero(tag_slots(rec.tags, rec.ranges) == 2)
+    return replace(rec, ranges=rec.ranges.select(centre), tags=None, meta={**rec.meta, "tag_height": 0.35})
+
+
 def tags_rows(seeds: list[int]) -> list[dict]:
     rows = []
     for seed in seeds:
@@ -135,8 +141,7 @@ def tags_rows(seeds: list[int]) -> list[dict]:
         yaw = np.interp(res.t, gt.t, np.unwrap(gt.yaw))
         late = res.t > res.t[0] + 5.0
         heading = np.angle(np.exp(1j * (res.heading - yaw)))[late]
-        centre = np.flatnonzero(tag_slots(bare.tags, bare.ranges) == 2)
-        one = replace(bare, ranges=bare.ranges.select(centre), tags=None, meta={**bare.meta, "tag_height": 0.35})
+        one = centre_tag_alone(bare)
         rows.append({"seed": seed, "motion": res.motion.name, "ate": ate(res, bare),
                      "heading_rms_deg": float(np.degrees(np.sqrt(np.mean(heading**2)))),
                      "one_tag": ate(localize(one, "gating"), one)})  # fmt: skip

@@ -60,6 +60,7 @@ import numpy as np
 
 from localization.jit import kernel, the_loop
 from localization.models import NOISE_LEARNED, NOISE_OTHER, predict_signature
+from localization.multilateration import MIRROR_DISTANCE
 from localization.stages import N_STAGES, run_stages, stage_signature
 
 # -- buffers -----------------------------------------------------------------------------------------
@@ -135,14 +136,12 @@ STATE_DTYPE = _aligned(
 # posterior's shape and scale), and the closed range offset's evidence (:func:`offset_range`: the
 # count, sum and sum of squares of its inlying innovations).
 ANCHOR_DTYPE = _aligned(_records("noise_alpha", "noise_beta", "offset_n", "offset_sum", "offset_sumsq"))
-EVENTS_DTYPE = _aligned(
-    _records(
-        *"unknown_anchor nonfinite_range time_backwards nonfinite_odometry impossible_short_range".split(),
-        "implausible_long_range",
-        "side_flips",
-        dtype=np.int64,
-    )
+# The rows skipped, by why; then what else the filter counts (turns to the mirror image, side_evidence).
+SKIPPED_EVENTS = (
+    *"unknown_anchor nonfinite_range time_backwards nonfinite_odometry impossible_short_range".split(),
+    "implausible_long_range",
 )
+EVENTS_DTYPE = _aligned(_records(*SKIPPED_EVENTS, "side_flips", dtype=np.int64))
 # The run's settings (``ekf.Config`` says what each means; ``nis_bound`` is the divergence rule's,
 # ``sigma`` the nominal range std, ``offset_prior`` the opened offset's variance).
 CONFIG_DTYPE = _aligned(
@@ -167,8 +166,8 @@ LOST_VARIANCE = 100.0
 # bounds ln 20-ln 1000 (eval/docs/results.md); room-1004 of the tuning rooms never turns with any.
 SIDE_WINDOW, SIDE_FLIP, SIDE_SURE = 50.0, 4.605170185988092, 2.302585092994046
 # A state turns only while its side is open or within SIDE_RECENT [s] of passing within half the
-# mirror distance of the line (its mirror image then within MIRROR_NEAR2 = 1 m^2 of it).
-SIDE_RECENT, MIRROR_NEAR2 = 5.0, 1.0
+# fixes' mirror distance of the line (its mirror image then within MIRROR_DISTANCE of it).
+SIDE_RECENT = 5.0
 
 # What a range did with the model's range offset (diagnostics ``offset``): the model has none; the
 # offset is closed (held at 0, out of the filter); it opened at this range; it is open and the range
@@ -652,11 +651,11 @@ def initiate(row, dt, model, c, f, out):
     # (The longer window's fix is not solved from both sides: it is taken as sure.)
     if math.isnan(st["t_wait"]):
         st["t_wait"] = t
-    if loose or row[R_ENOUGH] == 1:
+    ambiguous = not loose and row[R_ENOUGH] >= 2
+    if not ambiguous:
         st["side_open"] = False
     elif st["side_open"] and t - st["t_wait"] < c["init_sure_wait"]:
         return
-    ambiguous = not loose and row[R_ENOUGH] >= 2
     if not needs_heading:
         if _agreed_start(f.fixes, st, fx, fy, rms, fz, fz_var, c["init_spread"], f.order):
             x0, y0, z0, var_z = st["start_x"], st["start_y"], st["start_z"], st["start_z_var"]
@@ -715,7 +714,7 @@ def side_evidence(f, scene, index, tag, anchor, y, S):
     here = math.sqrt((px - anchor[0]) ** 2 + (py - anchor[1]) ** 2 + dz2)
     there = math.sqrt((mx - anchor[0]) ** 2 + (my - anchor[1]) ** 2 + dz2)
     ym = y - (there - here)  # the same range's innovation at the mirror image
-    if (mx - px) ** 2 + (my - py) ** 2 < MIRROR_NEAR2:
+    if (mx - px) ** 2 + (my - py) ** 2 < MIRROR_DISTANCE * MIRROR_DISTANCE:
         st["t_near_line"] = st["t_now"]
     term = 0.5 * (min(y * y / S, 9.0) - min(ym * ym / S, 9.0))
     llr = max((1.0 - 1.0 / SIDE_WINDOW) * st["side_llr"] + term, -SIDE_FLIP)

@@ -663,11 +663,10 @@ def test_several_tags_without_odometry_run_the_turn_rate_model_and_find_the_head
     """Three tags on a robot without odometry: ``auto`` says it runs the constant-turn-rate model
     and why; the heading comes from the lever arms (RMS < 0.25 rad after the first 5 s), the run equals
     the filterpy replay, and the ATE is below that of the body-point tag's ranges alone."""
-    from data.recording import tag_slots
+    from eval.platform_study import THREE_TAGS, centre_tag_alone
     from tests.helpers import run_cli
 
-    tags = np.array([[0.0, 0.15, 0.35], [0.0, -0.15, 0.35], [0.0, 0.0, 0.35]])  # the last at the body's point
-    bare = replace(simulate_trajectory("nominal", 4, duration=60.0, tags=tags), odometry=None)
+    bare = replace(simulate_trajectory("nominal", 4, duration=60.0, tags=THREE_TAGS), odometry=None)
     res = localize(bare, "gating")
     assert res.motion.name == "cvturn+offset"
     late = res.t > res.t[0] + 5.0
@@ -675,8 +674,7 @@ def test_several_tags_without_odometry_run_the_turn_rate_model_and_find_the_head
     x, P = filterpy_replay(bare, res)
     np.testing.assert_allclose(res.x, x, rtol=0, atol=1e-9)
     np.testing.assert_allclose(res.P, P, rtol=0, atol=1e-9)
-    centre = np.flatnonzero(tag_slots(bare.tags, bare.ranges) == 2)
-    one = replace(bare, ranges=bare.ranges.select(centre), tags=None, meta={**bare.meta, "tag_height": 0.35})
+    one = centre_tag_alone(bare)
     single = localize(one, "gating")
     assert single.motion.name == "cv2d+offset"
 

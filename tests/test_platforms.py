@@ -182,12 +182,10 @@ def test_several_tags_start_from_a_chord_longer_than_the_fixes_spread() -> None:
     lands anywhere among them, so a 0.4 m chord between two fixes can point anywhere (seed 6 started
     80 deg off and was 1.12 x the centre tag's own ATE). The chord now runs until its direction is
     known to 0.3 rad (0.75 m here): below one tag's ATE on seeds 5-7."""
-    from data.recording import tag_slots
-    from eval.platform_study import THREE_TAGS
+    from eval.platform_study import THREE_TAGS, centre_tag_alone
 
     for seed in (5, 6, 7):
         bare = replace(simulate_trajectory("nominal", seed, duration=60.0, tags=THREE_TAGS), odometry=None)
         res = localize(bare, "gating")
-        centre = np.flatnonzero(tag_slots(bare.tags, bare.ranges) == 2)
-        one = replace(bare, ranges=bare.ranges.select(centre), tags=None, meta={**bare.meta, "tag_height": 0.35})
+        one = centre_tag_alone(bare)
         assert ate(res, bare) < 0.8 * ate(localize(one, "gating"), one), seed
