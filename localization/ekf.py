@@ -107,6 +107,23 @@ class Config:
     q_rate: float = 0.1
     q_scale_min: float = 1e-3
     q_scale_max: float = 100.0
+    # q_modes: a model's process noise (as learn_q's) is one of two modes, moving (as told) or steady
+    # (steady_q times it), each switching to the other at mode_rate per second: an interacting multiple
+    # model whose mode probabilities the innovations weigh (kernel.mix_modes, kernel.mode_update); the
+    # odometry models, whose noise is the odometry's, have none. Not with learn_q, which learns one
+    # factor instead. steady_q and mode_rate chosen on static-tag seeds 0-2, drone seeds 0-1 and the
+    # Hanyang runs (eval/docs/results.md).
+    q_modes: bool = True
+    steady_q: float = 2e-5
+    mode_rate: float = 1e-3
+
+
+@dataclass(frozen=True)
+class NoiseModes:
+    """The process noise's two modes (``Config.q_modes``): the moving mode is the run's own model."""
+
+    steady: MotionModel  # the model with its learned noise times steady_q
+    rate: float  # each mode's switch rate to the other [1/s]
 
 
 @dataclass
@@ -132,6 +149,10 @@ class Result:
     events: dict = field(default_factory=dict)
     kind: np.ndarray | None = None  # per state: 0 after an odometry prediction, 1 after a range update
     sigma: float = float("nan")  # the range std the filter assumed [m] (the nominal R is its square)
+    # Each start of the filter: (t, x, P) before its first range (a start after the first is a
+    # re-initialisation); where the process noise has two modes, what they are.
+    starts: list = field(default_factory=list)
+    modes: NoiseModes | None = None
 
     @property
     def position_cov(self) -> np.ndarray:
@@ -222,6 +243,7 @@ class Localizer:
             "tag_spread2": float(np.max(np.sum(self.tags[:, :2] ** 2, axis=1))),
             # (a model whose process noise is the odometry's has none to learn)
             "learn_q": cfg.learn_q and bool(np.any(self._model.roles == NOISE_LEARNED)),
+            "q_modes": cfg.q_modes and not cfg.learn_q and bool(np.any(self._model.roles == NOISE_LEARNED)),
         }
         values = {k: derived[k] if k in derived else getattr(cfg, k) for k in compiled.CONFIG_DTYPE.names}
         self._cfg = np.array([tuple(values[k] for k in compiled.CONFIG_DTYPE.names)], compiled.CONFIG_DTYPE)
@@ -237,9 +259,15 @@ class Localizer:
         self.scene = compiled.Scene(self.anchors, self.tags, grid, var, geo, J, b)
         self.filter = compiled.new_filter(
             motion.dim, len(self.anchors), cfg.divergence_window, cfg.init_fixes, sigma, cfg.noise_prior_ranges,
-            self._model,
+            self._model, cfg.steady_q,
         )  # fmt: skip
-        self.reinitialisations: list[float] = []
+        # Each start: its time, state and covariance (a start after the first is a re-initialisation).
+        self.starts: list[tuple[float, np.ndarray, np.ndarray]] = []
+
+    @property
+    def has_modes(self) -> bool:
+        """Whether the process noise has two modes (``Config.q_modes``; a model with a noise to scale)."""
+        return bool(self._cfg["q_modes"][0])
 
     @property
     def x(self) -> np.ndarray:
@@ -281,8 +309,11 @@ class Localizer:
         return out | self.learned_process_noise() | self.learned_sigmas()
 
     def learned_process_noise(self) -> dict[str, tuple[float, float]]:
-        """The learned process noise: the factor on the model's as told (``Config.learn_q``), a point
-        estimate (sd NaN); none if not learned."""
+        """The learned process noise: the factor on the model's as told (``Config.learn_q``), or the
+        steady mode's probability after the last range (``Config.q_modes``), a point estimate (sd NaN);
+        none if neither."""
+        if self.has_modes:
+            return {"steady mode probability": (float(self._state["steady"]), float("nan"))}
         if not self._cfg["learn_q"][0]:
             return {}
         return {"process noise / told": (float(self._state["q_scale"]), float("nan"))}
@@ -302,7 +333,7 @@ class Localizer:
         ev = self.filter.events[0]
         return {
             **{name: int(ev[name]) for name in compiled.EVENTS_DTYPE.names},
-            "reinitialisations": list(self.reinitialisations),
+            "reinitialisations": [t for t, _, _ in self.starts[1:]],
             "initialised_at": self.initialised_at,
         }
 
@@ -326,8 +357,9 @@ class Localizer:
             native = jit.runs_compiled(seen)
             run_chunk = compiled.run_chunk.native if native else compiled.run_chunk.python
             i, j = run_chunk(compiled.Streams(odo, odo_done, rng, rng_done), *self.loop_inputs(native), out)
-            n_out, n_diag, n_reinit = out.filled
-            self.reinitialisations += out.reinit[:n_reinit].tolist()
+            n_out, n_diag, n_starts = out.filled
+            for r in out.starts[:n_starts]:
+                self.starts.append((float(r[0]), r[1 : 1 + dim].copy(), r[1 + dim :].reshape(dim, dim).copy()))
             odo, rng = odo[i:], rng[j:]
             if n_out or n_diag:
                 yield self._chunk(out.out[:n_out], out.diag[:n_diag])
@@ -414,6 +446,7 @@ class Run:
         )  # fmt: skip
         used_map = radio_map if self.chain.uses_map else None
         self.localizer = Localizer(anchors, ids, tags, self.motion, self.chain, sigma, cfg, used_map)
+        self.cfg = cfg
 
     def chunks(self, odometry: Iterable[Table], ranges: Iterable[Table]) -> Iterator[Chunk]:
         odo = (odometry_buffer(c) for c in odometry) if self.motion.uses_odometry else iter(())
@@ -443,7 +476,11 @@ class Run:
         kind = np.concatenate([c.kind for c in chunks])
         diagnostics = {k: np.concatenate([c.diagnostics[k] for c in chunks]) for k in DIAGNOSTIC_COLUMNS}
         position, heading = self.motion.position(x, self.tag_height), self.motion.heading(x)
-        return Result(t, x, P, position, heading, self.motion, diagnostics, self.events, kind, self.sigma)
+        modes = NoiseModes(self.motion.scaled_noise(self.cfg.steady_q), self.cfg.mode_rate)
+        return Result(
+            t, x, P, position, heading, self.motion, diagnostics, self.events, kind, self.sigma,
+            list(self.localizer.starts), modes if self.localizer.has_modes else None,
+        )  # fmt: skip
 
 
 def localize(

@@ -47,8 +47,8 @@ Inputs, bundled by role (``typing.NamedTuple``, which numba reads as tuples):
   :data:`ANCHOR_DTYPE` record per anchor, the divergence rule's NIS ring, the event counters
   (:data:`EVENTS_DTYPE`), the start's fixes, and scratch space;
 - :class:`Outputs`: rows ``out`` (t, event kind (0 odometry, 1 range), x (dim), P (dim * dim,
-  row-major)), one :data:`DIAG_DTYPE` record per range update, re-initialisation times, and how
-  many of each this chunk filled (``filled``).
+  row-major)), one :data:`DIAG_DTYPE` record per range update, the starts (t, x, P as ``out``), and
+  how many of each this chunk filled (``filled``).
 """
 
 from __future__ import annotations
@@ -87,7 +87,7 @@ def _aligned(fields: list) -> np.dtype:
 # What the loop records for every range update (``ekf.DIAGNOSTIC_COLUMNS`` is read off it).
 DIAG_DTYPE = _aligned(
     _records(*"t slot range predicted innovation S nis R score used bias_correction gate_nis".split())
-    + _records("gate_threshold", "offset", "tag", "sigma", "ambiguous", "side_open")
+    + _records("gate_threshold", "offset", "tag", "sigma", "ambiguous", "side_open", "steady")
 )
 # What carries over from one chunk to the next, beyond x and P.
 STATE_DTYPE = _aligned(
@@ -130,6 +130,10 @@ STATE_DTYPE = _aligned(
         ("offset_t0", np.float64),
         # The learned process noise: the factor on the model's (Filter.mp; learn_process_noise).
         ("q_scale", np.float64),
+        # The process noise's two modes (mode_update): the steady mode's probability, and the last
+        # range's time.
+        ("steady", np.float64),
+        ("t_mode", np.float64),
     ]
 )
 # Per anchor: its range variance learned from the innovations (:func:`learn_noise`: the inverse-gamma
@@ -149,9 +153,9 @@ CONFIG_DTYPE = _aligned(
     + _records(*"short_floor init_window_rms offset_open offset_span offset_settled offset_outlier".split())
     + _records("long_sigmas", "long_floor")
     + _records("offset_prior", "noise_forget", "noise_clip")
-    + _records("q_rate", "q_scale_min", "q_scale_max", "init_sure_wait", "tag_spread2")
+    + _records("q_rate", "q_scale_min", "q_scale_max", "init_sure_wait", "tag_spread2", "steady_q", "mode_rate")
     + [("divergence_window", np.int64), ("learn_noise", np.bool_), ("heading_from_fixes", np.bool_)]
-    + [("learn_q", np.bool_)]
+    + [("learn_q", np.bool_), ("q_modes", np.bool_)]
 )
 
 # A self-consistent fix this far from the state (Mahalanobis^2 under P plus the fix's spread)
@@ -168,6 +172,12 @@ SIDE_WINDOW, SIDE_FLIP, SIDE_SURE = 50.0, 4.605170185988092, 2.302585092994046
 # A state turns only while its side is open or within SIDE_RECENT [s] of passing within half the
 # fixes' mirror distance of the line (its mirror image then within MIRROR_DISTANCE of it).
 SIDE_RECENT = 5.0
+# The process noise's modes (mode_update): a range's y^2 counts at most MODE_CLIP times its S (one
+# gross outlier moves the modes a bounded step); the log-odds between them stay within MODE_LOGIT, a
+# guard for the arithmetic only (Config.mode_rate bounds them first, at about ln(1 / (rate dt))).
+# Clamped tighter, at ln 1000 - 8, the three-tag runs gain (0.72 x one tag's ATE against 0.80 x on
+# seeds 0-2) but anchor-line seed 2 stays 1-2 s on the wrong side unmarked (eval/docs/results.md).
+MODE_CLIP, MODE_LOGIT = 9.0, 30.0
 
 # What a range did with the model's range offset (diagnostics ``offset``): the model has none; the
 # offset is closed (held at 0, out of the filter); it opened at this range; it is open and the range
@@ -222,21 +232,36 @@ class Filter(NamedTuple):
     unit: np.ndarray
     D: np.ndarray
     xd: np.ndarray
+    # The process noise's two modes (``cfg.q_modes``): the steady mode's parameters (the learned noise
+    # times ``steady_q``), each mode's own state and covariance; scratch.
+    steady: np.ndarray
+    x_moving: np.ndarray
+    P_moving: np.ndarray
+    x_steady: np.ndarray
+    P_steady: np.ndarray
+    PHd: np.ndarray
 
 
 class Outputs(NamedTuple):
     out: np.ndarray
     diag: np.ndarray
-    reinit: np.ndarray
-    filled: np.ndarray  # (3,) int64: rows of out, diag, reinit this chunk
+    starts: np.ndarray
+    filled: np.ndarray  # (3,) int64: rows of out, diag, starts this chunk
 
 
 def new_filter(
-    dim: int, n_anchors: int, window: int, init_fixes: int, sigma: float, prior_ranges: float, model: Model
+    dim: int,
+    n_anchors: int,
+    window: int,
+    init_fixes: int,
+    sigma: float,
+    prior_ranges: float,
+    model: Model,
+    steady_q: float = 1.0,
 ) -> Filter:
     """A filter that has seen nothing: standing still, with some doubt about the odometry input,
     each anchor's range variance sigma^2 as if ``prior_ranges`` ranges had shown it, and the model's
-    process noise as told."""
+    process noise as told (and ``steady_q`` of it in the steady mode)."""
     anchors = np.zeros(n_anchors, ANCHOR_DTYPE)
     anchors["noise_alpha"] = 0.5 * prior_ranges
     anchors["noise_beta"] = 0.5 * prior_ranges * sigma * sigma
@@ -244,6 +269,7 @@ def new_filter(
     state["t_now"] = -np.inf
     state["initialised_at"] = state["offset_t0"] = state["t_wait"] = state["t_moved"] = np.nan
     state["q_scale"] = 1.0
+    state["steady"] = 0.5
     state["side_open"] = True
     unit = np.where(model.roles == NOISE_OTHER, 0.0, model.params)
     return Filter(
@@ -252,6 +278,8 @@ def new_filter(
         np.zeros((max(init_fixes, 1), 5)), np.zeros(dim), np.zeros(dim), new_work.py_func(dim),
         np.zeros((max(n_anchors, init_fixes, 1), 2)),
         model.params.copy(), unit, np.zeros((dim, dim)), np.zeros(dim),
+        np.where(model.roles == NOISE_LEARNED, steady_q * model.params, model.params),
+        np.zeros(dim), np.zeros((dim, dim)), np.zeros(dim), np.zeros((dim, dim)), np.zeros(dim),
     )  # fmt: skip
 
 
@@ -260,7 +288,7 @@ def new_outputs(n_odo: int, n_rng: int, dim: int) -> Outputs:
     return Outputs(
         np.empty((n_odo + n_rng, 2 + dim + dim * dim)),
         np.empty(n_rng, DIAG_DTYPE),
-        np.empty(n_rng),
+        np.empty((n_rng, 1 + dim + dim * dim)),
         np.zeros(3, np.int64),
     )
 
@@ -467,15 +495,22 @@ def _emit(out, t, kind, x, P):
 
 
 @kernel()
-def _started(st, t, out):
-    """Mark the filter started at ``t``; a start after the first is a re-initialisation, recorded."""
+def _started(f, t, out):
+    """Mark the filter started at ``t`` and record its start (t, x, P: a start after the first is a
+    re-initialisation; the reference replay begins from each)."""
+    st = f.state[0]
     st["initialised"] = True
     st["offset_open"], st["offset_t0"] = False, np.nan  # (and offset_range clears its sums)
     if math.isnan(st["initialised_at"]):
         st["initialised_at"] = t
-    else:
-        out.reinit[out.filled[2]] = t
-        out.filled[2] += 1
+    row = out.starts[out.filled[2]]
+    n = f.x.shape[0]
+    row[0] = t
+    for i in range(n):
+        row[1 + i] = f.x[i]
+        for j in range(n):
+            row[1 + n + i * n + j] = f.P[i, j]
+    out.filled[2] += 1
 
 
 @kernel()
@@ -523,6 +558,9 @@ def _start(f, model, fx, fy, fz, fz_var, heading, var_heading, rms):
     initial_P(f.P, index, model.init_var, var_heading, rms, fz_var)
     # The process noise is learned afresh: a restart may follow a spell the learned noise was wrong for.
     f.state[0]["q_scale"] = 1.0
+    f.state[0]["steady"], f.state[0]["t_mode"] = 0.5, f.state[0]["t_now"]
+    _copy_state(f.x, f.P, f.x_moving, f.P_moving)
+    _copy_state(f.x, f.P, f.x_steady, f.P_steady)
     f.state[0]["side_llr"] = 0.0
     f.state[0]["t_near_line"] = -np.inf
     for k in range(model.params.shape[0]):
@@ -562,7 +600,13 @@ def odometry_event(row, dt, predict, c, f, out):
 def predict_step(predict, f, dt, c):
     """The model's prediction over ``dt``, with the process noise learned so far (``f.mp``); where it
     is learned, first the same for its sensitivity D = dP / d(q_scale), which (as P) moves with F and
-    grows by the model's noise at q_scale 1 (``f.unit``: the other noises left out)."""
+    grows by the model's noise at q_scale 1 (``f.unit``: the other noises left out). Where the noise
+    has two modes, each mode's prediction with its own (``f.mp``, ``f.steady``), x and P their mixture."""
+    if c["q_modes"]:
+        predict(f.x_moving, f.P_moving, f.u, dt, f.mp)
+        predict(f.x_steady, f.P_steady, f.u, dt, f.steady)
+        combine_modes(f)
+        return
     if c["learn_q"]:
         for i in range(f.x.shape[0]):
             f.xd[i] = f.x[i]
@@ -581,14 +625,7 @@ def learn_process_noise(f, model, c, nis, S):
     teaches, used or gated: a filter whose process noise is too small gates the very ranges that
     would show it. Leaves D H^T in ``f.xd`` and returns H D H^T (for :func:`sensitivity_update`)."""
     st = f.state[0]
-    n = f.x.shape[0]
-    hdh = 0.0
-    for i in range(n):  # f.xd = D H^T
-        v = 0.0
-        for j in range(n):
-            v += f.D[i, j] * f.H[j]
-        f.xd[i] = v
-        hdh += f.H[i] * v
+    hdh = _sensitivity_row(f)
     # (at most all of S: D is the slope of P at today's factor, and the factor moved while P grew)
     share = min(st["q_scale"] * hdh / S, 1.0)
     scale = st["q_scale"] * math.exp(c["q_rate"] * (min(nis, 9.0) - 1.0) * share)
@@ -598,6 +635,101 @@ def learn_process_noise(f, model, c, nis, S):
         if model.roles[k] == NOISE_LEARNED:
             f.mp[k] = model.params[k] * scale
     return hdh
+
+
+@kernel(inline=True)
+def _sensitivity_row(f):
+    """D H^T into ``f.xd``; returns H D H^T."""
+    n = f.x.shape[0]
+    hdh = 0.0
+    for i in range(n):
+        v = 0.0
+        for j in range(n):
+            v += f.D[i, j] * f.H[j]
+        f.xd[i] = v
+        hdh += f.H[i] * v
+    return hdh
+
+
+@kernel(inline=True)
+def mix_modes(f, c, t):
+    """The process noise's two modes at a range, ``t``: each switched to the other at ``mode_rate``
+    per second since the last range (the IMM's mixing step: each mode's state from both, weighted by
+    how likely it came from each, the spread between them included), and the two mixed into the
+    filter's own x and P with the steady mode's prior probability (everything that reads the state -
+    the gate, the offset, the side, the watch - reads that)."""
+    st = f.state[0]
+    n = f.x.shape[0]
+    p = 0.5 * (1.0 - math.exp(-2.0 * c["mode_rate"] * max(t - st["t_mode"], 0.0)))
+    steady = st["steady"]
+    prior = steady * (1.0 - p) + (1.0 - steady) * p
+    a = steady * (1.0 - p) / prior  # the steady mode's share of its own mixed state
+    b = (1.0 - steady) * (1.0 - p) / (1.0 - prior)  # the moving mode's of its own
+    d = f.PHd
+    for i in range(n):
+        d[i] = f.x_steady[i] - f.x_moving[i]
+    for i in range(n):
+        xs, xm = f.x_steady[i], f.x_moving[i]
+        f.x_steady[i] = a * xs + (1.0 - a) * xm
+        f.x_moving[i] = b * xm + (1.0 - b) * xs
+        for j in range(n):
+            ps, pm, dd = f.P_steady[i, j], f.P_moving[i, j], d[i] * d[j]
+            f.P_steady[i, j] = a * ps + (1.0 - a) * pm + a * (1.0 - a) * dd
+            f.P_moving[i, j] = b * pm + (1.0 - b) * ps + b * (1.0 - b) * dd
+    st["steady"], st["t_mode"] = prior, t
+    combine_modes(f)
+
+
+@kernel(inline=True)
+def combine_modes(f):
+    """The filter's x and P: the two modes' mixture (mean, covariance and spread) at the steady mode's
+    probability."""
+    n = f.x.shape[0]
+    w = f.state[0]["steady"]
+    d = f.PHd
+    for i in range(n):
+        d[i] = f.x_steady[i] - f.x_moving[i]
+        f.x[i] = f.x_moving[i] + w * d[i]
+    for i in range(n):
+        for j in range(n):
+            f.P[i, j] = (1.0 - w) * f.P_moving[i, j] + w * f.P_steady[i, j] + w * (1.0 - w) * d[i] * d[j]
+
+
+@kernel(inline=True)
+def _mode_loglik(x, P, scene, index, tag, slot, z, bias, R, use, frozen, f):
+    """One mode's range: its own prediction and innovation, its update where ``use``; returns its
+    innovation's log-likelihood, y^2 clipped at MODE_CLIP S (an outlier counts as a bounded miss)."""
+    h = range_model(x, scene.anchors[slot], index, tag, f.H)
+    S = innovation_variance(P, f.H, f.PHt) + R
+    y = z - h - bias
+    if use:
+        update(x, P, y, f.H, f.PHt, S, R, f.work, frozen)
+    return -0.5 * (math.log(S) + min(y * y / S, MODE_CLIP))
+
+
+@kernel(inline=True)
+def mode_update(f, scene, index, tag, slot, z, bias, R, evidence, use, frozen):
+    """One range of the two process-noise modes (an interacting multiple model, Blom & Bar-Shalom
+    1988): each mode's update (:func:`update`, where ``use``) and, where ``evidence`` (a plausible
+    range, used or not: a steady filter gates the very ranges that show it moving), the steady mode's
+    posterior probability from the two innovation likelihoods; then x and P are their mixture."""
+    st = f.state[0]
+    ll_move = _mode_loglik(f.x_moving, f.P_moving, scene, index, tag, slot, z, bias, R, use, frozen, f)
+    ll_steady = _mode_loglik(f.x_steady, f.P_steady, scene, index, tag, slot, z, bias, R, use, frozen, f)
+    if evidence:
+        steady = st["steady"]
+        logit = math.log(steady / (1.0 - steady)) + ll_steady - ll_move
+        st["steady"] = 1.0 / (1.0 + math.exp(-min(max(logit, -MODE_LOGIT), MODE_LOGIT)))
+    combine_modes(f)
+
+
+@kernel(inline=True)
+def _copy_state(x, P, to_x, to_P):
+    n = x.shape[0]
+    for i in range(n):
+        to_x[i] = x[i]
+        for j in range(n):
+            to_P[i, j] = P[i, j]
 
 
 @kernel(inline=True)
@@ -660,7 +792,7 @@ def initiate(row, dt, model, c, f, out):
         if _agreed_start(f.fixes, st, fx, fy, rms, fz, fz_var, c["init_spread"], f.order):
             x0, y0, z0, var_z = st["start_x"], st["start_y"], st["start_z"], st["start_z_var"]
             _start(f, model, x0, y0, z0, var_z, 0.0, 0.0, st["start_rms"])
-            _started(st, t, out)
+            _started(f, t, out)
         return
     if not st["have_start"]:
         st["have_start"], st["start_x"], st["start_y"], st["t_first_fix"] = True, fx, fy, t
@@ -687,7 +819,7 @@ def initiate(row, dt, model, c, f, out):
         known = moved and not loose and not st["start_loose"]
         spread_rms = math.sqrt(rms * rms + c["tag_spread2"])  # the fix lands anywhere among the tags
         _start(f, model, fx, fy, fz, fz_var, heading, 0.3**2 if known else np.pi**2, spread_rms)
-        _started(st, t, out)
+        _started(f, t, out)
 
 
 @kernel(inline=True)
@@ -728,22 +860,30 @@ def side_evidence(f, scene, index, tag, anchor, y, S):
 
 @kernel(inline=True)
 def turn_to_mirror(f, scene):
-    """The state turns to its mirror image: x' = J x + b, P' = J P J^T and the learned noise's
-    sensitivity D' = J D J^T (through the scratch xd / work); counted as ``side_flips``, and its side
-    open until a sure fix agrees with it."""
+    """The state turns to its mirror image: x' = J x + b, P' = J P J^T, the learned noise's
+    sensitivity D' = J D J^T and each process-noise mode's state the same (through the scratch xd /
+    work); counted as ``side_flips``, and its side open until a sure fix agrees with it."""
+    J = scene.mirror_J
+    _reflect_state(f.x, f.P, scene, f)
+    _reflect_covariance(f.D, J, f.work)
+    _reflect_state(f.x_moving, f.P_moving, scene, f)
+    _reflect_state(f.x_steady, f.P_steady, scene, f)
+    f.events[0]["side_flips"] += 1
+    f.state[0]["side_open"] = True
+
+
+@kernel(inline=True)
+def _reflect_state(x, P, scene, f):
     J, b = scene.mirror_J, scene.mirror_b
-    n = f.x.shape[0]
+    n = x.shape[0]
     for i in range(n):
         v = b[i]
         for k in range(n):
-            v += J[i, k] * f.x[k]
+            v += J[i, k] * x[k]
         f.xd[i] = v
     for i in range(n):
-        f.x[i] = f.xd[i]
-    _reflect_covariance(f.P, J, f.work)
-    _reflect_covariance(f.D, J, f.work)
-    f.events[0]["side_flips"] += 1
-    f.state[0]["side_open"] = True
+        x[i] = f.xd[i]
+    _reflect_covariance(P, J, f.work)
 
 
 @kernel(inline=True)
@@ -775,9 +915,15 @@ def range_update(row, dt, scene, predict, model, stages, c, f, out):
     if dt > 0:
         predict_step(predict, f, dt, c)
     st["t_now"] = t
+    modes = c["q_modes"]
+    if modes:
+        mix_modes(f, c, t)
     slot, tag = int(row[R_SLOT]), int(row[R_TAG])
     if index[I_OFFSET] >= 0 and not st["offset_open"]:
         _close(f.P, index[I_OFFSET])
+        if modes:
+            _close(f.P_moving, index[I_OFFSET])
+            _close(f.P_steady, index[I_OFFSET])
     z = row[R_RANGE]
     h = range_model(f.x, scene.anchors[slot], index, scene.tags[tag], f.H)
     S0 = innovation_variance(f.P, f.H, f.PHt)
@@ -819,6 +965,8 @@ def range_update(row, dt, scene, predict, model, stages, c, f, out):
         use = False
         gate_nis, gate_thr = nis, -c["long_sigmas"]
         f.events[0]["implausible_long_range"] += 1
+    elif short or long:  # refused by the policy already: said as what it is (the modes do not weigh it)
+        gate_nis, gate_thr = nis, -(c["short_sigmas"] if short else c["long_sigmas"])
     offset = OFFSET_NONE if index[I_OFFSET] < 0 else (OFFSET_HELD if st["offset_open"] else OFFSET_CLOSED)
     # The mirror image's evidence from the ranges the filter takes (an NLoS range it gates away can
     # favour either side); a turn to it follows this range's update.
@@ -830,10 +978,19 @@ def range_update(row, dt, scene, predict, model, stages, c, f, out):
         frozen = index[I_OFFSET] if offset != OFFSET_MOVED else -1
         if c["learn_q"]:
             sensitivity_update(f, S, frozen, hdh)
-        update(f.x, f.P, y, f.H, f.PHt, S, R, f.work, frozen)
+        if modes:
+            mode_update(f, scene, index, scene.tags[tag], slot, z, bias, R, True, True, frozen)
+        else:
+            update(f.x, f.P, y, f.H, f.PHt, S, R, f.work, frozen)
         if offset == OFFSET_OPENED:
             f.x[index[I_OFFSET]] = st["offset_value"]
             f.P[index[I_OFFSET], index[I_OFFSET]] = c["offset_prior"]
+            if modes:
+                for xm, Pm in ((f.x_moving, f.P_moving), (f.x_steady, f.P_steady)):
+                    xm[index[I_OFFSET]] = st["offset_value"]
+                    Pm[index[I_OFFSET], index[I_OFFSET]] = c["offset_prior"]
+    elif modes:
+        mode_update(f, scene, index, scene.tags[tag], slot, z, bias, R, not (short or long), False, -1)
     if turn:
         turn_to_mirror(f, scene)
     if c["learn_noise"]:
@@ -847,6 +1004,7 @@ def range_update(row, dt, scene, predict, model, stages, c, f, out):
     dg["sigma"], dg["ambiguous"] = math.sqrt(sigma2), 1.0 if row[R_ENOUGH] >= 2 else 0.0
     undecided = st["side_open"] or (twin and st["side_llr"] > -SIDE_SURE)
     dg["side_open"] = 1.0 if undecided else 0.0
+    dg["steady"] = st["steady"] if modes else np.nan
     out.filled[1] += 1
     _emit(out, t, 1.0, f.x, f.P)
 
@@ -1062,9 +1220,9 @@ def _run_chunk_signature(numba):
         records(CONFIG_DTYPE),
         named(
             Filter, f1, f2, f1, records(STATE_DTYPE), records(ANCHOR_DTYPE), f1, records(EVENTS_DTYPE),
-            f2, f1, f1, f2, f2, f1, f1, f2, f1,
+            f2, f1, f1, f2, f2, f1, f1, f2, f1, f1, f1, f2, f1, f2, f1,
         ),
-        named(Outputs, f2, records(DIAG_DTYPE), f1, i1),
+        named(Outputs, f2, records(DIAG_DTYPE), f2, i1),
     )  # fmt: skip
 
 

@@ -12,6 +12,7 @@ filter and every caller ask the object; a new model is a new class and one line 
 
 from __future__ import annotations
 
+import copy
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -89,6 +90,8 @@ class MotionModel:
     index: StateIndex
     uses_odometry: bool = False
     heading_from_fixes: bool = False  # a heading state no odometry drives: its start is the fixes' chord
+    # The attributes that hold the process noise :meth:`noise_roles` calls ``NOISE_LEARNED``.
+    noise_attributes: tuple[str, ...] = ()
     compiled: Kernel
 
     def params(self) -> np.ndarray:
@@ -101,6 +104,14 @@ class MotionModel:
         noise (the range offset's walk), left as it is; ``NOISE_NONE``, no noise (a dimension). A model
         without a learned entry (the odometry models: their noise is the odometry's) learns none."""
         return np.full(len(self.params()), NOISE_NONE)
+
+    def scaled_noise(self, factor: float) -> MotionModel:
+        """The same model with its learned process noise (``NOISE_LEARNED``) times ``factor``: the
+        steady mode of ``Config.q_modes``, for the numpy reference (``localization.reference``)."""
+        out = copy.copy(self)
+        for name in self.noise_attributes:
+            setattr(out, name, factor * getattr(self, name))
+        return out
 
     def initial_variances(self) -> np.ndarray:
         """Variances (dim,) of a fresh start for the states that are neither position nor heading
@@ -412,6 +423,7 @@ class ConstantVelocity(MotionModel):
     """State [x, y, vx, vy] (2-D) or [x, y, z, vx, vy, vz] (3-D); white-noise acceleration q [m^2/s^3]."""
 
     compiled = staticmethod(_predict_cv)
+    noise_attributes = ("q",)
 
     def __init__(self, dims: int = 2, q: float = 0.5, offset: bool = False):
         self.dims = dims
@@ -484,6 +496,7 @@ class ConstantTurnRate(MotionModel):
 
     compiled = staticmethod(_predict_cv_turn)
     heading_from_fixes = True
+    noise_attributes = ("q", "q_turn")
 
     def __init__(self, q: float = 0.5, q_turn: float = 0.1, offset: bool = False):
         self.q, self.q_turn, self.offset = q, q_turn, offset

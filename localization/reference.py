@@ -67,45 +67,89 @@ class FilterpyEKF:
 def filterpy_replay(rec: Recording, run: Result) -> tuple[np.ndarray, np.ndarray]:
     """States x (n, dim) and covariances P (n, dim, dim) of ``run`` recomputed with filterpy.
 
-    For recordings whose time never goes backwards. Where the run re-initialised, the replay
-    starts again from the run's first state after it (a re-initialisation is a reset, not filter
-    arithmetic).
+    For recordings whose time never goes backwards. The replay begins from each of the run's starts
+    (``Result.starts``: a re-initialisation is a reset, not filter arithmetic). Where the process
+    noise has two modes (``Result.modes``), it runs one filterpy filter per mode and the interacting
+    multiple model's mixing, mode probabilities and mixture in numpy (``kernel.mix_modes``,
+    ``kernel.mode_update``).
     """
     motion = run.motion
+    models = [motion] if run.modes is None else [motion, run.modes.steady]
     inputs = held_inputs(rec, run)
     anchors = dict(zip(rec.anchor_ids.tolist(), rec.anchor_positions, strict=True))
     tags = rec.tag_arms()
     d = run.diagnostics
-    restarts = np.sort(run.events.get("reinitialisations", []))
-    kf = FilterpyEKF(run.x[0], run.P[0])
-    xs, Ps = [run.x[0].copy()], [run.P[0].copy()]
-    n_range = int(run.kind[0] == 1)
-    for k in range(1, len(run.t)):
-        dt = run.t[k] - run.t[k - 1]
-        if np.any((restarts > run.t[k - 1]) & (restarts <= run.t[k])):
-            # The filter was lost and started again in between: this state begins anew, as the first.
-            kf = FilterpyEKF(run.x[k], run.P[k])
-            n_range += int(run.kind[k] == 1)
-            xs.append(run.x[k].copy())
-            Ps.append(run.P[k].copy())
-            continue
+    starts = sorted(run.starts, key=lambda s: s[0])
+    start_times = np.array([s[0] for s in starts])
+    xs, Ps = [], []
+    n_range = 0
+    for k in range(len(run.t)):
+        begun = start_times <= run.t[k]
+        if k > 0:
+            begun &= start_times > run.t[k - 1]
+        if k == 0 or np.any(begun):
+            t_start, x0, P0 = starts[int(np.flatnonzero(begun)[-1])]
+            kfs = [FilterpyEKF(x0, P0) for _ in models]
+            steady, t_prev, t_mode = 0.5, t_start, t_start
+        dt = run.t[k] - t_prev
+        t_prev = run.t[k]
         if run.kind[k] == 0 or dt > 0:
-            kf.predict(*motion.predict(kf.x, inputs[k], dt))
+            for kf, model in zip(kfs, models, strict=True):
+                kf.predict(*model.predict(kf.x, inputs[k], dt))
         if run.kind[k] == 1:
             i = n_range
             n_range += 1
+            if len(kfs) == 2:
+                steady = _mix(kfs, steady, run.modes.rate * (run.t[k] - t_mode))
+                t_mode = run.t[k]
             o, offset = motion.index.offset, d["offset"][i]
-            if offset in (kernel.OFFSET_CLOSED, kernel.OFFSET_OPENED):  # held out: no (co)variance
-                kf.P[o, :] = kf.P[:, o] = 0.0
             tag = tags[int(d["tag"][i])]
-            h, H = range_model(kf.x, anchors[int(d["anchor_id"][i])], motion, tag[2], tag[:2])
-            y = d["range"][i] - h - d["bias_correction"][i]
-            if d["used"][i] and offset == kernel.OFFSET_HELD:
-                kf.update_holding(y, H, d["R"][i], o)
-            elif d["used"][i]:  # closed, its gain is 0 as it is
-                kf.update(y, H, d["R"][i])
-            if offset == kernel.OFFSET_OPENED:  # after the update, at the mean the run found
-                kf.x[o], kf.P[o, o] = run.x[k, o], RANGE_OFFSET.prior_sd**2
-        xs.append(kf.x.copy())
-        Ps.append(np.array(kf.P))
+            loglik = []
+            for kf in kfs:
+                if offset in (kernel.OFFSET_CLOSED, kernel.OFFSET_OPENED):  # held out: no (co)variance
+                    kf.P[o, :] = kf.P[:, o] = 0.0
+                h, H = range_model(kf.x, anchors[int(d["anchor_id"][i])], motion, tag[2], tag[:2])
+                y = d["range"][i] - h - d["bias_correction"][i]
+                S = (H @ kf.P @ H.T).item() + d["R"][i]
+                loglik.append(-0.5 * (np.log(S) + min(y * y / S, kernel.MODE_CLIP)))
+                if d["used"][i] and offset == kernel.OFFSET_HELD:
+                    kf.update_holding(y, H, d["R"][i], o)
+                elif d["used"][i]:  # closed, its gain is 0 as it is
+                    kf.update(y, H, d["R"][i])
+                if offset == kernel.OFFSET_OPENED:  # after the update, at the mean the run found
+                    kf.x[o], kf.P[o, o] = run.x[k, o], RANGE_OFFSET.prior_sd**2
+            # The mode probabilities learn from every plausible range, used or not.
+            if len(kfs) == 2 and not str(d["gate"][i]).startswith(("short", "long")):
+                logit = np.log(steady / (1 - steady)) + loglik[1] - loglik[0]
+                steady = 1 / (1 + np.exp(-np.clip(logit, -kernel.MODE_LOGIT, kernel.MODE_LOGIT)))
+        x, P = _mixture(kfs, steady)
+        xs.append(x)
+        Ps.append(P)
     return np.array(xs), np.array(Ps)
+
+
+def _mixture(kfs: list[FilterpyEKF], steady: float) -> tuple[np.ndarray, np.ndarray]:
+    """The modes' mixture: mean, and covariance with the spread of the means (one mode: itself)."""
+    if len(kfs) == 1:
+        return kfs[0].x.copy(), np.array(kfs[0].P)
+    moving, kf_steady = kfs
+    d = kf_steady.x - moving.x
+    return moving.x + steady * d, (1 - steady) * moving.P + steady * kf_steady.P + steady * (1 - steady) * np.outer(
+        d, d
+    )
+
+
+def _mix(kfs: list[FilterpyEKF], steady: float, rate_dt: float) -> float:
+    """The IMM's mixing step for two modes that switch to each other at ``rate_dt`` (rate times the
+    time since the last range): each mode's state from both; returns the steady mode's prior probability."""
+    p = 0.5 * (1 - np.exp(-2 * rate_dt))
+    prior = steady * (1 - p) + (1 - steady) * p
+    a, b = steady * (1 - p) / prior, (1 - steady) * (1 - p) / (1 - prior)  # each mode's share of its own
+    moving, kf_steady = kfs
+    d = kf_steady.x - moving.x
+    xm, xs, Pm, Ps = moving.x.copy(), kf_steady.x.copy(), np.array(moving.P), np.array(kf_steady.P)
+    kf_steady.kf.x = (a * xs + (1 - a) * xm).reshape(-1, 1)
+    moving.kf.x = (b * xm + (1 - b) * xs).reshape(-1, 1)
+    kf_steady.kf.P = a * Ps + (1 - a) * Pm + a * (1 - a) * np.outer(d, d)
+    moving.kf.P = b * Pm + (1 - b) * Ps + b * (1 - b) * np.outer(d, d)
+    return prior

@@ -16,6 +16,7 @@ from data.sim import simulate_trajectory
 from eval.evaluate import run_metrics
 from eval.metrics import in_band, nees
 from eval.pipeline import localize_files, run
+from eval.platform_study import THREE_TAGS
 from eval.trajectory_io import read_trajectory
 from localization import kernel
 from localization.ekf import Config, choose_motion, localize
@@ -99,6 +100,42 @@ def test_localize_matches_a_plain_filterpy_loop_on_a_recording(policy: str, offs
         assert np.sum(a.diagnostics["used"] == 0) > 10  # decisions that matter are replayed too
     np.testing.assert_allclose(a.x, x, rtol=0, atol=1e-9)
     np.testing.assert_allclose(a.P, P, rtol=0, atol=1e-9)
+
+
+@pytest.mark.parametrize("motion", ["cv2d+offset", "cv3d+offset", "cvturn+offset"])
+def test_the_process_noise_modes_match_filterpy(motion: str) -> None:
+    """Without odometry the default's process noise has two modes (an interacting multiple model):
+    one filterpy filter per mode, the mixing, mode probabilities and mixture in numpy
+    (``reference.filterpy_replay``) give the run's states to 1e-9 - with the offset opened and moved,
+    ranges gated away (the modes still weigh them). A robot that drives straight and turns needs
+    both modes; the odometry models have none."""
+    rec = simulate_trajectory("case-b", 3, duration=40.0, tags=THREE_TAGS if motion.startswith("cvturn") else None)
+    rec = replace(rec, odometry=None, ranges=rec.ranges.with_columns(range=rec.ranges.range + 0.15))
+    res = localize(rec, "gating", config=Config(motion=motion))
+    assert res.modes is not None and res.modes.steady.name == res.motion.name
+    d = res.diagnostics
+    assert np.sum(d["used"] == 0) > 10
+    if motion == "cv2d+offset":  # (the others' start takes longer to settle: no offset opens in 40 s)
+        assert {kernel.OFFSET_MOVED, kernel.OFFSET_HELD} <= set(d["offset"])
+    assert d["steady"].min() < 0.1 and d["steady"].max() > 0.9
+    x, P = filterpy_replay(rec, res)
+    np.testing.assert_allclose(res.x, x, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(res.P, P, rtol=0, atol=1e-9)
+    assert localize(simulate_trajectory("case-b", 3, duration=5.0), "gating").modes is None
+
+
+@pytest.mark.parametrize("name", ["cv2d", "cv3d+offset", "cvturn+offset"])
+def test_the_still_mode_scales_only_the_learned_process_noise(name: str) -> None:
+    """``MotionModel.scaled_noise`` (the reference's steady mode) is the kernel's: the parameters whose
+    role is ``NOISE_LEARNED`` times the factor, the others as they are."""
+    from localization.models import NOISE_LEARNED
+
+    motion = MOTIONS[name](0.5)
+    steady = motion.scaled_noise(1e-3)
+    np.testing.assert_array_equal(
+        steady.params(), np.where(motion.noise_roles() == NOISE_LEARNED, 1e-3 * motion.params(), motion.params())
+    )
+    assert motion.params()[0] == 0.5  # (a copy: the model itself unchanged)
 
 
 @pytest.mark.parametrize("policy", ["fixed", "gating"])
