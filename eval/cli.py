@@ -255,9 +255,9 @@ def _localize_args(s: argparse.ArgumentParser) -> None:
         "--learn-sigma", action="store_true", help="learn each anchor's range std from the innovations as the run goes"
     )
     s.add_argument(
-        "--learn-q",
+        "--no-steady-mode",
         action="store_true",
-        help="learn the motion model's process noise from the innovations (constant-velocity and turn-rate models)",
+        help="one process noise, as told, for the models without odometry (by default a steady mode beside it)",
     )
     s.add_argument(
         "--smooth", action="store_true", help="also smooth the run (Rauch-Tung-Striebel): the best offline trajectory"
@@ -310,7 +310,7 @@ def _localize(args: argparse.Namespace) -> None:
 
         det = EPSNoDe.load(args.model)
     policy = args.policy or (det.default_policy if det is not None else "gating")
-    config = Config(sigma=args.sigma, motion=args.motion, learn_noise=args.learn_sigma, learn_q=args.learn_q)
+    config = Config(sigma=args.sigma, motion=args.motion, learn_noise=args.learn_sigma, q_modes=not args.no_steady_mode)
     mode, target = _rerun_mode(args)
     follow = Follow(idle_s=args.idle) if args.follow else None
     view = None

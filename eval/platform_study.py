@@ -12,8 +12,8 @@ carry no odometry and do not say the tag's height):
 - **a drone flight** (3-D waypoints 0.5-2.5 m high, 0.8 m/s), ranges one at a time at 2, 5 and
   20 Hz in all, 90 s: the default's ATE over the best of {cv2d, cv3d} x {fixed, gating, robust}.
 
-Each with the process noise learned (``--learn-q``) beside the default, and the real logs without
-odometry (the four Hanyang runs, where ``../shared/data`` is present) both ways. Then:
+Each with one process noise as told (``--no-steady-mode``) beside the default, and the real logs
+without odometry (the four Hanyang runs, where ``../shared/data`` is present) both ways. Then:
 
 - **anchors near one line** (``anchor-line.toml``: four anchors within 12 cm of a line across an
   empty hall, random paths on both sides of it, 60 s), with odometry and without, for ``gating``
@@ -49,7 +49,7 @@ SIDE_POLICIES = ("gating", "fixed", "robust")
 OUTLIER_POLICIES = ("gating", "fixed", "robust", "robust-gm", "residual")
 THREE_TAGS = np.array([[0.0, 0.15, 0.35], [0.0, -0.15, 0.35], [0.0, 0.0, 0.35]])  # the last at the body's point
 GRID = tuple(itertools.product(("cv2d", "cv3d"), ("fixed", "gating", "robust")))
-WAYS = {"default": Config(), "learned q": Config(learn_q=True)}
+WAYS = {"default": Config(), "one process noise": Config(q_modes=False)}
 
 
 def ate(res, rec) -> float:
@@ -229,7 +229,7 @@ def tables(static: list[dict], drone: list[dict], real: list[dict], side=(), tag
         )
     out += [
         "",
-        "| drone, ranges in all | default: ATE / best of 6 (median, worst) | learned q: the same |",
+        "| drone, ranges in all | default: ATE / best of 6 (median, worst) | one process noise: the same |",
         "|---|---|---|",
     ]
     for rate in RATES:
@@ -239,7 +239,7 @@ def tables(static: list[dict], drone: list[dict], real: list[dict], side=(), tag
             cells.append(f"{np.median(ratio):.2f}, {ratio.max():.2f}")
         out.append(f"| {rate:g} Hz | " + " | ".join(cells) + " |")
     if real:
-        out += ["", "| real log (no odometry) | default: ATE [m] | learned q: ATE [m] |", "|---|---|---|"]
+        out += ["", "| real log (no odometry) | default: ATE [m] | one process noise: ATE [m] |", "|---|---|---|"]
         for name in dict.fromkeys(r["recording"] for r in real):
             cells = [f"{r['ate']:.3f}" for way in WAYS for r in real if (r["recording"], r["way"]) == (name, way)]
             out.append(f"| {name} | " + " | ".join(cells) + " |")

@@ -326,7 +326,9 @@ class LocalizeView:
         self.info.ate = s.ate["rmse"] if s.ate else None
         self.logger.finish(rec, self._summary(s), s.sigma)
         log = self.logger
-        self.info.series = series_shown(rec.ground_truth is not None, log.has_ranges, log.has_score, log.learns_sigma)
+        self.info.series = series_shown(
+            rec.ground_truth is not None, log.has_ranges, log.has_score, log.learns_sigma, log.has_modes
+        )
         cir = {self.name} if has_cir(rec) else set()
         errors = {self.name} if has_truth(rec) else set()
         self.stream.send_blueprint(blueprint([self.info], self._anchors, None, cir, errors, self._seeds))

@@ -50,6 +50,7 @@ SERIES_TITLES = {
     "score": "score: estimated range error [m]",
     "R": "R [m^2]",
     "sigma": "learned range std [m]",
+    "steady": "steady mode probability [-]",
     "residual": "residual [m]",
     "nis": "NIS [-]",
 }
@@ -126,11 +127,14 @@ class RunInfo:
     series: list[str] = field(default_factory=list)  # the panels that have data, in SERIES_TITLES order
 
 
-def series_shown(has_truth: bool, has_ranges: bool, has_score: bool, learns_sigma: bool = False) -> list[str]:
+def series_shown(
+    has_truth: bool, has_ranges: bool, has_score: bool, learns_sigma: bool = False, has_modes: bool = False
+) -> list[str]:
     """The panels a run's data fills (in ``SERIES_TITLES`` order; the range error is the recording's)."""
     shown = ["position_error"] if has_truth else []
     if has_ranges:
-        shown += (["score"] if has_score else []) + ["R"] + (["sigma"] if learns_sigma else []) + ["residual", "nis"]
+        shown += (["score"] if has_score else []) + ["R"] + (["sigma"] if learns_sigma else [])
+        shown += (["steady"] if has_modes else []) + ["residual", "nis"]
     return shown
 
 
@@ -163,6 +167,7 @@ class RunLogger:
         self._vmax = None  # the score's colour scale: fixed by the first chunk with a finite score
         self.has_ranges = False  # (the panels to show: series_shown)
         self._sigma_span = (np.inf, -np.inf)  # of the nominal sigma: a learned one moves
+        self.has_modes = False  # whether the process noise has modes (diagnostics' steady)
 
     # -- per chunk ---------------------------------------------------------------------------------
     def add(self, t: np.ndarray, position: np.ndarray, P: np.ndarray, diagnostics: dict[str, np.ndarray]) -> None:
@@ -228,6 +233,14 @@ class RunLogger:
                 keep = peaks(d["t"][m], v, SERIES_RATE_HZ)
                 keep = keep[flat_runs(v[keep])]
                 self._scalars(series, f"anchor_{aid}", d["t"][m][keep], v[keep], style)
+        steady = np.flatnonzero(np.isfinite(d["steady"]))
+        if len(steady):  # one probability for the run, not per anchor
+            self.has_modes = True
+            # (each bin's lowest: the spells of the moving mode are what the panel is for)
+            keep = steady[peaks(d["t"][steady], 1.0 - d["steady"][steady], SERIES_RATE_HZ)]
+            keep = keep[flat_runs(d["steady"][keep])]
+            style = rr.SeriesLines(colors=[[40, 40, 40]], names=["steady mode"])
+            self._scalars("steady", "probability", d["t"][keep], d["steady"][keep], style)
         dropped = np.flatnonzero(d["used"] == 0)
         if len(dropped):
             style = rr.SeriesPoints(colors=[[220, 30, 30]], names=["dropped"], markers=["cross"], marker_sizes=[3.0])

@@ -32,7 +32,7 @@ from data.radiomap import RadioMap
 from data.recording import Recording, Table
 from localization import jit, stages
 from localization import kernel as compiled
-from localization.models import MOTIONS, NOISE_LEARNED, RANGE_OFFSET, MotionModel
+from localization.models import MOTIONS, NOISE_SCALED, RANGE_OFFSET, MotionModel
 from localization.multilateration import mirror_line, mirror_warning
 from localization.policies import Chain, gate_reason, make_policy, require_map
 from localization.ranges import DEFAULT_SIGMA, RangeContext, Scorer, odometry_buffer
@@ -100,19 +100,12 @@ class Config:
     noise_prior_ranges: float = 10.0
     noise_window: float = 100.0
     noise_clip: float = 3.0
-    # learn_q: the motion model's process noise (a constant velocity's and turn rate's; not the
-    # odometry models', whose noise is the odometry's) times a factor learned from the innovations,
-    # q_rate a range's step (kernel.learn_process_noise), within [q_scale_min, q_scale_max].
-    learn_q: bool = False
-    q_rate: float = 0.1
-    q_scale_min: float = 1e-3
-    q_scale_max: float = 100.0
-    # q_modes: a model's process noise (as learn_q's) is one of two modes, moving (as told) or steady
-    # (steady_q times it), each switching to the other at mode_rate per second: an interacting multiple
-    # model whose mode probabilities the innovations weigh (kernel.mix_modes, kernel.mode_update); the
-    # odometry models, whose noise is the odometry's, have none. Not with learn_q, which learns one
-    # factor instead. steady_q and mode_rate chosen on static-tag seeds 0-2, drone seeds 0-1 and the
-    # Hanyang runs (eval/docs/results.md).
+    # q_modes: the motion model's process noise (a constant velocity's and turn rate's) is one of two
+    # modes, moving (as told) or steady (steady_q times it: a tag that stands or drives straight), each
+    # switching to the other at mode_rate per second: an interacting multiple model whose mode
+    # probabilities the innovations weigh (kernel.mix_modes, kernel.mode_update). The odometry models,
+    # whose noise is the odometry's, have none. steady_q and mode_rate chosen on static-tag seeds 0-2,
+    # drone seeds 0-1 and the Hanyang runs (eval/docs/results.md).
     q_modes: bool = True
     steady_q: float = 2e-5
     mode_rate: float = 1e-3
@@ -242,8 +235,7 @@ class Localizer:
             # A fix from several tags' ranges lands anywhere among them (the largest lever arm squared).
             "tag_spread2": float(np.max(np.sum(self.tags[:, :2] ** 2, axis=1))),
             # (a model whose process noise is the odometry's has none to learn)
-            "learn_q": cfg.learn_q and bool(np.any(self._model.roles == NOISE_LEARNED)),
-            "q_modes": cfg.q_modes and not cfg.learn_q and bool(np.any(self._model.roles == NOISE_LEARNED)),
+            "q_modes": cfg.q_modes and bool(np.any(self._model.roles == NOISE_SCALED)),
         }
         values = {k: derived[k] if k in derived else getattr(cfg, k) for k in compiled.CONFIG_DTYPE.names}
         self._cfg = np.array([tuple(values[k] for k in compiled.CONFIG_DTYPE.names)], compiled.CONFIG_DTYPE)
@@ -297,7 +289,8 @@ class Localizer:
     def estimates(self) -> dict[str, tuple[float, float]]:
         """What the filter estimated beyond the pose, value and sd: the motion model's other states now
         (``MotionModel.named_states``; not a range offset that is closed, held at 0 with no
-        variance) and each anchor's learned range std (:meth:`learned_sigmas`)."""
+        variance), the steady mode's probability (:meth:`process_noise_mode`) and each anchor's learned
+        range std (:meth:`learned_sigmas`)."""
         if self.initialised_at is None:
             return {}
         closed = not self._state["offset_open"]
@@ -306,17 +299,14 @@ class Localizer:
             for name, i in self.motion.named_states().items()
             if not (closed and i == self.motion.index.offset)
         }
-        return out | self.learned_process_noise() | self.learned_sigmas()
+        return out | self.process_noise_mode() | self.learned_sigmas()
 
-    def learned_process_noise(self) -> dict[str, tuple[float, float]]:
-        """The learned process noise: the factor on the model's as told (``Config.learn_q``), or the
-        steady mode's probability after the last range (``Config.q_modes``), a point estimate (sd NaN);
-        none if neither."""
-        if self.has_modes:
-            return {"steady mode probability": (float(self._state["steady"]), float("nan"))}
-        if not self._cfg["learn_q"][0]:
+    def process_noise_mode(self) -> dict[str, tuple[float, float]]:
+        """The process noise's steady mode probability after the last range (``Config.q_modes``), a
+        point estimate (sd NaN); none without modes."""
+        if not self.has_modes:
             return {}
-        return {"process noise / told": (float(self._state["q_scale"]), float("nan"))}
+        return {"steady mode probability": (float(self._state["steady"]), float("nan"))}
 
     def learned_sigmas(self) -> dict[str, tuple[float, float]]:
         """Each anchor's range std learned so far, and its sd (from the inverse-gamma posterior's
@@ -382,6 +372,7 @@ class Localizer:
             "used": diag["used"].astype(np.int64),
             "ambiguous": diag["ambiguous"].astype(np.int64),
             "side_open": diag["side_open"].astype(np.int64),
+            "plausible": diag["plausible"].astype(np.int64),
             "tag": diag["tag"].astype(np.int64),
             "gate": gate.astype(str),
         }

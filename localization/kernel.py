@@ -59,7 +59,7 @@ from typing import NamedTuple
 import numpy as np
 
 from localization.jit import kernel, the_loop
-from localization.models import NOISE_LEARNED, NOISE_OTHER, predict_signature
+from localization.models import NOISE_SCALED, predict_signature
 from localization.multilateration import MIRROR_DISTANCE
 from localization.stages import N_STAGES, run_stages, stage_signature
 
@@ -87,7 +87,7 @@ def _aligned(fields: list) -> np.dtype:
 # What the loop records for every range update (``ekf.DIAGNOSTIC_COLUMNS`` is read off it).
 DIAG_DTYPE = _aligned(
     _records(*"t slot range predicted innovation S nis R score used bias_correction gate_nis".split())
-    + _records("gate_threshold", "offset", "tag", "sigma", "ambiguous", "side_open", "steady")
+    + _records("gate_threshold", "offset", "tag", "sigma", "ambiguous", "side_open", "steady", "plausible")
 )
 # What carries over from one chunk to the next, beyond x and P.
 STATE_DTYPE = _aligned(
@@ -128,8 +128,6 @@ STATE_DTYPE = _aligned(
         ("offset_open", np.bool_),
         ("offset_value", np.float64),
         ("offset_t0", np.float64),
-        # The learned process noise: the factor on the model's (Filter.mp; learn_process_noise).
-        ("q_scale", np.float64),
         # The process noise's two modes (mode_update): the steady mode's probability, and the last
         # range's time.
         ("steady", np.float64),
@@ -153,9 +151,9 @@ CONFIG_DTYPE = _aligned(
     + _records(*"short_floor init_window_rms offset_open offset_span offset_settled offset_outlier".split())
     + _records("long_sigmas", "long_floor")
     + _records("offset_prior", "noise_forget", "noise_clip")
-    + _records("q_rate", "q_scale_min", "q_scale_max", "init_sure_wait", "tag_spread2", "steady_q", "mode_rate")
+    + _records("init_sure_wait", "tag_spread2", "mode_rate")
     + [("divergence_window", np.int64), ("learn_noise", np.bool_), ("heading_from_fixes", np.bool_)]
-    + [("learn_q", np.bool_), ("q_modes", np.bool_)]
+    + [("q_modes", np.bool_)]
 )
 
 # A self-consistent fix this far from the state (Mahalanobis^2 under P plus the fix's spread)
@@ -210,7 +208,7 @@ class Model(NamedTuple):
     params: np.ndarray  # what its prediction (``predict``, passed beside it) reads, as told
     index: np.ndarray
     init_var: np.ndarray
-    roles: np.ndarray  # what each of params is to a learned process noise (``MotionModel.noise_roles``)
+    roles: np.ndarray  # what each of params is to the steady mode (``MotionModel.noise_roles``)
 
 
 class Filter(NamedTuple):
@@ -226,13 +224,10 @@ class Filter(NamedTuple):
     PHt: np.ndarray
     work: np.ndarray
     order: np.ndarray  # scratch (max(n_anchors, init_fixes), 2): what is sorted (offset evidence, medians)
-    # The model's parameters the prediction runs with (``params`` with the learned process noise), the
-    # same for the sensitivity D = dP / d(q_scale) (the learned noise at 1, other noises 0), D, scratch.
+    # The model's parameters the prediction runs with (the moving mode's where there are two); scratch.
     mp: np.ndarray
-    unit: np.ndarray
-    D: np.ndarray
     xd: np.ndarray
-    # The process noise's two modes (``cfg.q_modes``): the steady mode's parameters (the learned noise
+    # The process noise's two modes (``cfg.q_modes``): the steady mode's parameters (the scaled noise
     # times ``steady_q``), each mode's own state and covariance; scratch.
     steady: np.ndarray
     x_moving: np.ndarray
@@ -268,17 +263,15 @@ def new_filter(
     state = np.zeros(1, STATE_DTYPE)
     state["t_now"] = -np.inf
     state["initialised_at"] = state["offset_t0"] = state["t_wait"] = state["t_moved"] = np.nan
-    state["q_scale"] = 1.0
     state["steady"] = 0.5
     state["side_open"] = True
-    unit = np.where(model.roles == NOISE_OTHER, 0.0, model.params)
     return Filter(
         np.zeros(dim), np.zeros((dim, dim)), np.array([0.0, 0.0, 1e-4, 1e-3, 0.0]), state,
         anchors, np.zeros(window), np.zeros(1, EVENTS_DTYPE),
         np.zeros((max(init_fixes, 1), 5)), np.zeros(dim), np.zeros(dim), new_work.py_func(dim),
         np.zeros((max(n_anchors, init_fixes, 1), 2)),
-        model.params.copy(), unit, np.zeros((dim, dim)), np.zeros(dim),
-        np.where(model.roles == NOISE_LEARNED, steady_q * model.params, model.params),
+        model.params.copy(), np.zeros(dim),
+        np.where(model.roles == NOISE_SCALED, steady_q * model.params, model.params),
         np.zeros(dim), np.zeros((dim, dim)), np.zeros(dim), np.zeros((dim, dim)), np.zeros(dim),
     )  # fmt: skip
 
@@ -556,16 +549,11 @@ def _start(f, model, fx, fy, fz, fz_var, heading, var_heading, rms):
     if index[I_HEADING] >= 0:
         x[index[I_HEADING]] = heading
     initial_P(f.P, index, model.init_var, var_heading, rms, fz_var)
-    # The process noise is learned afresh: a restart may follow a spell the learned noise was wrong for.
-    f.state[0]["q_scale"] = 1.0
     f.state[0]["steady"], f.state[0]["t_mode"] = 0.5, f.state[0]["t_now"]
     _copy_state(f.x, f.P, f.x_moving, f.P_moving)
     _copy_state(f.x, f.P, f.x_steady, f.P_steady)
     f.state[0]["side_llr"] = 0.0
     f.state[0]["t_near_line"] = -np.inf
-    for k in range(model.params.shape[0]):
-        f.mp[k] = model.params[k]
-    f.D[:, :] = 0.0
 
 
 @kernel()
@@ -598,57 +586,14 @@ def odometry_event(row, dt, predict, c, f, out):
 
 @kernel(inline=True)
 def predict_step(predict, f, dt, c):
-    """The model's prediction over ``dt``, with the process noise learned so far (``f.mp``); where it
-    is learned, first the same for its sensitivity D = dP / d(q_scale), which (as P) moves with F and
-    grows by the model's noise at q_scale 1 (``f.unit``: the other noises left out). Where the noise
-    has two modes, each mode's prediction with its own (``f.mp``, ``f.steady``), x and P their mixture."""
+    """The model's prediction over ``dt`` (``f.mp``); where the process noise has two modes, each
+    mode's with its own (``f.mp``, ``f.steady``), and x and P their mixture."""
     if c["q_modes"]:
         predict(f.x_moving, f.P_moving, f.u, dt, f.mp)
         predict(f.x_steady, f.P_steady, f.u, dt, f.steady)
         combine_modes(f)
         return
-    if c["learn_q"]:
-        for i in range(f.x.shape[0]):
-            f.xd[i] = f.x[i]
-        predict(f.xd, f.D, f.u, dt, f.unit)
     predict(f.x, f.P, f.u, dt, f.mp)
-
-
-@kernel(inline=True)
-def learn_process_noise(f, model, c, nis, S):
-    """One range's evidence on the factor q_scale of the model's process noise: a step of the
-    innovation likelihood's gradient in log q_scale (recursive maximum likelihood; the sensitivity D
-    carries how S depends on it). The step is ``q_rate`` (min(NIS, 9) - 1) a, with a = q_scale
-    H D H^T / S the share of this range's S that the process noise makes: ranges explained by the
-    range noise move it little, innovations smaller than S lower it (a tag that stands still), larger
-    ones raise it; clipped to [q_scale_min, q_scale_max] of the model's own. Every plausible range
-    teaches, used or gated: a filter whose process noise is too small gates the very ranges that
-    would show it. Leaves D H^T in ``f.xd`` and returns H D H^T (for :func:`sensitivity_update`)."""
-    st = f.state[0]
-    hdh = _sensitivity_row(f)
-    # (at most all of S: D is the slope of P at today's factor, and the factor moved while P grew)
-    share = min(st["q_scale"] * hdh / S, 1.0)
-    scale = st["q_scale"] * math.exp(c["q_rate"] * (min(nis, 9.0) - 1.0) * share)
-    scale = min(max(scale, c["q_scale_min"]), c["q_scale_max"])
-    st["q_scale"] = scale
-    for k in range(model.params.shape[0]):
-        if model.roles[k] == NOISE_LEARNED:
-            f.mp[k] = model.params[k] * scale
-    return hdh
-
-
-@kernel(inline=True)
-def _sensitivity_row(f):
-    """D H^T into ``f.xd``; returns H D H^T."""
-    n = f.x.shape[0]
-    hdh = 0.0
-    for i in range(n):
-        v = 0.0
-        for j in range(n):
-            v += f.D[i, j] * f.H[j]
-        f.xd[i] = v
-        hdh += f.H[i] * v
-    return hdh
 
 
 @kernel(inline=True)
@@ -708,15 +653,17 @@ def _mode_loglik(x, P, scene, index, tag, slot, z, bias, R, use, frozen, f):
 
 
 @kernel(inline=True)
-def mode_update(f, scene, index, tag, slot, z, bias, R, evidence, use, frozen):
+def mode_update(f, scene, index, tag, slot, z, bias, R, plausible, use, frozen):
     """One range of the two process-noise modes (an interacting multiple model, Blom & Bar-Shalom
-    1988): each mode's update (:func:`update`, where ``use``) and, where ``evidence`` (a plausible
-    range, used or not: a steady filter gates the very ranges that show it moving), the steady mode's
-    posterior probability from the two innovation likelihoods; then x and P are their mixture."""
+    1988): each mode's update (:func:`update`, where ``use``) and, where ``plausible`` (neither
+    impossibly short nor implausibly long; used or not: a steady filter gates the very ranges that
+    show it moving), the steady mode's posterior probability from the two innovation likelihoods;
+    then x and P are their mixture. (A lost filter's ranges are all implausible: were they weighed,
+    each a bounded miss for both modes, the narrower steady mode would win them.)"""
     st = f.state[0]
     ll_move = _mode_loglik(f.x_moving, f.P_moving, scene, index, tag, slot, z, bias, R, use, frozen, f)
     ll_steady = _mode_loglik(f.x_steady, f.P_steady, scene, index, tag, slot, z, bias, R, use, frozen, f)
-    if evidence:
+    if plausible:
         steady = st["steady"]
         logit = math.log(steady / (1.0 - steady)) + ll_steady - ll_move
         st["steady"] = 1.0 / (1.0 + math.exp(-min(max(logit, -MODE_LOGIT), MODE_LOGIT)))
@@ -730,18 +677,6 @@ def _copy_state(x, P, to_x, to_P):
         to_x[i] = x[i]
         for j in range(n):
             to_P[i, j] = P[i, j]
-
-
-@kernel(inline=True)
-def sensitivity_update(f, S, frozen, hdh):
-    """D after a used range, as P: D = (I - K H) D (I - K H)^T with its gain K = P H^T / S
-    (``frozen``: no gain), from D H^T in ``f.xd`` and H D H^T = ``hdh``."""
-    n = f.x.shape[0]
-    for i in range(n):
-        ki = 0.0 if i == frozen else f.PHt[i] / S
-        for j in range(n):
-            kj = 0.0 if j == frozen else f.PHt[j] / S
-            f.D[i, j] += hdh * ki * kj - ki * f.xd[j] - f.xd[i] * kj
 
 
 @kernel()
@@ -860,12 +795,10 @@ def side_evidence(f, scene, index, tag, anchor, y, S):
 
 @kernel(inline=True)
 def turn_to_mirror(f, scene):
-    """The state turns to its mirror image: x' = J x + b, P' = J P J^T, the learned noise's
-    sensitivity D' = J D J^T and each process-noise mode's state the same (through the scratch xd /
-    work); counted as ``side_flips``, and its side open until a sure fix agrees with it."""
-    J = scene.mirror_J
+    """The state turns to its mirror image: x' = J x + b, P' = J P J^T, and each process-noise mode's
+    state the same (through the scratch xd / work); counted as ``side_flips``, and its side open until
+    a sure fix agrees with it."""
     _reflect_state(f.x, f.P, scene, f)
-    _reflect_covariance(f.D, J, f.work)
     _reflect_state(f.x_moving, f.P_moving, scene, f)
     _reflect_state(f.x_steady, f.P_steady, scene, f)
     f.events[0]["side_flips"] += 1
@@ -953,7 +886,6 @@ def range_update(row, dt, scene, predict, model, stages, c, f, out):
     sd = math.sqrt(S)
     short = y < -max(c["short_sigmas"] * sd, c["short_floor"])
     long = y > max(c["long_sigmas"] * sd, c["long_floor"])
-    hdh = learn_process_noise(f, model, c, nis, S) if c["learn_q"] and not (short or long) else 0.0
     if use and short:
         use = False
         gate_nis, gate_thr = nis, -c["short_sigmas"]
@@ -965,8 +897,6 @@ def range_update(row, dt, scene, predict, model, stages, c, f, out):
         use = False
         gate_nis, gate_thr = nis, -c["long_sigmas"]
         f.events[0]["implausible_long_range"] += 1
-    elif short or long:  # refused by the policy already: said as what it is (the modes do not weigh it)
-        gate_nis, gate_thr = nis, -(c["short_sigmas"] if short else c["long_sigmas"])
     offset = OFFSET_NONE if index[I_OFFSET] < 0 else (OFFSET_HELD if st["offset_open"] else OFFSET_CLOSED)
     # The mirror image's evidence from the ranges the filter takes (an NLoS range it gates away can
     # favour either side); a turn to it follows this range's update.
@@ -976,8 +906,6 @@ def range_update(row, dt, scene, predict, model, stages, c, f, out):
         # (The offset's evidence is weighed against the told sigma: a learned R holds the offset too.)
         offset = offset_range(f, index, slot, c, t, y, S0, c["sigma"] * c["sigma"])
         frozen = index[I_OFFSET] if offset != OFFSET_MOVED else -1
-        if c["learn_q"]:
-            sensitivity_update(f, S, frozen, hdh)
         if modes:
             mode_update(f, scene, index, scene.tags[tag], slot, z, bias, R, True, True, frozen)
         else:
@@ -1005,6 +933,7 @@ def range_update(row, dt, scene, predict, model, stages, c, f, out):
     undecided = st["side_open"] or (twin and st["side_llr"] > -SIDE_SURE)
     dg["side_open"] = 1.0 if undecided else 0.0
     dg["steady"] = st["steady"] if modes else np.nan
+    dg["plausible"] = 0.0 if short or long else 1.0
     out.filled[1] += 1
     _emit(out, t, 1.0, f.x, f.P)
 
@@ -1220,7 +1149,7 @@ def _run_chunk_signature(numba):
         records(CONFIG_DTYPE),
         named(
             Filter, f1, f2, f1, records(STATE_DTYPE), records(ANCHOR_DTYPE), f1, records(EVENTS_DTYPE),
-            f2, f1, f1, f2, f2, f1, f1, f2, f1, f1, f1, f2, f1, f2, f1,
+            f2, f1, f1, f2, f2, f1, f1, f1, f1, f2, f1, f2, f1,
         ),
         named(Outputs, f2, records(DIAG_DTYPE), f2, i1),
     )  # fmt: skip

@@ -63,7 +63,7 @@ class StateIndex:
         return np.array([self.x, self.y, self.z, self.heading, self.offset], np.int64)
 
 
-NOISE_NONE, NOISE_LEARNED, NOISE_OTHER = 0.0, 1.0, 2.0  # (MotionModel.noise_roles)
+NOISE_NONE, NOISE_SCALED, NOISE_OTHER = 0.0, 1.0, 2.0  # (MotionModel.noise_roles)
 
 
 class MotionModel:
@@ -90,7 +90,7 @@ class MotionModel:
     index: StateIndex
     uses_odometry: bool = False
     heading_from_fixes: bool = False  # a heading state no odometry drives: its start is the fixes' chord
-    # The attributes that hold the process noise :meth:`noise_roles` calls ``NOISE_LEARNED``.
+    # The attributes that hold the process noise :meth:`noise_roles` calls ``NOISE_SCALED``.
     noise_attributes: tuple[str, ...] = ()
     compiled: Kernel
 
@@ -99,14 +99,14 @@ class MotionModel:
         raise NotImplementedError
 
     def noise_roles(self) -> np.ndarray:
-        """What each of :meth:`params` is to a learned process noise (``Config.learn_q``):
-        ``NOISE_LEARNED``, a process noise intensity the learned factor scales; ``NOISE_OTHER``, another
+        """What each of :meth:`params` is to the process noise's steady mode (``Config.q_modes``):
+        ``NOISE_SCALED``, a process noise intensity the mode scales; ``NOISE_OTHER``, another
         noise (the range offset's walk), left as it is; ``NOISE_NONE``, no noise (a dimension). A model
-        without a learned entry (the odometry models: their noise is the odometry's) learns none."""
+        without a scaled entry (the odometry models: their noise is the odometry's) has no modes."""
         return np.full(len(self.params()), NOISE_NONE)
 
     def scaled_noise(self, factor: float) -> MotionModel:
-        """The same model with its learned process noise (``NOISE_LEARNED``) times ``factor``: the
+        """The same model with its scaled process noise (``NOISE_SCALED``) times ``factor``: the
         steady mode of ``Config.q_modes``, for the numpy reference (``localization.reference``)."""
         out = copy.copy(self)
         for name in self.noise_attributes:
@@ -437,7 +437,7 @@ class ConstantVelocity(MotionModel):
         return np.array([self.q, self.dims, RANGE_OFFSET.q])
 
     def noise_roles(self) -> np.ndarray:
-        return np.array([NOISE_LEARNED, NOISE_NONE, NOISE_OTHER])
+        return np.array([NOISE_SCALED, NOISE_NONE, NOISE_OTHER])
 
     def initial_variances(self) -> np.ndarray:
         # Speeds within ~1 m/s of rest; the offset closed until the ranges show one (kernel.offset_range).
@@ -508,7 +508,7 @@ class ConstantTurnRate(MotionModel):
         return np.array([self.q, self.q_turn, RANGE_OFFSET.q])
 
     def noise_roles(self) -> np.ndarray:
-        return np.array([NOISE_LEARNED, NOISE_LEARNED, NOISE_OTHER])
+        return np.array([NOISE_SCALED, NOISE_SCALED, NOISE_OTHER])
 
     def reflected_vectors(self) -> list[tuple[int, int]]:
         return [(2, 3)]

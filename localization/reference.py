@@ -118,8 +118,7 @@ def filterpy_replay(rec: Recording, run: Result) -> tuple[np.ndarray, np.ndarray
                     kf.update(y, H, d["R"][i])
                 if offset == kernel.OFFSET_OPENED:  # after the update, at the mean the run found
                     kf.x[o], kf.P[o, o] = run.x[k, o], RANGE_OFFSET.prior_sd**2
-            # The mode probabilities learn from every plausible range, used or not.
-            if len(kfs) == 2 and not str(d["gate"][i]).startswith(("short", "long")):
+            if len(kfs) == 2 and d["plausible"][i]:  # the mode probabilities weigh it, used or not
                 logit = np.log(steady / (1 - steady)) + loglik[1] - loglik[0]
                 steady = 1 / (1 + np.exp(-np.clip(logit, -kernel.MODE_LOGIT, kernel.MODE_LOGIT)))
         x, P = _mixture(kfs, steady)

@@ -127,13 +127,13 @@ def test_the_process_noise_modes_match_filterpy(motion: str) -> None:
 @pytest.mark.parametrize("name", ["cv2d", "cv3d+offset", "cvturn+offset"])
 def test_the_still_mode_scales_only_the_learned_process_noise(name: str) -> None:
     """``MotionModel.scaled_noise`` (the reference's steady mode) is the kernel's: the parameters whose
-    role is ``NOISE_LEARNED`` times the factor, the others as they are."""
-    from localization.models import NOISE_LEARNED
+    role is ``NOISE_SCALED`` times the factor, the others as they are."""
+    from localization.models import NOISE_SCALED
 
     motion = MOTIONS[name](0.5)
     steady = motion.scaled_noise(1e-3)
     np.testing.assert_array_equal(
-        steady.params(), np.where(motion.noise_roles() == NOISE_LEARNED, 1e-3 * motion.params(), motion.params())
+        steady.params(), np.where(motion.noise_roles() == NOISE_SCALED, 1e-3 * motion.params(), motion.params())
     )
     assert motion.params()[0] == 0.5  # (a copy: the model itself unchanged)
 
@@ -642,8 +642,8 @@ def test_the_interpreted_loop_gives_the_compiled_loops_bits(case: str, monkeypat
         assert np.any(runs[0][0].diagnostics["bias_correction"] != 0)
     elif case == "flight":
         flight = simulate_trajectory("drone", 3, path="flight", duration=30.0, twr_rate_hz=10.0)
-        runs.append(_both_ways(monkeypatch, flight, "gating", config=Config(learn_q=True)))
-        runs.append(_both_ways(monkeypatch, flight, "robust", config=Config(learn_q=True, learn_noise=True)))
+        runs.append(_both_ways(monkeypatch, flight, "gating"))  # (the process noise's two modes)
+        runs.append(_both_ways(monkeypatch, flight, "robust", config=Config(learn_noise=True)))
     elif case == "restart":
         runs.append(_both_ways(monkeypatch, _slipping(simulate_trajectory("nominal", 11, duration=80.0)), "gating"))
         assert any(t > 42 for t in runs[0][0].events["reinitialisations"])

@@ -406,6 +406,27 @@ def test_localize_learns_each_anchors_sigma_and_shows_it(tmp_path: Path, capsys)
     assert all(f"/rec/gating/series/sigma/anchor_{a}" in counts for a in (1, 2, 3, 4))
 
 
+def test_localize_says_and_shows_the_steady_mode_of_a_tag_that_stands(tmp_path: Path, capsys) -> None:
+    """A tag on a stand, no odometry: the estimated line gives the steady mode's probability at the
+    end (near 1), ``diagnostics.csv`` has it per range, and the viewer gets its panel; an odometry
+    run has none of them."""
+    import csv
+
+    simulate_trajectory("static-tag", 3, path="static", duration=40.0, twr_rate_hz=2.5).save(tmp_path / "rec")
+    rrd = tmp_path / "view.rrd"
+    rc, out, err = run_cli(capsys, "localize", tmp_path / "rec", "--out", tmp_path / "run", "--rerun", "save", rrd)
+    assert rc == 0, err
+    assert float(re.search(r"steady mode probability \+([0-9.]+)", out).group(1)) > 0.9
+    with open(tmp_path / "run" / "diagnostics.csv") as fh:
+        rows = list(csv.DictReader(fh))
+    assert float(rows[-1]["steady"]) > 0.9 and {r["plausible"] for r in rows} == {"1"}
+    assert "/rec/gating/series/steady/probability" in entity_counts(rrd)
+    simulate_trajectory("nominal", 4, duration=10.0).save(tmp_path / "wheels")
+    rc, out, err = run_cli(capsys, "localize", tmp_path / "wheels", "--out", tmp_path / "run2")
+    assert rc == 0, err
+    assert "steady mode" not in out
+
+
 @pytest.mark.parametrize("rate_hz", [1, 8, 100, 1000])
 def test_evaluate_pairs_with_a_reference_at_its_own_rate(rate_hz: int, tmp_path: Path, capsys) -> None:
     """The association gap follows the reference's rate: 1 Hz GNSS and 1 kHz mocap both give a number."""

@@ -125,24 +125,12 @@ def test_simulate_and_localize_a_flight_from_the_command_line(tmp_path) -> None:
     assert "does not say the tag's height" in flat.stderr and not (tmp_path / "flat").exists()
 
 
-def test_the_process_noise_learned_on_a_static_tag() -> None:
-    """``learn_q``: a tag that stands still shows innovations smaller than a walking pace's process
-    noise predicts, and the factor on it falls by orders of magnitude; the ATE falls by a third."""
-    rec = simulate_trajectory("static-tag", 1, path="static", duration=120.0, twr_rate_hz=2.5)
-    truth = np.array([np.mean(rec.ground_truth.x), np.mean(rec.ground_truth.y)])
-    run = Run(rec, False, "gating", config=Config(learn_q=True))
-    learned = run.result(list(run.chunks([], [rec.ranges])))
-    told = localize(rec, "gating", config=Config(q_modes=False))  # (the one process noise it replaces)
-    factor = run.localizer.estimates()["process noise / told"][0]
-    assert factor < 0.02
-    rms = [np.sqrt(np.mean(np.sum((r.position[:, :2] - truth) ** 2, axis=1))) for r in (learned, told)]
-    assert rms[0] < 0.75 * rms[1]
-
-
-def test_the_learned_process_noise_leaves_the_odometry_models_alone() -> None:
-    """An odometry model's process noise is the odometry's: ``learn_q`` changes nothing there."""
+def test_the_odometry_models_have_no_process_noise_modes() -> None:
+    """An odometry model's process noise is the odometry's: no steady mode, the run bit for bit as
+    with one process noise."""
     rec = simulate_trajectory("nominal", 2, duration=30.0)
-    a, b = localize(rec, "gating"), localize(rec, "gating", config=Config(learn_q=True))
+    a, b = localize(rec, "gating"), localize(rec, "gating", config=Config(q_modes=False))
+    assert a.modes is None and np.all(np.isnan(a.diagnostics["steady"]))
     np.testing.assert_array_equal(a.x, b.x)
     np.testing.assert_array_equal(a.P, b.P)
 
@@ -165,16 +153,16 @@ def test_the_platform_study_tables_known_answers(tmp_path) -> None:
     """``eval.platform_study``'s tables from rows of known ratios: medians and worst of each way."""
     from eval.platform_study import RATES, main, tables
 
-    ways = [("default", 0.2, 0.5), ("default", 0.3, 0.6), ("learned q", 0.12, 0.3)]
+    ways = [("default", 0.2, 0.5), ("default", 0.3, 0.6), ("one process noise", 0.12, 0.3)]
     static = [{"seed": s, "way": w, "ate": a, "ls": 0.1, "after_5s_max": m} for s, (w, a, m) in enumerate(ways)]
     drone = [
         {"seed": 0, "rate": r, "way": w, "ate": a * r, "best": r, "grid": {}}
         for r in RATES
-        for w, a in (("default", 1.5), ("learned q", 1.1))
+        for w, a in (("default", 1.5), ("one process noise", 1.1))
     ]
-    real = [{"recording": "x", "way": w, "ate": a} for w, a in (("default", 0.5), ("learned q", 0.7))]
+    real = [{"recording": "x", "way": w, "ate": a} for w, a in (("default", 0.5), ("one process noise", 0.7))]
     text = tables(static, drone, real)
-    assert "| default | 2.50, 3.00 | 0.60 |" in text and "| learned q | 1.20, 1.20 | 0.30 |" in text
+    assert "| default | 2.50, 3.00 | 0.60 |" in text and "| one process noise | 1.20, 1.20 | 0.30 |" in text
     assert "| 5 Hz | 1.50, 1.50 | 1.10, 1.10 |" in text and "| x | 0.500 | 0.700 |" in text
     with pytest.raises(SystemExit):
         main(["--out", str(tmp_path / "p"), "--seeds", "x"])
