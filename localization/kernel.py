@@ -12,6 +12,8 @@ Soup splits a tracker:
   policy's compiled stages, ``localization.stages``), refuse what no range can be (impossibly
   short, implausibly long), update (:func:`update`), and the range offset's part
   (:func:`offset_range`);
+- :func:`mix_modes` and :func:`mode_update`: where the process noise has two modes (moving and
+  steady), the interacting multiple model's mixing, per-mode updates and mode probabilities;
 - :func:`nominal_variance` and :func:`learn_noise`: each anchor's range variance, as told or
   learned from its innovations;
 - :func:`watch`: detect a lost filter and send it back to :func:`initiate`.
@@ -45,7 +47,8 @@ Inputs, bundled by role (``typing.NamedTuple``, which numba reads as tuples):
 - :class:`Filter`: what carries over from one chunk to the next - ``x``, ``P``, the odometry input
   ``u`` (5,) held since the last valid row, one :data:`STATE_DTYPE` record, one
   :data:`ANCHOR_DTYPE` record per anchor, the divergence rule's NIS ring, the event counters
-  (:data:`EVENTS_DTYPE`), the start's fixes, and scratch space;
+  (:data:`EVENTS_DTYPE`), the start's fixes, each process-noise mode's own x and P, and scratch
+  space;
 - :class:`Outputs`: rows ``out`` (t, event kind (0 odometry, 1 range), x (dim), P (dim * dim,
   row-major)), one :data:`DIAG_DTYPE` record per range update, the starts (t, x, P as ``out``), and
   how many of each this chunk filled (``filled``).
