@@ -395,13 +395,15 @@ def test_oracles_know_only_what_the_map_change_did(nominal_runs) -> None:
         ("case-c", "novelty+bias"),
         ("generate:8", "gating"),  # anchors along one wall: the fixes' side carried from chunk to chunk
         ("generate:8", "map+novelty+gating"),  # and the radio map read in the streamed loop
+        ("drone", "gating"),  # no odometry: the process noise's two modes carried from chunk to chunk
     ],
 )
 def test_streaming_from_files_equals_the_in_memory_run(tmp_path, monkeypatch, scenario: str, policy: str) -> None:
     from eval.trajectory_io import RunWriter
 
     monkeypatch.setattr(RunWriter, "FLUSH_ROWS", 1000)  # the writer's held rows go out mid-run too
-    rec = simulate_trajectory(scenario, 5, duration=60.0)
+    flight = {"path": "flight", "twr_rate_hz": 20.0} if scenario == "drone" else {}
+    rec = simulate_trajectory(scenario, 5, duration=60.0, **flight)
     rec.save(tmp_path / "rec")
     det = None
     if "novelty" in policy:
@@ -410,6 +412,7 @@ def test_streaming_from_files_equals_the_in_memory_run(tmp_path, monkeypatch, sc
         nominal = "nominal" if scenario == "case-c" else scenario
         det = EPSNoDe("rng", epochs=5, seed=0).fit(simulate_trajectory(nominal, 100, duration=30.0))
     res = run(load_recording(tmp_path / "rec"), policy, det)
+    assert (res.modes is not None) == (scenario == "drone")
     s = localize_files(tmp_path / "rec", policy, tmp_path / "run", det, chunk_rows=333)  # many chunks
     tr = read_trajectory(tmp_path / "run")
     np.testing.assert_array_equal(tr.t, res.t)
