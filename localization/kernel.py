@@ -175,9 +175,8 @@ SIDE_WINDOW, SIDE_FLIP, SIDE_SURE = 50.0, 4.605170185988092, 2.302585092994046
 SIDE_RECENT = 5.0
 # The process noise's modes (mode_update): a range's y^2 counts at most MODE_CLIP times its S (one
 # gross outlier moves the modes a bounded step); the log-odds between them stay within MODE_LOGIT, a
-# guard for the arithmetic only (Config.mode_rate bounds them first, at about ln(1 / (rate dt))).
-# Clamped tighter, at ln 1000 - 8, the three-tag runs gain (0.72 x one tag's ATE against 0.80 x on
-# seeds 0-2) but anchor-line seed 2 stays 1-2 s on the wrong side unmarked (eval/docs/results.md).
+# guard for the arithmetic only (Config.mode_rate bounds them first, at about ln(1 / (rate dt))):
+# clamped at ln 1000 - 8, anchor-line seed 2 stayed 1-2 s on the wrong side unmarked.
 MODE_CLIP, MODE_LOGIT = 9.0, 30.0
 
 # What a range did with the model's range offset (diagnostics ``offset``): the model has none; the

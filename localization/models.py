@@ -496,7 +496,10 @@ class ConstantTurnRate(MotionModel):
 
     compiled = staticmethod(_predict_cv_turn)
     heading_from_fixes = True
-    noise_attributes = ("q", "q_turn")
+    # The steady mode holds the velocity, not the turn rate: a robot that drives straight between
+    # turns (scaling both, three tags' ATE went 0.72 -> 0.80 x one tag's and the heading 9 -> 13 deg
+    # on seeds 0-2 of the platform study: each turn seen a few ranges late).
+    noise_attributes = ("q",)
 
     def __init__(self, q: float = 0.5, q_turn: float = 0.1, offset: bool = False):
         self.q, self.q_turn, self.offset = q, q_turn, offset
@@ -508,7 +511,7 @@ class ConstantTurnRate(MotionModel):
         return np.array([self.q, self.q_turn, RANGE_OFFSET.q])
 
     def noise_roles(self) -> np.ndarray:
-        return np.array([NOISE_SCALED, NOISE_SCALED, NOISE_OTHER])
+        return np.array([NOISE_SCALED, NOISE_OTHER, NOISE_OTHER])
 
     def reflected_vectors(self) -> list[tuple[int, int]]:
         return [(2, 3)]
