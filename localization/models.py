@@ -395,62 +395,107 @@ class CalibratedDiffDrive(DiffDrive):
         return x_new, F, Q
 
 
+# The speed spread a model without odometry expects of a moving tag [m/s per axis]: its velocity's
+# stationary spread (the velocity's correlation time follows from it and q) and a start's prior.
+SPEED_SD = 1.0
+
+
+def correlation_time(q: float, speed_var: float) -> float:
+    """The velocity's correlation time tau [s] whose stationary variance q tau / 2 is ``speed_var``
+    (infinite, a constant velocity, where there is no process noise)."""
+    return 2.0 * speed_var / q if q > 0.0 else math.inf
+
+
+@kernel(inline=True)
+def velocity_decay(dt, tau):
+    """One axis of an integrated Ornstein-Uhlenbeck velocity (dv = -v/tau dt + dW, white acceleration
+    of intensity q) over ``dt``: the position's gain on the velocity g = tau (1 - e^(-dt/tau)), the
+    velocity's decay d = e^(-dt/tau), and the process noise per unit q, (Q_pp, Q_pv, Q_vv). For dt <<
+    tau it is the constant velocity's (dt, 1, dt^3/3, dt^2/2, dt), and tau = inf is that exactly;
+    over a gap of many tau the prediction travels tau v, not dt v."""
+    x = dt / tau
+    d = math.exp(-x)
+    if x < 1e-2:  # the closed forms cancel to their leading terms here: their series
+        g = dt * (1.0 - x * (0.5 - x * (1.0 / 6.0 - x * (1.0 / 24.0 - x / 120.0))))
+        qpp = dt * dt * dt * (1.0 / 3.0 - x * (0.25 - x * (7.0 / 60.0 - x / 24.0)))
+        qvv = dt * (1.0 - x * (1.0 - x * (2.0 / 3.0 - x * (1.0 / 3.0 - x * 2.0 / 15.0))))
+    else:
+        a = 1.0 - d
+        g = tau * a
+        qpp = tau * tau * tau * (x - 2.0 * a + 0.5 * (1.0 - d * d))
+        qvv = 0.5 * tau * (1.0 - d * d)
+    return g, d, qpp, 0.5 * g * g, qvv
+
+
+def decay_blocks(dt: float, tau: float) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`velocity_decay` as one axis's (F, Q per unit q), 2 x 2 over (position, velocity)."""
+    g, d, qpp, qpv, qvv = velocity_decay.py_func(dt, tau)
+    return np.array([[1.0, g], [0.0, d]]), np.array([[qpp, qpv], [qpv, qvv]])
+
+
 @kernel(predict_signature)
 def _predict_cv(x, P, u, dt, mp):
-    # ConstantVelocity.predict without allocations: F = I plus dt at (i, n + i), so F x and
-    # F P F^T are row then column updates in place.
+    # ConstantVelocity.predict without allocations: F = I but g at (i, n + i) and d at (n + i, n + i)
+    # (velocity_decay), so F x and F P F^T are row then column updates in place.
     n = int(mp[1])  # position dimensions; a state beyond 2n is the range offset (random walk mp[2])
     q = mp[0]
     m = x.shape[0]
+    g, d, qpp, qpv, qvv = velocity_decay(dt, 2.0 * mp[3] / q if q > 0.0 else math.inf)
     for i in range(n):
-        x[i] += dt * x[n + i]
+        x[i] += g * x[n + i]
+        x[n + i] *= d
         for j in range(m):
-            P[i, j] += dt * P[n + i, j]
+            P[i, j] += g * P[n + i, j]
+            P[n + i, j] *= d
     for i in range(n):
         for r in range(m):
-            P[r, i] += dt * P[r, n + i]
+            P[r, i] += g * P[r, n + i]
+            P[r, n + i] *= d
     jitter = 1e-9 * max(dt, 1e-3)
     for i in range(n):
-        P[i, i] += q * (dt * dt * dt) / 3 + jitter
-        P[i, n + i] += q * (dt * dt) / 2
-        P[n + i, i] += q * (dt * dt) / 2
-        P[n + i, n + i] += q * dt + jitter
+        P[i, i] += q * qpp + jitter
+        P[i, n + i] += q * qpv
+        P[n + i, i] += q * qpv
+        P[n + i, n + i] += q * qvv + jitter
     if m > 2 * n:
         P[2 * n, 2 * n] += mp[2] * dt
 
 
 class ConstantVelocity(MotionModel):
-    """State [x, y, vx, vy] (2-D) or [x, y, z, vx, vy, vz] (3-D); white-noise acceleration q [m^2/s^3]."""
+    """State [x, y, vx, vy] (2-D) or [x, y, z, vx, vy, vz] (3-D); white-noise acceleration q [m^2/s^3]
+    on a velocity that forgets itself over tau = 2 ``speed_sd``^2 / q seconds (:func:`velocity_decay`,
+    :func:`correlation_time`: 4 s at q = 0.5): the speed spread is the model's, what q says is how
+    fast the velocity changes. The steady mode (``Config.q_modes``) scales q, and so lengthens tau."""
 
     compiled = staticmethod(_predict_cv)
     noise_attributes = ("q",)
 
-    def __init__(self, dims: int = 2, q: float = 0.5, offset: bool = False):
+    def __init__(self, dims: int = 2, q: float = 0.5, offset: bool = False, speed_sd: float = SPEED_SD):
         self.dims = dims
         self.offset = offset
         self.dim = 2 * dims + offset
         self.q = q
+        self.speed_sd = speed_sd
         self.name = f"cv{dims}d" + ("+offset" if offset else "")
         self.index = StateIndex(x=0, y=1, z=2 if dims == 3 else -1, offset=2 * dims if offset else -1)
 
     def params(self) -> np.ndarray:
-        return np.array([self.q, self.dims, RANGE_OFFSET.q])
+        return np.array([self.q, self.dims, RANGE_OFFSET.q, self.speed_sd**2])
 
     def noise_roles(self) -> np.ndarray:
-        return np.array([NOISE_SCALED, NOISE_NONE, NOISE_OTHER])
+        return np.array([NOISE_SCALED, NOISE_NONE, NOISE_OTHER, NOISE_NONE])
 
     def initial_variances(self) -> np.ndarray:
-        # Speeds within ~1 m/s of rest; the offset closed until the ranges show one (kernel.offset_range).
-        return np.r_[np.zeros(self.dims), np.ones(self.dims), [0.0] * self.offset]
+        # Speeds of the moving tag's spread; the offset closed until the ranges show one (kernel.offset_range).
+        return np.r_[np.zeros(self.dims), np.full(self.dims, self.speed_sd**2), [0.0] * self.offset]
 
     def predict(self, x: np.ndarray, u: None, dt: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         n = self.dims
+        f, q = decay_blocks(dt, correlation_time(self.q, self.speed_sd**2))
         F = np.eye(self.dim)
-        F[:n, n : 2 * n] = dt * np.eye(n)
-        q = self.q
-        block = np.array([[dt**3 / 3, dt**2 / 2], [dt**2 / 2, dt]]) * q
+        F[: 2 * n, : 2 * n] = np.kron(f, np.eye(n))
         Q = np.zeros((self.dim, self.dim))
-        Q[: 2 * n, : 2 * n] = np.kron(block, np.eye(n)) + 1e-9 * np.eye(2 * n) * max(dt, 1e-3)
+        Q[: 2 * n, : 2 * n] = np.kron(q * self.q, np.eye(n)) + 1e-9 * np.eye(2 * n) * max(dt, 1e-3)
         if self.offset:
             Q[2 * n, 2 * n] = RANGE_OFFSET.q * dt
         return F @ x, F, Q
@@ -467,22 +512,28 @@ class ConstantVelocity(MotionModel):
 
 @kernel(predict_signature)
 def _predict_cv_turn(x, P, u, dt, mp):
-    # ConstantTurnRate.predict in place: F = I plus dt at (x, vx), (y, vy), (heading, turn rate), so
-    # F x and F P F^T are row then column updates, as _predict_cv's.
+    # ConstantTurnRate.predict in place: F = I but the velocity's gain g at (x, vx), (y, vy) and its
+    # decay d at (vx, vx), (vy, vy) (velocity_decay; tau from q and the speed variance mp[3]), and dt
+    # at (heading, turn rate), so F x and F P F^T are row then column updates, as _predict_cv's.
     m = x.shape[0]
-    for i, j in ((0, 2), (1, 3), (4, 5)):
-        x[i] += dt * x[j]
+    g, d, qpp, qpv, qvv = velocity_decay(dt, 2.0 * mp[3] / mp[0] if mp[0] > 0.0 else math.inf)
+    for i, j, gain, decay in ((0, 2, g, d), (1, 3, g, d), (4, 5, dt, 1.0)):
+        x[i] += gain * x[j]
+        x[j] *= decay
         for c in range(m):
-            P[i, c] += dt * P[j, c]
-    for i, j in ((0, 2), (1, 3), (4, 5)):
+            P[i, c] += gain * P[j, c]
+            P[j, c] *= decay
+    for i, j, gain, decay in ((0, 2, g, d), (1, 3, g, d), (4, 5, dt, 1.0)):
         for r in range(m):
-            P[r, i] += dt * P[r, j]
+            P[r, i] += gain * P[r, j]
+            P[r, j] *= decay
     jitter = 1e-9 * max(dt, 1e-3)
-    for i, j, q in ((0, 2, mp[0]), (1, 3, mp[0]), (4, 5, mp[1])):
-        P[i, i] += q * (dt * dt * dt) / 3 + jitter
-        P[i, j] += q * (dt * dt) / 2
-        P[j, i] += q * (dt * dt) / 2
-        P[j, j] += q * dt + jitter
+    turn = (dt * dt * dt / 3.0, dt * dt / 2.0, dt)
+    for i, j, q, (pp, pv, vv) in ((0, 2, mp[0], (qpp, qpv, qvv)), (1, 3, mp[0], (qpp, qpv, qvv)), (4, 5, mp[1], turn)):
+        P[i, i] += q * pp + jitter
+        P[i, j] += q * pv
+        P[j, i] += q * pv
+        P[j, j] += q * vv + jitter
     if m > 6:
         P[6, 6] += mp[2] * dt
 
@@ -490,7 +541,8 @@ def _predict_cv_turn(x, P, u, dt, mp):
 class ConstantTurnRate(MotionModel):
     """State [x, y, vx, vy, theta, omega] (+ the range offset): a constant velocity, and a body heading
     theta of its own that turns at a constant rate omega; white-noise accelerations q [m^2/s^3] and
-    q_turn [rad^2/s^3]. For several tags on a body without odometry: the tags' lever arms turn with
+    q_turn [rad^2/s^3], the velocity forgetting itself as :class:`ConstantVelocity`'s does (the turn
+    rate does not). For several tags on a body without odometry: the tags' lever arms turn with
     theta, which makes it observable from the ranges alone. The heading starts from the chord of the
     first metres the fixes travel, as an odometry model's does (``kernel.initiate``)."""
 
@@ -501,17 +553,17 @@ class ConstantTurnRate(MotionModel):
     # on seeds 0-2 of the platform study: each turn seen a few ranges late).
     noise_attributes = ("q",)
 
-    def __init__(self, q: float = 0.5, q_turn: float = 0.1, offset: bool = False):
-        self.q, self.q_turn, self.offset = q, q_turn, offset
+    def __init__(self, q: float = 0.5, q_turn: float = 0.1, offset: bool = False, speed_sd: float = SPEED_SD):
+        self.q, self.q_turn, self.offset, self.speed_sd = q, q_turn, offset, speed_sd
         self.dim = 6 + offset
         self.name = "cvturn" + ("+offset" if offset else "")
         self.index = StateIndex(x=0, y=1, heading=4, offset=6 if offset else -1)
 
     def params(self) -> np.ndarray:
-        return np.array([self.q, self.q_turn, RANGE_OFFSET.q])
+        return np.array([self.q, self.q_turn, RANGE_OFFSET.q, self.speed_sd**2])
 
     def noise_roles(self) -> np.ndarray:
-        return np.array([NOISE_SCALED, NOISE_OTHER, NOISE_OTHER])
+        return np.array([NOISE_SCALED, NOISE_OTHER, NOISE_OTHER, NOISE_NONE])
 
     def reflected_vectors(self) -> list[tuple[int, int]]:
         return [(2, 3)]
@@ -520,15 +572,17 @@ class ConstantTurnRate(MotionModel):
         return [5]
 
     def initial_variances(self) -> np.ndarray:
-        # Speeds within ~1 m/s and turn rates within ~0.5 rad/s of rest; the offset closed.
-        return np.r_[0.0, 0.0, 1.0, 1.0, 0.0, 0.25, [0.0] * self.offset]
+        # Speeds of the moving tag's spread and turn rates within ~0.5 rad/s of rest; the offset closed.
+        return np.r_[0.0, 0.0, self.speed_sd**2, self.speed_sd**2, 0.0, 0.25, [0.0] * self.offset]
 
     def predict(self, x: np.ndarray, u: None, dt: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        F = np.eye(self.dim)
-        F[0, 2] = F[1, 3] = F[4, 5] = dt
-        Q = np.zeros((self.dim, self.dim))
-        for i, j, q in ((0, 2, self.q), (1, 3, self.q), (4, 5, self.q_turn)):
-            Q[np.ix_([i, j], [i, j])] = np.array([[dt**3 / 3, dt**2 / 2], [dt**2 / 2, dt]]) * q
+        f, q = decay_blocks(dt, correlation_time(self.q, self.speed_sd**2))
+        turn_f = np.array([[1.0, dt], [0.0, 1.0]])  # the turn rate does not decay
+        turn_q = np.array([[dt**3 / 3, dt**2 / 2], [dt**2 / 2, dt]])
+        F, Q = np.eye(self.dim), np.zeros((self.dim, self.dim))
+        for i, j, fb, qb in ((0, 2, f, q * self.q), (1, 3, f, q * self.q), (4, 5, turn_f, turn_q * self.q_turn)):
+            F[np.ix_([i, j], [i, j])] = fb
+            Q[np.ix_([i, j], [i, j])] = qb
             Q[i, i] += 1e-9 * max(dt, 1e-3)
             Q[j, j] += 1e-9 * max(dt, 1e-3)
         if self.offset:

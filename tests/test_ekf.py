@@ -124,6 +124,31 @@ def test_the_process_noise_modes_match_filterpy(motion: str) -> None:
     assert localize(simulate_trajectory("case-b", 3, duration=5.0), "gating").modes is None
 
 
+@settings(max_examples=200, deadline=None)
+@given(st.floats(1e-4, 30.0), st.floats(1e-4, 30.0), st.floats(0.5, 1e6))
+def test_the_velocity_decay_composes_and_is_a_constant_velocity_for_short_steps(a: float, b: float, tau: float) -> None:
+    """An integrated Ornstein-Uhlenbeck velocity (``models.velocity_decay``): predicting a then b
+    seconds is predicting a + b (F(a + b) = F(b) F(a), Q(a + b) = F(b) Q(a) F(b)^T + Q(b)), across the
+    switch between its series and its closed form; tau = inf is the constant velocity exactly; a
+    long gap travels tau v, and the velocity's variance settles at q tau / 2 - the model's speed
+    spread (``SPEED_SD``^2 at every q)."""
+    from localization.models import SPEED_SD, ConstantVelocity, decay_blocks
+
+    Fa, Qa = decay_blocks(a, tau)
+    Fb, Qb = decay_blocks(b, tau)
+    F, Q = decay_blocks(a + b, tau)
+    np.testing.assert_allclose(F, Fb @ Fa, rtol=1e-9, atol=1e-300)
+    np.testing.assert_allclose(Q, Fb @ Qa @ Fb.T + Qb, rtol=1e-8, atol=1e-300)
+    F, Q = decay_blocks(a, np.inf)
+    np.testing.assert_array_equal(F, [[1.0, a], [0.0, 1.0]])
+    np.testing.assert_allclose(Q, [[a**3 / 3, a**2 / 2], [a**2 / 2, a]], rtol=1e-15)
+    F, Q = decay_blocks(1e3 * tau, tau)
+    assert F[0, 1] == pytest.approx(tau) and Q[1, 1] == pytest.approx(tau / 2)
+    for q in (0.05, 0.5, 5.0):
+        _, _, Qm = ConstantVelocity(2, q).predict(np.zeros(4), None, 1e4)
+        assert Qm[2, 2] - 1e-9 * 1e4 == pytest.approx(SPEED_SD**2, rel=1e-9)  # (less the model's jitter)
+
+
 @pytest.mark.parametrize("name", ["cv2d", "cv3d+offset", "cvturn+offset"])
 def test_the_still_mode_scales_only_the_learned_process_noise(name: str) -> None:
     """``MotionModel.scaled_noise`` (the reference's steady mode) is the kernel's: the parameters whose

@@ -137,16 +137,56 @@ def test_the_odometry_models_have_no_process_noise_modes() -> None:
 
 def test_a_filter_lost_between_sparse_ranges_starts_again() -> None:
     """One range every half second over eight anchors: no epoch holds a fix, so the NIS and fix
-    rules cannot see the filter lose the drone (it flew off to 50 m, "0 re-initialisations"); the
-    ranges it no longer uses, or its position variance, do - it restarts and finds the drone again."""
+    rules cannot see the filter lose the drone. Here it is carried off - at 45 s it jumps 30 m (a
+    jump of a few metres it follows), its ranges from then on the jumped flight's - and the ranges it
+    no longer uses, or its position variance, show it lost: it restarts and finds the drone again
+    (where it was 30 m off)."""
     rec = simulate_trajectory("drone", 2, path="flight", duration=90.0, twr_rate_hz=2.0)
+    assert not localize(rec, "gating").events["reinitialisations"]  # (never lost while it flies on)
+    gt, r = rec.ground_truth, rec.ranges
+    jump = np.where(gt.t >= 45.0, 30.0, 0.0)
+    gt = gt.with_columns(x=gt.x + jump)
+    tag = np.column_stack([np.interp(r.t, gt.t, gt.x), np.interp(r.t, gt.t, gt.y), np.interp(r.t, gt.t, gt.z)])
+    far = np.linalg.norm(tag - rec.anchor_positions[rec.anchor_index(r.anchor_id)], axis=1)
+    noise = 0.05 * np.random.default_rng(0).standard_normal(len(r))
+    rec = replace(rec, ground_truth=gt, ranges=r.with_columns(range=np.where(r.t >= 45.0, far + noise, r.range)))
     res = localize(rec, "gating")
     assert res.events["reinitialisations"]
-    gt = rec.ground_truth
     late = res.t > 70.0
     err = np.hypot(res.position[late, 0] - np.interp(res.t[late], gt.t, gt.x),
                    res.position[late, 1] - np.interp(res.t[late], gt.t, gt.y))  # fmt: skip
-    assert err.max() < 2.0
+    assert err.max() < 3.0  # (30 m outside the anchors' hall their geometry is poor: not the 0.5 m inside)
+
+
+def test_a_walking_tag_that_stops_during_an_outage_is_not_carried_on() -> None:
+    """Ranges stop for 20 s while a tag without odometry walks, and the tag stops. The moving mode's
+    prediction travels the velocity's correlation time's worth (tau = 2 speed_sd^2 / q: 4 s), not
+    the gap's (a constant velocity carried a real walking log's tag 28 m through a 22 s outage);
+    the steady mode, a velocity held, travels the gap's. Either way the filter is where the tag is
+    within 5 s of the ranges' return (the moving mode's position variance, past the lost rule's
+    bound after 20 s, starts it over from a fix)."""
+    rec = simulate_trajectory("nominal", 4, duration=60.0)
+    gt = rec.ground_truth
+    t0 = 20.0
+    j = np.searchsorted(gt.t, t0)
+    hold = gt.t > t0  # the tag stops where the ranges stop; they resume at t0 + 20 s
+    gt = gt.with_columns(x=np.where(hold, gt.x[j], gt.x), y=np.where(hold, gt.y[j], gt.y))
+    anchors = rec.anchor_positions[rec.anchor_index(rec.ranges.anchor_id)]
+    tag = np.column_stack([np.interp(rec.ranges.t, gt.t, gt.x), np.interp(rec.ranges.t, gt.t, gt.y),
+                           np.full(len(rec.ranges), rec.tag_height)])  # fmt: skip
+    noise = 0.02 * np.random.default_rng(0).standard_normal(len(tag))
+    ranges = rec.ranges.with_columns(range=np.linalg.norm(tag - anchors, axis=1) + noise)
+    rec = replace(rec, odometry=None, ranges=ranges.select((ranges.t < t0) | (ranges.t > t0 + 20.0)), ground_truth=gt)
+    for modes in (False, True):
+        res = localize(rec, "gating", config=Config(motion="cv2d", q_modes=modes))
+        before, after = np.flatnonzero(res.t < t0)[-1], np.flatnonzero(res.t > t0 + 20.0)[0]
+        v = np.hypot(*res.x[before, 2:4])
+        assert v > 0.2  # (walking into the gap)
+        if not modes:
+            coast = res.motion.predict(res.x[before], None, res.t[after] - res.t[before])[0]
+            assert np.hypot(*(coast[:2] - res.x[before, :2])) < 4.0 * v  # not 20 v
+        late = res.t > t0 + 25.0
+        assert np.hypot(res.position[late, 0] - gt.x[j], res.position[late, 1] - gt.y[j]).max() < 0.2
 
 
 def test_the_platform_study_tables_known_answers(tmp_path) -> None:
