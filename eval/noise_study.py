@@ -9,7 +9,8 @@ log (``Config.learn_noise``, ``--learn-sigma``) and held as told (the default). 
 table gives the ATE over the same way's ATE told the true sigma (median and worst over seeds) and
 the share of time the 2-D NEES is in its 95 % band (median). Then the real logs of
 ``../shared/data`` (where present: Labyrinth and the four Hanyang runs), told their own sigma,
-both ways. Writes ``DIR/noise.json`` and ``DIR/noise.md``.
+both ways, with each anchor's learned sigma at the end and how its ranges less the true distances
+scatter and grow with the distance. Writes ``DIR/noise.json`` and ``DIR/noise.md``.
 """
 
 from __future__ import annotations
@@ -22,6 +23,7 @@ import numpy as np
 
 from data.atomic import atomic_dir
 from data.sim import simulate_trajectory
+from data.truth import range_errors, true_ranges
 from eval.arguments import seed_range
 from eval.evaluate import run_metrics
 from eval.pipeline import run
@@ -43,9 +45,24 @@ POLICY = "gating"
 def one_run(rec, sigma: float, learn: bool) -> dict:
     res = run(rec, POLICY, config=Config(sigma=sigma, learn_noise=learn))
     traj = Trajectory(res.t, res.position[:, :2], res.heading, res.position_cov)
-    nis = res.diagnostics["nis"][res.diagnostics["used"] == 1]
-    m = run_metrics(rec, traj, nis)
-    return {"ate": m["ate"]["rmse"], "nees_in_band": m["consistency"]["nees_in_band"]}
+    dg = res.diagnostics
+    m = run_metrics(rec, traj, dg["nis"][dg["used"] == 1])
+    last = [dg["sigma"][dg["anchor_id"] == i][-1] for i in rec.anchor_ids if np.any(dg["anchor_id"] == i)]
+    return {"ate": m["ate"]["rmse"], "nees_in_band": m["consistency"]["nees_in_band"], "sigma_end": last}
+
+
+def range_error_profile(rec) -> dict:
+    """Per anchor, of the ranges less the true distances within 1 m of them (no gross outliers): their
+    scatter about their mean [m], and the slope of a line fitted against the true distance [m/m]."""
+    errors, distances = range_errors(rec), true_ranges(rec)
+    sd, slope = [], []
+    for i in rec.anchor_ids:
+        near = (rec.ranges.anchor_id == i) & (np.abs(errors) < 1.0)
+        if near.sum() < 3:
+            continue
+        sd.append(float(np.std(errors[near])))
+        slope.append(float(np.polyfit(distances[near], errors[near], 1)[0]))
+    return {"truth_sd": sd, "truth_slope": slope}
 
 
 def study(seeds: list[int], duration: float) -> list[dict]:
@@ -72,18 +89,22 @@ def real_logs() -> list[dict]:
         if not (SHARED / where).exists():
             continue
         rec = IMPORTERS[importer](SHARED / where)
+        profile = range_error_profile(rec)
         for learn in (True, False):
-            rows.append({"recording": name, "learned": learn} | one_run(rec, range_sigma(rec.meta), learn))
+            rows.append({"recording": name, "learned": learn} | one_run(rec, range_sigma(rec.meta), learn) | profile)
     return rows
 
 
 def real_table(rows: list[dict]) -> str:
-    out = ["| recording | learned: ATE [m] | NEES in band | as told: ATE [m] | NEES in band |", "|---|---|---|---|---|"]
+    out = [
+        "| recording | learned: ATE [m] | NEES in band | as told: ATE [m] | NEES in band"
+        " | learned sigma, each anchor [cm] | ranges less the truth: scatter [cm] | and their slope [cm/m] |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
     for name in dict.fromkeys(r["recording"] for r in rows):
-        cells = []
-        for learn in (True, False):
-            (r,) = [r for r in rows if (r["recording"], r["learned"]) == (name, learn)]
-            cells += [f"{r['ate']:.3f}", f"{r['nees_in_band']:.2f}"]
+        ways = {r["learned"]: r for r in rows if r["recording"] == name}
+        cells = [f"{r['ate']:.3f} | {r['nees_in_band']:.2f}" for r in (ways[True], ways[False])]
+        cells += [" / ".join(f"{100 * v:.1f}" for v in ways[True][k]) for k in ("sigma_end", "truth_sd", "truth_slope")]
         out.append(f"| {name} | " + " | ".join(cells) + " |")
     return "\n".join(out) + "\n"
 

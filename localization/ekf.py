@@ -95,7 +95,7 @@ class Config:
     # learn_noise: each anchor's range variance is learned from the innovations (kernel.learn_noise),
     # starting from sigma^2 as if noise_prior_ranges ranges had shown it, over a window of noise_window
     # ranges, each innovation clipped at noise_clip sqrt(S). Off, R's nominal part is sigma^2. Off by
-    # default: on real logs it costs accuracy (Labyrinth 0.093 -> 0.112 m; eval/docs/results.md).
+    # default: on real logs it costs accuracy (Labyrinth 0.093 -> 0.108 m; eval/docs/results.md).
     learn_noise: bool = False
     noise_prior_ranges: float = 10.0
     noise_window: float = 100.0

@@ -153,7 +153,7 @@ CONFIG_DTYPE = _aligned(
     _records(*"init_distance init_timeout divergence_fraction nis_bound sigma init_spread short_sigmas".split())
     + _records(*"short_floor init_window_rms offset_open offset_span offset_settled offset_outlier".split())
     + _records("long_sigmas", "long_floor")
-    + _records("offset_prior", "noise_forget", "noise_clip")
+    + _records("offset_prior", "noise_forget", "noise_clip", "noise_prior_ranges")
     + _records("init_sure_wait", "tag_spread2", "mode_rate")
     + [("divergence_window", np.int64), ("learn_noise", np.bool_), ("heading_from_fixes", np.bool_)]
     + [("q_modes", np.bool_)]
@@ -913,6 +913,8 @@ def range_update(row, dt, scene, predict, model, stages, c, f, out):
         else:
             update(f.x, f.P, y, f.H, f.PHt, S, R, f.work, frozen)
         if offset == OFFSET_OPENED:
+            if c["learn_noise"]:
+                forget_noise(f.anchors, c)
             f.x[index[I_OFFSET]] = st["offset_value"]
             f.P[index[I_OFFSET], index[I_OFFSET]] = c["offset_prior"]
             if modes:
@@ -946,6 +948,15 @@ def nominal_variance(anchor, c):
     if c["learn_noise"]:
         return anchor["noise_beta"] / anchor["noise_alpha"]
     return c["sigma"] * c["sigma"]
+
+
+@kernel()
+def forget_noise(anchors, c):
+    """Every anchor's learned range variance back to the prior (sigma^2 as if ``noise_prior_ranges``
+    ranges had shown it): the innovations before the range offset opened carried the offset."""
+    for a in range(anchors.shape[0]):
+        anchors[a]["noise_alpha"] = 0.5 * c["noise_prior_ranges"]
+        anchors[a]["noise_beta"] = 0.5 * c["noise_prior_ranges"] * c["sigma"] * c["sigma"]
 
 
 @kernel()

@@ -724,6 +724,26 @@ def test_each_anchors_sigma_is_learned_from_the_log_whatever_it_was_told() -> No
     assert ate(held) > ate(learned[4.0])
 
 
+@pytest.mark.parametrize("seed", [2, 3])
+def test_the_learned_sigma_forgets_the_ranges_from_before_the_offset_opened(seed: int) -> None:
+    """Every range 12 cm long (Labyrinth's ranges run ~10 cm long), ~60 ranges per anchor: the
+    innovations before the range offset opens carry it, and kept they would double two anchors'
+    learned sigma to the end of the log (2.0-2.6 x on these seeds); forgotten when it opens, each
+    anchor's learned sigma ends within 30 % of the same log's without the offset."""
+    rec = simulate_trajectory("nominal", seed, duration=60.0, twr_rate_hz=4.0)
+    long = replace(rec, ranges=rec.ranges.with_columns(range=rec.ranges.range + 0.12))
+    config = Config(sigma=float(np.sqrt(rec.meta["range_variance"])), learn_noise=True)
+
+    def learned(r) -> tuple[np.ndarray, bool]:
+        dg = localize(r, "gating", config=config).diagnostics
+        ids = np.unique(dg["anchor_id"])
+        return np.array([dg["sigma"][dg["anchor_id"] == i][-1] for i in ids]), bool(np.any(dg["offset"] == 1.0))
+
+    (plain, _), (offset, opened) = learned(rec), learned(long)
+    assert opened
+    assert np.all(np.abs(offset / plain - 1) < 0.3), offset / plain
+
+
 def test_several_tags_without_odometry_run_the_turn_rate_model_and_find_the_heading(tmp_path, capsys) -> None:
     """Three tags on a robot without odometry: ``auto`` says it runs the constant-turn-rate model
     and why; the heading comes from the lever arms (RMS < 0.25 rad after the first 5 s), the run equals

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import re
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -539,6 +540,23 @@ def test_the_streamed_ate_is_exact_up_to_its_limit_and_within_a_bin_past_it() ->
     for k in ("rmse", "mean", "median", "p95"):
         assert got[k] == pytest.approx(want[k], rel=2e-4), k
     assert binned._held == [] and binned._counts is not None  # (the errors themselves are gone)
+
+
+def test_the_noise_studys_range_error_profile_finds_a_range_scale_error() -> None:
+    """Ranges 1 % long and 5 cm late, one of them a gross outlier 5 m long: per anchor, the slope of
+    the ranges less the truth against the distance is 1 cm/m and their scatter that of 1 % of the
+    distance; the outlier is left out."""
+    from eval.noise_study import range_error_profile
+
+    rec = simulate_trajectory("nominal", 0, duration=10.0)
+    d = rec.ranges.true_range
+    z = 1.01 * d + 0.05
+    z[3] += 5.0
+    profile = range_error_profile(replace(rec, ranges=rec.ranges.with_columns(range=z)))
+    np.testing.assert_allclose(profile["truth_slope"], 0.01, atol=1e-9)
+    ids = rec.ranges.anchor_id
+    sd = [np.std(0.01 * d[(ids == i) & (np.arange(len(d)) != 3)]) for i in rec.anchor_ids]
+    np.testing.assert_allclose(profile["truth_sd"], sd, rtol=1e-9)
 
 
 def test_the_noise_studys_table_reads_each_way_against_its_own_told_true_run() -> None:
