@@ -23,7 +23,10 @@ without odometry (the four Hanyang runs, where ``../shared/data`` is present) bo
 - **three tags without odometry** (0.15 m apart across the nominal robot, 60 s): ATE and heading RMS
   after 5 s, against the centre tag's own ranges alone;
 - **gross outliers** (the nominal room, one range in ten 1-15 m short or long, 60 s): each policy's
-  ATE over the default's.
+  ATE over the default's;
+- **ranges too sparse for a fix** (``six-anchors.toml``: the nominal office, six anchors, one range a
+  second round robin, with odometry, 90 s): the default's ATE, its start's heading error and when it
+  started, and its restarts.
 
 Writes ``DIR/platforms.json`` and ``DIR/platforms.md``.
 """
@@ -148,6 +151,20 @@ def tags_rows(seeds: list[int]) -> list[dict]:
     return rows
 
 
+def sparse_rows(seeds: list[int]) -> list[dict]:
+    rows = []
+    for seed in seeds:
+        rec = simulate_trajectory("six-anchors", seed, duration=90.0, twr_rate_hz=1.0)
+        res = localize(rec, "gating")
+        gt = rec.ground_truth
+        k = np.searchsorted(res.t, res.events["initialised_at"])
+        off = np.angle(np.exp(1j * (res.heading[k] - np.interp(res.t[k], gt.t, np.unwrap(gt.yaw)))))
+        rows.append({"seed": seed, "ate": ate(res, rec), "start_heading_deg": float(np.degrees(abs(off))),
+                     "started": float(res.events["initialised_at"]),
+                     "restarts": len(res.events["reinitialisations"])})  # fmt: skip
+    return rows
+
+
 def outlier_rows(seeds: list[int]) -> list[dict]:
     sc = load_scenario("nominal")
     sc = replace(sc, radio=replace(sc.radio, outlier_rate=0.1))
@@ -208,6 +225,21 @@ def tags_table(tags: list[dict]) -> list[str]:
     ]
 
 
+def sparse_table(sparse: list[dict]) -> list[str]:
+    if not sparse:
+        return []
+    ates, heading = [r["ate"] for r in sparse], [r["start_heading_deg"] for r in sparse]
+    return [
+        "",
+        "| one range a second, odometry | ATE [m] (median, worst) | the start's heading error [deg] (median, worst) "
+        "| started [s] (latest) | restarts |",
+        "|---|---|---|---|---|",
+        f"| seeds {sparse[0]['seed']}-{sparse[-1]['seed']} | {np.median(ates):.3f}, {max(ates):.3f} "
+        f"| {np.median(heading):.1f}, {max(heading):.1f} | {max(r['started'] for r in sparse):.1f} "
+        f"| {sum(r['restarts'] for r in sparse)} |",
+    ]
+
+
 def outlier_table(outliers: list[dict]) -> list[str]:
     if not outliers:
         return []
@@ -218,7 +250,7 @@ def outlier_table(outliers: list[dict]) -> list[str]:
     return out
 
 
-def tables(static: list[dict], drone: list[dict], real: list[dict], side=(), tags=(), outliers=()) -> str:
+def tables(static: list[dict], drone: list[dict], real: list[dict], side=(), tags=(), outliers=(), sparse=()) -> str:
     out = ["| static tag | ATE / least squares of the mean ranges (median, worst) | largest error after 5 s [m] |",
            "|---|---|---|"]  # fmt: skip
     for way in WAYS:
@@ -243,7 +275,7 @@ def tables(static: list[dict], drone: list[dict], real: list[dict], side=(), tag
         for name in dict.fromkeys(r["recording"] for r in real):
             cells = [f"{r['ate']:.3f}" for way in WAYS for r in real if (r["recording"], r["way"]) == (name, way)]
             out.append(f"| {name} | " + " | ".join(cells) + " |")
-    out += side_table(side) + tags_table(tags) + outlier_table(outliers)
+    out += side_table(side) + tags_table(tags) + outlier_table(outliers) + sparse_table(sparse)
     return "\n".join(out) + "\n"
 
 
@@ -251,8 +283,10 @@ def main(argv: list[str] | None = None) -> int:
     args = study_arguments("eval.platform_study", __doc__).parse_args(argv)
     static, drone, real = static_rows(args.seeds), drone_rows(args.seeds), real_rows()
     side, tags, outliers = side_rows(args.seeds), tags_rows(args.seeds), outlier_rows(args.seeds)
-    data = {"static": static, "drone": drone, "real": real, "side": side, "tags": tags, "outliers": outliers}
-    write_study(args.out, "platforms", data, tables(static, drone, real, side, tags, outliers))
+    sparse = sparse_rows(args.seeds)
+    parts = (static, drone, real, side, tags, outliers, sparse)
+    data = dict(zip(("static", "drone", "real", "side", "tags", "outliers", "sparse"), parts, strict=True))
+    write_study(args.out, "platforms", data, tables(*parts))
     return 0
 
 

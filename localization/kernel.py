@@ -7,7 +7,9 @@ so that a log of any length streams through a constant amount of memory. The loo
 Soup splits a tracker:
 
 - :func:`odometry_event`: hold the odometry input, predict, emit a state;
-- :func:`initiate`: before a start (and after a restart), start from self-consistent fixes;
+- :func:`initiate`: before a start (and after a restart), start from self-consistent fixes - or,
+  where the ranges are too sparse for an epoch's fix and odometry drives the heading, from the
+  odometry's path fitted to them (:func:`align_heading`);
 - :func:`range_update`: predict to the range, measure (:func:`range_model`), weigh and gate (the
   policy's compiled stages, ``localization.stages``), refuse what no range can be (impossibly
   short, implausibly long), update (:func:`update`), and the range offset's part
@@ -110,6 +112,12 @@ STATE_DTYPE = _aligned(
         ("t_first_fix", np.float64),
         ("travelled", np.float64),
         ("turned", np.float64),
+        # The odometry's dead-reckoned pose since the first fix, in its frame, and how many ranges
+        # ``Filter.align`` holds since then (``align_heading``).
+        ("dr_x", np.float64),
+        ("dr_y", np.float64),
+        ("dr_heading", np.float64),
+        ("n_align", np.int64),
         ("n_fixes", np.int64),
         # The side of the anchors' line: the first self-consistent fix of this start's attempt (NaN:
         # none yet), and whether the state's side is still open - no sure fix (one whose mirror image
@@ -164,6 +172,9 @@ CONFIG_DTYPE = _aligned(
 FIX_FAR_D2 = -2.0 * np.log(1e-3)
 # A filter whose position variance (x plus y) passes this has lost the tag, whatever its NIS: (10 m)^2.
 LOST_VARIANCE = 100.0
+# The start from ranges too sparse for an epoch's fix (``align_heading``): how many ranges it holds,
+# how many it needs, from how many anchors, over how much odometry travel [m].
+ALIGN_RANGES, ALIGN_MIN, ALIGN_ANCHORS, ALIGN_TRAVEL = 40, 8, 3, 1.5
 # The side of anchors near a line (:func:`side_evidence`): the evidence forgets over ~SIDE_WINDOW
 # ranges (about a second of a 40 Hz round robin); the filter turns to its mirror image once that
 # explains them SIDE_FLIP (ln 100) better, and its side is decided once it explains them SIDE_SURE
@@ -222,6 +233,11 @@ class Filter(NamedTuple):
     ring: np.ndarray  # (divergence_window,)
     events: np.ndarray  # (1,) EVENTS_DTYPE
     fixes: np.ndarray  # (init_fixes, 5): the start's last fixes (x, y, RMS, height, its variance)
+    # (ALIGN_RANGES, 8): the ranges since the start's first fix, each with the dead-reckoned pose
+    # (x, y, heading) it came at, the anchor (x, y, z), the range and the tag's row in ``Scene.tags``;
+    # scratch (7, 3) for their fit (``align_heading``: its normal matrix, gradient and inverse)
+    align: np.ndarray
+    align_work: np.ndarray
     H: np.ndarray  # scratch: one range's Jacobian row, P H^T, the update's work (new_work)
     PHt: np.ndarray
     work: np.ndarray
@@ -270,7 +286,8 @@ def new_filter(
     return Filter(
         np.zeros(dim), np.zeros((dim, dim)), np.array([0.0, 0.0, 1e-4, 1e-3, 0.0]), state,
         anchors, np.zeros(window), np.zeros(1, EVENTS_DTYPE),
-        np.zeros((max(init_fixes, 1), 5)), np.zeros(dim), np.zeros(dim), new_work.py_func(dim),
+        np.zeros((max(init_fixes, 1), 5)), np.zeros((ALIGN_RANGES, 8)), np.zeros((7, 3)),
+        np.zeros(dim), np.zeros(dim), new_work.py_func(dim),
         np.zeros((max(n_anchors, init_fixes, 1), 2)),
         model.params.copy(), np.zeros(dim),
         np.where(model.roles == NOISE_SCALED, steady_q * model.params, model.params),
@@ -559,10 +576,149 @@ def _start(f, model, fx, fy, fz, fz_var, heading, var_heading, rms):
 
 
 @kernel()
+def _hold_range(f, st, scene, row):
+    """Keep a range of the start's wait, with the dead-reckoned pose it came at (``align_heading``)."""
+    k = st["n_align"]
+    if k >= ALIGN_RANGES or not math.isfinite(row[R_RANGE]):
+        return
+    a = scene.anchors[int(row[R_SLOT])]
+    f.align[k, 0], f.align[k, 1], f.align[k, 2] = st["dr_x"], st["dr_y"], st["dr_heading"]
+    f.align[k, 3], f.align[k, 4], f.align[k, 5] = a[0], a[1], a[2]
+    f.align[k, 6], f.align[k, 7] = row[R_RANGE], max(row[R_TAG], 0.0)
+    st["n_align"] = k + 1
+
+
+@kernel()
+def _align_cost(f, n, scene, x0, y0, heading, sd, J, g):
+    """The start's alignment: the robust cost of the held ranges for the first fix's pose (x0, y0,
+    heading), each range's residual |tag - anchor| - range with the tag where the dead-reckoned path
+    puts it (Huber at 2 ``sd``); its Gauss-Newton normal matrix into ``J`` (3 x 3), gradient into ``g``."""
+    J[:, :] = 0.0
+    g[:] = 0.0
+    cost = 0.0
+    c0, s0 = math.cos(heading), math.sin(heading)
+    for k in range(n):
+        dx, dy, dh = f.align[k, 0], f.align[k, 1], f.align[k, 2]
+        tag = scene.tags[int(f.align[k, 7])]
+        ch, sh = math.cos(heading + dh), math.sin(heading + dh)
+        px = x0 + c0 * dx - s0 * dy + ch * tag[0] - sh * tag[1]
+        py = y0 + s0 * dx + c0 * dy + sh * tag[0] + ch * tag[1]
+        ex, ey, ez = px - f.align[k, 3], py - f.align[k, 4], tag[2] - f.align[k, 5]
+        d = max(math.sqrt(ex * ex + ey * ey + ez * ez), 1e-6)
+        r = d - f.align[k, 6]
+        gx = -s0 * dx - c0 * dy - sh * tag[0] - ch * tag[1]  # d px / d heading
+        gy = c0 * dx - s0 * dy + ch * tag[0] - sh * tag[1]
+        jac = (ex / d, ey / d, (ex * gx + ey * gy) / d)
+        w = 1.0 if abs(r) <= 2.0 * sd else 2.0 * sd / abs(r)
+        cost += w * r * r
+        for i in range(3):
+            g[i] += w * jac[i] * r
+            for j in range(3):
+                J[i, j] += w * jac[i] * jac[j]
+    return cost
+
+
+@kernel()
+def _anchors_seen(f, n):
+    """How many different anchors the start's held ranges come from."""
+    seen = 0
+    for k in range(n):
+        new = True
+        for m in range(k):
+            if f.align[m, 3] == f.align[k, 3] and f.align[m, 4] == f.align[k, 4] and f.align[m, 5] == f.align[k, 5]:
+                new = False
+                break
+        seen += 1 if new else 0
+    return seen
+
+
+@kernel()
+def _inverse3(A, out):
+    """The inverse of the symmetric positive definite 3 x 3 ``A`` into ``out`` (adjugate over the
+    determinant); False where ``A`` is singular."""
+    c00 = A[1, 1] * A[2, 2] - A[1, 2] * A[2, 1]
+    c01 = A[1, 2] * A[2, 0] - A[1, 0] * A[2, 2]
+    c02 = A[1, 0] * A[2, 1] - A[1, 1] * A[2, 0]
+    det = A[0, 0] * c00 + A[0, 1] * c01 + A[0, 2] * c02
+    if not det > 1e-300:
+        return False
+    out[0, 0], out[1, 0], out[2, 0] = c00 / det, c01 / det, c02 / det
+    out[0, 1] = (A[0, 2] * A[2, 1] - A[0, 1] * A[2, 2]) / det
+    out[1, 1] = (A[0, 0] * A[2, 2] - A[0, 2] * A[2, 0]) / det
+    out[2, 1] = (A[0, 1] * A[2, 0] - A[0, 0] * A[2, 1]) / det
+    out[0, 2] = (A[0, 1] * A[1, 2] - A[0, 2] * A[1, 1]) / det
+    out[1, 2] = (A[0, 2] * A[1, 0] - A[0, 0] * A[1, 2]) / det
+    out[2, 2] = (A[0, 0] * A[1, 1] - A[0, 1] * A[1, 0]) / det
+    return True
+
+
+@kernel()
+def _align_from(f, n, scene, sd, heading, x0, y0):
+    """Gauss-Newton on the alignment's pose from (x0, y0, ``heading``): (converged, x, y, heading, cost)."""
+    J, g, inv = f.align_work[0:3], f.align_work[3], f.align_work[4:7]
+    h0 = heading
+    for _ in range(30):
+        _align_cost(f, n, scene, x0, y0, h0, sd, J, g)
+        if not _inverse3(J, inv):
+            return False, x0, y0, h0, np.inf
+        s0 = inv[0, 0] * g[0] + inv[0, 1] * g[1] + inv[0, 2] * g[2]
+        s1 = inv[1, 0] * g[0] + inv[1, 1] * g[1] + inv[1, 2] * g[2]
+        s2 = inv[2, 0] * g[0] + inv[2, 1] * g[1] + inv[2, 2] * g[2]
+        x0, y0, h0 = x0 - s0, y0 - s1, h0 - s2
+        if abs(s0) + abs(s1) + abs(s2) < 1e-7:
+            break
+    return True, x0, y0, h0, _align_cost(f, n, scene, x0, y0, h0, sd, J, g)
+
+
+@kernel()
+def align_heading(f, st, scene, c):
+    """Where no epoch holds three anchors, the start's pose from the ranges since its first fix: the
+    pose (x, y, heading) at that fix that puts the odometry's dead-reckoned path where those ranges
+    say, by Gauss-Newton from twelve headings around the circle (from the first fix's position each
+    time). The best fit is taken unless a minimum half a radian or more from it fits nearly as well
+    (within 9 of the fit's noise variances) or its heading is not known to 0.3 rad. Returns (ok, x,
+    y, heading now, the heading's variance, the position's RMS); not ok with too few ranges
+    (``ALIGN_MIN``) or anchors (``ALIGN_ANCHORS``)."""
+    fail = (False, 0.0, 0.0, 0.0, 0.0, 0.0)
+    n = st["n_align"]
+    if n < ALIGN_MIN or _anchors_seen(f, n) < ALIGN_ANCHORS:
+        return fail
+    sd = max(c["sigma"], 0.05)
+    best, bx, by, bh = np.inf, 0.0, 0.0, 0.0
+    for q in range(12):
+        ok, x0, y0, h0, cost = _align_from(f, n, scene, sd, 2.0 * math.pi * q / 12.0, st["start_x"], st["start_y"])
+        if ok and cost < best:
+            best, bx, by, bh = cost, x0, y0, h0
+    if not best < np.inf:
+        return fail
+    noise = max(best / max(n - 3, 1), sd * sd)
+    for q in range(12):  # (again: the scratch holds no list of the minima)
+        ok, x0, y0, h0, cost = _align_from(f, n, scene, sd, 2.0 * math.pi * q / 12.0, st["start_x"], st["start_y"])
+        apart = abs(math.atan2(math.sin(h0 - bh), math.cos(h0 - bh)))
+        if ok and apart > 0.5 and cost < best + 9.0 * noise:  # another heading explains them about as well
+            return fail
+    J, g, inv = f.align_work[0:3], f.align_work[3], f.align_work[4:7]
+    _align_cost(f, n, scene, bx, by, bh, sd, J, g)
+    if not _inverse3(J, inv) or inv[2, 2] * noise > 0.3 * 0.3:
+        return fail
+    c0, s0 = math.cos(bh), math.sin(bh)
+    x_now = bx + c0 * st["dr_x"] - s0 * st["dr_y"]
+    y_now = by + s0 * st["dr_x"] + c0 * st["dr_y"]
+    heading = math.atan2(math.sin(bh + st["dr_heading"]), math.cos(bh + st["dr_heading"]))
+    rms = max(math.sqrt((inv[0, 0] + inv[1, 1]) * noise), math.sqrt(noise))
+    return True, x_now, y_now, heading, max(inv[2, 2] * noise, 0.05 * 0.05), rms
+
+
+@kernel()
 def _travel(st, u, dt):
-    """The motion since the start's first fix, from the odometry input held (for the heading's chord)."""
+    """The motion since the start's first fix, from the odometry input held (for the heading's chord),
+    and the pose it dead-reckons to in the first fix's frame (``align_heading``)."""
     st["travelled"] += abs(u[0]) * dt
     st["turned"] += u[1] * dt
+    mid = st["dr_heading"] + 0.5 * u[1] * dt
+    st["dr_x"] += u[0] * dt * math.cos(mid)
+    st["dr_y"] += u[0] * dt * math.sin(mid)
+    st["dr_heading"] += u[1] * dt
 
 
 @kernel()
@@ -689,7 +845,7 @@ def _self_consistent(row, c):
 
 
 @kernel()
-def initiate(row, dt, model, c, f, out):
+def initiate(row, dt, scene, model, c, f, out):
     """One range before the filter started: start, as a restart does, only from a self-consistent
     fix (four ranges of which one is an NLoS range give a fix metres off, and a heading from it that
     never recovers). A model without a heading starts once ``len(f.fixes)`` such fixes agree
@@ -702,6 +858,8 @@ def initiate(row, dt, model, c, f, out):
     if needs_heading and dt > 0 and st["have_start"]:
         _travel(st, f.u, dt)
     st["t_now"] = t
+    if needs_heading and st["have_start"] and not c["heading_from_fixes"]:
+        _hold_range(f, st, scene, row)
     fx, fy, rms = row[R_FIX_X], row[R_FIX_Y], row[R_FIX_RMS]
     fz, fz_var = row[R_FIX_Z], row[R_FIX_Z_VAR]
     enough = row[R_ENOUGH] > 0
@@ -734,6 +892,9 @@ def initiate(row, dt, model, c, f, out):
     if not st["have_start"]:
         st["have_start"], st["start_x"], st["start_y"], st["t_first_fix"] = True, fx, fy, t
         st["start_loose"], st["start_rms"] = loose, rms
+        st["dr_x"], st["dr_y"], st["dr_heading"], st["n_align"] = 0.0, 0.0, 0.0, 0
+        if not c["heading_from_fixes"]:
+            _hold_range(f, st, scene, row)
         return
     need = c["init_distance"]
     if c["heading_from_fixes"]:  # no odometry: the way the fixes went, far enough to know it to 0.3 rad
@@ -749,11 +910,22 @@ def initiate(row, dt, model, c, f, out):
     # the side of a sure fix the tag has since crossed away from): end the chord on a sure one.
     if moved and ambiguous and t - st["t_moved"] < c["init_sure_wait"]:
         return
+    # A chord between fixes from stale ranges says little of the heading: where the odometry drives
+    # the heading, the ranges since the first fix are fitted to its dead-reckoned path instead.
+    # (It waits for enough travel and ranges to tell the heading, until it holds ALIGN_RANGES.)
+    stale = loose or st["start_loose"]
+    if moved and stale and not c["heading_from_fixes"] and st["n_align"] < ALIGN_RANGES:
+        if st["travelled"] < ALIGN_TRAVEL:
+            return
+        ok, x0, y0, heading, var_heading, spread_rms = align_heading(f, st, scene, c)
+        if ok:
+            _start(f, model, x0, y0, fz, fz_var, heading, var_heading, spread_rms)
+            _started(f, t, out)
+        return
     if moved or t - st["t_first_fix"] >= c["init_timeout"]:
         # A constant turn's chord points along the mean heading: add half the turn.
         heading = math.atan2(fy - st["start_y"], fx - st["start_x"]) + 0.5 * st["turned"] if moved else 0.0
-        # A chord between fixes from stale ranges says little of the heading: leave it open.
-        known = moved and not loose and not st["start_loose"]
+        known = moved and not stale  # (else the heading is left open)
         spread_rms = math.sqrt(rms * rms + c["tag_spread2"])  # the fix lands anywhere among the tags
         _start(f, model, fx, fy, fz, fz_var, heading, 0.3**2 if known else np.pi**2, spread_rms)
         _started(f, t, out)
@@ -1012,7 +1184,10 @@ def watch(row, nis, used, c, index, f):
         st["fix_far"] = st["fix_far"] + 1 if far else 0
         if not far:  # a sure fix where the state is: its side is the tag's
             st["side_open"] = False
-    nis_lost = st["nis_count"] == window and consistent and st["nis_above"] / window >= c["divergence_fraction"]
+    # Where the ranges are too sparse for an epoch's fix, the start's fix over the longer window is
+    # the evidence that the ranges agree among themselves and so that the filter, not they, is off.
+    agree = consistent or (row[R_ENOUGH] == 0 and row[R_WIN_ENOUGH] > 0 and row[R_WIN_RMS] < c["init_window_rms"])
+    nis_lost = st["nis_count"] == window and agree and st["nis_above"] / window >= c["divergence_fraction"]
     st["unused"] = 0 if used else st["unused"] + 1
     spread = f.P[index[I_X], index[I_X]] + f.P[index[I_Y], index[I_Y]]
     if nis_lost or st["fix_far"] >= window or st["unused"] >= window or spread > LOST_VARIANCE:
@@ -1162,7 +1337,7 @@ def _run_chunk_signature(numba):
         records(CONFIG_DTYPE),
         named(
             Filter, f1, f2, f1, records(STATE_DTYPE), records(ANCHOR_DTYPE), f1, records(EVENTS_DTYPE),
-            f2, f1, f1, f2, f2, f1, f1, f1, f1, f2, f1, f2, f1,
+            f2, f2, f2, f1, f1, f2, f2, f1, f1, f1, f1, f2, f1, f2, f1,
         ),
         named(Outputs, f2, records(DIAG_DTYPE), f2, i1),
     )  # fmt: skip
@@ -1210,5 +1385,5 @@ def run_chunk(streams, scene, predict, model, stages, cfg, f, out):
             if st["initialised"]:
                 range_update(row, dt, scene, predict, model, stages, c, f, out)
             else:
-                initiate(row, dt, model, c, f, out)
+                initiate(row, dt, scene, model, c, f, out)
     return i, j

@@ -145,39 +145,16 @@ def test_a_20_s_burst_of_biased_ranges(run, policy: str) -> None:
     assert_recovers(rec, localize(rec, policy), 50.0)
 
 
-SIX_ANCHORS = """
-name = "six-anchors"
-extends = "nominal"
-[[anchors]]
-id = 1
-position = [1.2, 1.0, 2.0]
-[[anchors]]
-id = 2
-position = [5.8, 1.0, 2.1]
-[[anchors]]
-id = 3
-position = [5.8, 4.8, 2.0]
-[[anchors]]
-id = 4
-position = [1.2, 4.8, 2.1]
-[[anchors]]
-id = 5
-position = [3.5, 0.6, 2.4]
-[[anchors]]
-id = 6
-position = [3.5, 5.3, 1.6]
-"""
+def _six_anchors_one_range_a_second(seed: int, duration: float):
+    return simulate_trajectory("six-anchors", seed, duration=duration, twr_rate_hz=1.0)
 
 
 @pytest.mark.parametrize("motion", ["auto", "cv2d"])
-def test_one_range_a_second_round_robin_over_six_anchors(tmp_path, motion: str) -> None:
+def test_one_range_a_second_round_robin_over_six_anchors(motion: str) -> None:
     """No epoch window ever holds three anchors: the filter starts from the longer init window."""
     from localization.ekf import Config
 
-    (tmp_path / "six.toml").write_text(SIX_ANCHORS)
-    from data.sim import load_scenario
-
-    rec = simulate_trajectory(load_scenario(tmp_path / "six.toml"), 3, duration=90.0, twr_rate_hz=1.0)
+    rec = _six_anchors_one_range_a_second(3, 90.0)
     assert len(rec.anchors) == 6 and np.median(np.diff(rec.ranges.t)) == pytest.approx(1.0, abs=0.05)
     res = localize(rec, "gating", config=Config(motion=motion))
     assert res.events["initialised_at"] < 10.0
@@ -186,6 +163,45 @@ def test_one_range_a_second_round_robin_over_six_anchors(tmp_path, motion: str) 
     # Tracks: cv2d, one range a second and nothing else, is 0.40-1.02 m after 30 s over seeds 3-12
     # (median 0.58 m; 0.55 m before its velocity forgot itself), seed 3 here 0.61 m.
     assert np.sqrt(np.mean(err[late] ** 2)) < (0.15 if motion == "auto" else 0.7)
+
+
+@pytest.mark.parametrize("seed", [4, 5])
+def test_one_range_a_second_with_odometry_starts_from_the_path_the_ranges_fit(seed: int) -> None:
+    """Round robin over six anchors at one range a second, with odometry: no epoch's fix, and a chord
+    between two fixes of stale ranges pointed these seeds' start 1-2 rad off, which the filter kept
+    to the end (3.7 m after 30 s). The start fits the odometry's dead-reckoned path to the ranges
+    since its first fix (kernel.align_heading): the heading right to 0.15 rad, and the filter on."""
+    rec = _six_anchors_one_range_a_second(seed, 90.0)
+    res = localize(rec, "gating")
+    assert res.motion.name == "odometry+offset" and res.events["reinitialisations"] == []
+    k = np.searchsorted(res.t, res.events["initialised_at"])
+    gt = rec.ground_truth
+    off = res.heading[k] - np.interp(res.t[k], gt.t, np.unwrap(gt.yaw))
+    assert abs(np.angle(np.exp(1j * off))) < 0.15
+    _, err = mahalanobis(rec, res)
+    assert np.sqrt(np.mean(err[res.t > 30.0] ** 2)) < 0.1
+
+
+def test_a_robot_carried_between_sparse_ranges_is_found_lost_and_starts_again() -> None:
+    """One range a second and the robot carried 1.5 m at 45 s (the ranges and the truth move, the
+    odometry does not): no epoch's fix ever shows the filter off, so the NIS rule reads the start's
+    longer-window fix instead (kernel.watch): it restarts within 40 s, and after that the error is
+    back under 0.1 m (without the rule it never restarted: 0.8 m after 105 s)."""
+    from data.truth import ranging_tag_positions
+
+    rec = _six_anchors_one_range_a_second(3, 130.0)
+    r, gt = rec.ranges, rec.ground_truth
+    pos = ranging_tag_positions(rec)
+    anchors = rec.anchor_positions[rec.anchor_index(r.anchor_id)]
+    carried = pos + np.where(r.t > 45.0, 1.5, 0.0)[:, None] * np.array([0.0, 1.0, 0.0])
+    z = r.range - np.linalg.norm(pos - anchors, axis=1) + np.linalg.norm(carried - anchors, axis=1)
+    moved = replace(
+        rec, ranges=r.with_columns(range=z), ground_truth=gt.with_columns(y=gt.y + np.where(gt.t > 45.0, 1.5, 0.0))
+    )
+    res = localize(moved, "gating")
+    assert any(45.0 < t < 85.0 for t in res.events["reinitialisations"]), res.events["reinitialisations"]
+    _, err = mahalanobis(moved, res)
+    assert np.sqrt(np.mean(err[res.t > 105.0] ** 2)) < 0.1
 
 
 def test_hanyang_outdoor_runs_without_an_imu(hanyang_dir, tmp_path, capsys) -> None:

@@ -23,9 +23,10 @@ from data.tomlfile import TomlTable
 
 BUILTIN = ("nominal", "case-a", "case-b", "case-c")  # the paper's office and its three cases
 # Built-in rooms for other platforms than the paper's robot (their trajectories: ``PATHS``' static and
-# flight): a tag on a stand behind obstacles, a drone's flight hall; and a hall whose anchors lie near
-# one line (every fix has a mirror image across it).
-PLATFORMS = ("static-tag", "drone", "anchor-line")
+# flight): a tag on a stand behind obstacles, a drone's flight hall; a hall whose anchors lie near
+# one line (every fix has a mirror image across it); and the office with six anchors, for ranges too
+# sparse for an epoch's fix.
+PLATFORMS = ("static-tag", "drone", "anchor-line", "six-anchors")
 NAMED = BUILTIN + PLATFORMS
 
 _TOP_KEYS = {
