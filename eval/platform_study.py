@@ -210,34 +210,35 @@ def side_table(side: list[dict]) -> list[str]:
     return out
 
 
+def median_worst(values, digits: int) -> str:
+    """A table cell: the median and the largest of ``values``."""
+    return f"{np.median(values):.{digits}f}, {np.max(values):.{digits}f}"
+
+
+def seed_row(header: str, rows: list[dict], cells: list[str]) -> list[str]:
+    """A one-row table of a study over seeds: its header, and the row named by the seeds' span."""
+    name = f"seeds {rows[0]['seed']}-{rows[-1]['seed']}"
+    return ["", header, "|---" * (len(cells) + 1) + "|", "| " + " | ".join([name, *cells]) + " |"]
+
+
 def tags_table(tags: list[dict]) -> list[str]:
     if not tags:
         return []
-    ratio = np.array([r["ate"] / r["one_tag"] for r in tags])
-    ates, heading = [r["ate"] for r in tags], [r["heading_rms_deg"] for r in tags]
-    return [
-        "",
-        "| three tags, no odometry | motion | ATE [m] (median, worst) | / the centre tag's ranges alone "
-        "(median, worst) | heading RMS after 5 s [deg] (median, worst) |",
-        "|---|---|---|---|---|",
-        f"| seeds {tags[0]['seed']}-{tags[-1]['seed']} | {tags[0]['motion']} | {np.median(ates):.3f}, {max(ates):.3f} "
-        f"| {np.median(ratio):.2f}, {ratio.max():.2f} | {np.median(heading):.1f}, {max(heading):.1f} |",
-    ]
+    ratio = [r["ate"] / r["one_tag"] for r in tags]
+    header = ("| three tags, no odometry | motion | ATE [m] (median, worst) | / the centre tag's ranges alone "
+              "(median, worst) | heading RMS after 5 s [deg] (median, worst) |")  # fmt: skip
+    cells = [tags[0]["motion"], median_worst([r["ate"] for r in tags], 3), median_worst(ratio, 2)]
+    return seed_row(header, tags, cells + [median_worst([r["heading_rms_deg"] for r in tags], 1)])
 
 
 def sparse_table(sparse: list[dict]) -> list[str]:
     if not sparse:
         return []
-    ates, heading = [r["ate"] for r in sparse], [r["start_heading_deg"] for r in sparse]
-    return [
-        "",
-        "| one range a second, odometry | ATE [m] (median, worst) | the start's heading error [deg] (median, worst) "
-        "| started [s] (latest) | restarts |",
-        "|---|---|---|---|---|",
-        f"| seeds {sparse[0]['seed']}-{sparse[-1]['seed']} | {np.median(ates):.3f}, {max(ates):.3f} "
-        f"| {np.median(heading):.1f}, {max(heading):.1f} | {max(r['started'] for r in sparse):.1f} "
-        f"| {sum(r['restarts'] for r in sparse)} |",
-    ]
+    header = ("| one range a second, odometry | ATE [m] (median, worst) | the start's heading error [deg] "
+              "(median, worst) | started [s] (latest) | restarts |")  # fmt: skip
+    cells = [median_worst([r["ate"] for r in sparse], 3), median_worst([r["start_heading_deg"] for r in sparse], 1)]
+    cells += [f"{max(r['started'] for r in sparse):.1f}", str(sum(r["restarts"] for r in sparse))]
+    return seed_row(header, sparse, cells)
 
 
 def outlier_table(outliers: list[dict]) -> list[str]:
