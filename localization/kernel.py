@@ -135,6 +135,7 @@ STATE_DTYPE = _aligned(
         ("nis_above", np.int64),
         ("fix_far", np.int64),
         ("unused", np.int64),  # ranges in a row not used
+        ("short_run", np.int64),  # ranges in a row impossibly short
         # The range offset: open, the value it opens at, its evidence's first range (NaN: none).
         ("offset_open", np.bool_),
         ("offset_value", np.float64),
@@ -172,6 +173,8 @@ CONFIG_DTYPE = _aligned(
 FIX_FAR_D2 = -2.0 * np.log(1e-3)
 # A filter whose position variance (x plus y) passes this has lost the tag, whatever its NIS: (10 m)^2.
 LOST_VARIANCE = 100.0
+# ... or whose last SHORT_RUN ranges were all impossibly short (``watch``).
+SHORT_RUN = 8
 # The start from ranges too sparse for an epoch's fix (``align_heading``): how many ranges it holds,
 # how many it needs, from how many anchors, over how much odometry travel [m].
 ALIGN_RANGES, ALIGN_MIN, ALIGN_ANCHORS, ALIGN_TRAVEL = 40, 8, 3, 1.5
@@ -1060,6 +1063,7 @@ def range_update(row, dt, scene, predict, model, stages, c, f, out):
     sd = math.sqrt(S)
     short = y < -max(c["short_sigmas"] * sd, c["short_floor"])
     long = y > max(c["long_sigmas"] * sd, c["long_floor"])
+    st["short_run"] = st["short_run"] + 1 if short else 0
     if use and short:
         use = False
         gate_nis, gate_thr = nis, -c["short_sigmas"]
@@ -1190,11 +1194,14 @@ def watch(row, nis, used, c, index, f):
     nis_lost = st["nis_count"] == window and agree and st["nis_above"] / window >= c["divergence_fraction"]
     st["unused"] = 0 if used else st["unused"] + 1
     spread = f.P[index[I_X], index[I_X]] + f.P[index[I_Y], index[I_Y]]
-    if nis_lost or st["fix_far"] >= window or st["unused"] >= window or spread > LOST_VARIANCE:
+    # (Ranges impossibly short in a row: no NLoS shortens a range, and firmware outliers come alone.)
+    short_lost = st["short_run"] >= SHORT_RUN
+    if nis_lost or short_lost or st["fix_far"] >= window or st["unused"] >= window or spread > LOST_VARIANCE:
         st["initialised"], st["have_start"], st["n_fixes"] = False, False, 0
         st["travelled"], st["turned"] = 0.0, 0.0
         st["t_wait"], st["t_moved"], st["side_open"] = np.nan, np.nan, True
         st["nis_count"], st["nis_head"], st["nis_above"], st["fix_far"], st["unused"] = 0, 0, 0, 0, 0
+        st["short_run"] = 0
 
 
 @kernel()

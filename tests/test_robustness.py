@@ -228,6 +228,23 @@ def test_hanyang_outdoor_runs_without_an_imu(hanyang_dir, tmp_path, capsys) -> N
         assert all(a <= 2 * ate[None] for a in ate.values()), (run, ate)
 
 
+def test_impossibly_short_ranges_in_a_row_mean_the_filter_is_lost(hanyang_dir) -> None:
+    """Hanyang's `los-a2` has a 21.9 s gap in its ranges at 219.8 s; told 8 cm, the filter crosses it
+    in the steady mode, which carries the walking tag 28 m on, and every range after the gap comes
+    metres short. No NLoS shortens a range and firmware outliers come alone, so eight impossibly short
+    ranges in a row are a lost filter (kernel.watch): it restarts 0.6 s after the gap, where it took
+    1.2 s by the unused-range rule (ATE 1.63 m then, 0.51 m told 5 cm)."""
+    from data.importers import import_hanyang
+    from eval.platform_study import ate
+    from localization.ekf import Config
+
+    rec = import_hanyang(hanyang_dir / "LOS/Trajectory_A/Case_2")
+    res = localize(rec, "gating", config=Config(sigma=0.08))
+    after_gap = [t for t in res.events["reinitialisations"] if t > 240.0]
+    assert after_gap and after_gap[0] < 242.5, res.events["reinitialisations"]
+    assert ate(res, rec) < 1.2
+
+
 def test_labyrinth_default_finds_its_range_offset(labyrinth_dir) -> None:
     """Labyrinth's ranges all run about 10 cm long (median residual 7-15 cm per anchor): the default
     model opens its offset state once the settled filter's innovations show it, and the default
