@@ -112,11 +112,10 @@ STATE_DTYPE = _aligned(
         ("t_first_fix", np.float64),
         ("travelled", np.float64),
         ("turned", np.float64),
-        # The odometry's dead-reckoned pose since the first fix, in its frame, and how many ranges
-        # ``Filter.align`` holds since then (``align_heading``).
+        # The odometry's dead-reckoned position since the first fix, in its frame (its heading there
+        # is ``turned``), and how many ranges ``Filter.align`` holds since then (``align_heading``).
         ("dr_x", np.float64),
         ("dr_y", np.float64),
-        ("dr_heading", np.float64),
         ("n_align", np.int64),
         ("n_fixes", np.int64),
         # The side of the anchors' line: the first self-consistent fix of this start's attempt (NaN:
@@ -236,8 +235,8 @@ class Filter(NamedTuple):
     ring: np.ndarray  # (divergence_window,)
     events: np.ndarray  # (1,) EVENTS_DTYPE
     fixes: np.ndarray  # (init_fixes, 5): the start's last fixes (x, y, RMS, height, its variance)
-    # (ALIGN_RANGES, 8): the ranges since the start's first fix, each with the dead-reckoned pose
-    # (x, y, heading) it came at, the anchor (x, y, z), the range and the tag's row in ``Scene.tags``;
+    # (ALIGN_RANGES, 6): the ranges since the start's first fix, each with the dead-reckoned pose
+    # (x, y, heading) it came at, its anchor's slot, the range and the tag's row in ``Scene.tags``;
     # scratch (7, 3) for their fit (``align_heading``: its normal matrix, gradient and inverse)
     align: np.ndarray
     align_work: np.ndarray
@@ -279,8 +278,7 @@ def new_filter(
     each anchor's range variance sigma^2 as if ``prior_ranges`` ranges had shown it, and the model's
     process noise as told (and ``steady_q`` of it in the steady mode)."""
     anchors = np.zeros(n_anchors, ANCHOR_DTYPE)
-    anchors["noise_alpha"] = 0.5 * prior_ranges
-    anchors["noise_beta"] = 0.5 * prior_ranges * sigma * sigma
+    forget_noise.py_func(anchors, prior_ranges, sigma)
     state = np.zeros(1, STATE_DTYPE)
     state["t_now"] = -np.inf
     state["initialised_at"] = state["offset_t0"] = state["t_wait"] = state["t_moved"] = np.nan
@@ -289,7 +287,7 @@ def new_filter(
     return Filter(
         np.zeros(dim), np.zeros((dim, dim)), np.array([0.0, 0.0, 1e-4, 1e-3, 0.0]), state,
         anchors, np.zeros(window), np.zeros(1, EVENTS_DTYPE),
-        np.zeros((max(init_fixes, 1), 5)), np.zeros((ALIGN_RANGES, 8)), np.zeros((7, 3)),
+        np.zeros((max(init_fixes, 1), 5)), np.zeros((ALIGN_RANGES, 6)), np.zeros((7, 3)),
         np.zeros(dim), np.zeros(dim), new_work.py_func(dim),
         np.zeros((max(n_anchors, init_fixes, 1), 2)),
         model.params.copy(), np.zeros(dim),
@@ -584,10 +582,8 @@ def _hold_range(f, st, scene, row):
     k = st["n_align"]
     if k >= ALIGN_RANGES or not math.isfinite(row[R_RANGE]):
         return
-    a = scene.anchors[int(row[R_SLOT])]
-    f.align[k, 0], f.align[k, 1], f.align[k, 2] = st["dr_x"], st["dr_y"], st["dr_heading"]
-    f.align[k, 3], f.align[k, 4], f.align[k, 5] = a[0], a[1], a[2]
-    f.align[k, 6], f.align[k, 7] = row[R_RANGE], max(row[R_TAG], 0.0)
+    f.align[k, 0], f.align[k, 1], f.align[k, 2] = st["dr_x"], st["dr_y"], st["turned"]
+    f.align[k, 3], f.align[k, 4], f.align[k, 5] = row[R_SLOT], row[R_RANGE], max(row[R_TAG], 0.0)
     st["n_align"] = k + 1
 
 
@@ -602,13 +598,13 @@ def _align_cost(f, n, scene, x0, y0, heading, sd, J, g):
     c0, s0 = math.cos(heading), math.sin(heading)
     for k in range(n):
         dx, dy, dh = f.align[k, 0], f.align[k, 1], f.align[k, 2]
-        tag = scene.tags[int(f.align[k, 7])]
+        tag, a = scene.tags[int(f.align[k, 5])], scene.anchors[int(f.align[k, 3])]
         ch, sh = math.cos(heading + dh), math.sin(heading + dh)
         px = x0 + c0 * dx - s0 * dy + ch * tag[0] - sh * tag[1]
         py = y0 + s0 * dx + c0 * dy + sh * tag[0] + ch * tag[1]
-        ex, ey, ez = px - f.align[k, 3], py - f.align[k, 4], tag[2] - f.align[k, 5]
+        ex, ey, ez = px - a[0], py - a[1], tag[2] - a[2]
         d = max(math.sqrt(ex * ex + ey * ey + ez * ez), 1e-6)
-        r = d - f.align[k, 6]
+        r = d - f.align[k, 4]
         gx = -s0 * dx - c0 * dy - sh * tag[0] - ch * tag[1]  # d px / d heading
         gy = c0 * dx - s0 * dy + ch * tag[0] - sh * tag[1]
         jac = (ex / d, ey / d, (ex * gx + ey * gy) / d)
@@ -628,7 +624,7 @@ def _anchors_seen(f, n):
     for k in range(n):
         new = True
         for m in range(k):
-            if f.align[m, 3] == f.align[k, 3] and f.align[m, 4] == f.align[k, 4] and f.align[m, 5] == f.align[k, 5]:
+            if f.align[m, 3] == f.align[k, 3]:
                 new = False
                 break
         seen += 1 if new else 0
@@ -707,7 +703,7 @@ def align_heading(f, st, scene, c):
     c0, s0 = math.cos(bh), math.sin(bh)
     x_now = bx + c0 * st["dr_x"] - s0 * st["dr_y"]
     y_now = by + s0 * st["dr_x"] + c0 * st["dr_y"]
-    heading = math.atan2(math.sin(bh + st["dr_heading"]), math.cos(bh + st["dr_heading"]))
+    heading = math.atan2(math.sin(bh + st["turned"]), math.cos(bh + st["turned"]))
     rms = max(math.sqrt((inv[0, 0] + inv[1, 1]) * noise), math.sqrt(noise))
     return True, x_now, y_now, heading, max(inv[2, 2] * noise, 0.05 * 0.05), rms
 
@@ -717,11 +713,10 @@ def _travel(st, u, dt):
     """The motion since the start's first fix, from the odometry input held (for the heading's chord),
     and the pose it dead-reckons to in the first fix's frame (``align_heading``)."""
     st["travelled"] += abs(u[0]) * dt
-    st["turned"] += u[1] * dt
-    mid = st["dr_heading"] + 0.5 * u[1] * dt
+    mid = st["turned"] + 0.5 * u[1] * dt
     st["dr_x"] += u[0] * dt * math.cos(mid)
     st["dr_y"] += u[0] * dt * math.sin(mid)
-    st["dr_heading"] += u[1] * dt
+    st["turned"] += u[1] * dt
 
 
 @kernel()
@@ -848,6 +843,13 @@ def _self_consistent(row, c):
 
 
 @kernel()
+def _window_fix_agrees(row, c):
+    """Whether the longer init window's fix (each anchor's latest range over ``init_window``) exists
+    and its RMS residual stays within ``init_window_rms``."""
+    return row[R_WIN_ENOUGH] > 0 and row[R_WIN_RMS] < c["init_window_rms"]
+
+
+@kernel()
 def initiate(row, dt, scene, model, c, f, out):
     """One range before the filter started: start, as a restart does, only from a self-consistent
     fix (four ranges of which one is an NLoS range give a fix metres off, and a heading from it that
@@ -868,7 +870,7 @@ def initiate(row, dt, scene, model, c, f, out):
     enough = row[R_ENOUGH] > 0
     consistent = _self_consistent(row, c)
     loose = False
-    if not enough and row[R_WIN_ENOUGH] > 0 and row[R_WIN_RMS] < c["init_window_rms"]:
+    if not enough and _window_fix_agrees(row, c):
         # Ranges too sparse for a fix in the epoch window (one anchor a second, round robin):
         # each anchor's latest range over the longer window, if they still agree.
         fx, fy, rms = row[R_WIN_X], row[R_WIN_Y], row[R_WIN_RMS]
@@ -895,7 +897,6 @@ def initiate(row, dt, scene, model, c, f, out):
     if not st["have_start"]:
         st["have_start"], st["start_x"], st["start_y"], st["t_first_fix"] = True, fx, fy, t
         st["start_loose"], st["start_rms"] = loose, rms
-        st["dr_x"], st["dr_y"], st["dr_heading"], st["n_align"] = 0.0, 0.0, 0.0, 0
         if not c["heading_from_fixes"]:
             _hold_range(f, st, scene, row)
         return
@@ -1090,7 +1091,7 @@ def range_update(row, dt, scene, predict, model, stages, c, f, out):
             update(f.x, f.P, y, f.H, f.PHt, S, R, f.work, frozen)
         if offset == OFFSET_OPENED:
             if c["learn_noise"]:
-                forget_noise(f.anchors, c)
+                forget_noise(f.anchors, c["noise_prior_ranges"], c["sigma"])
             f.x[index[I_OFFSET]] = st["offset_value"]
             f.P[index[I_OFFSET], index[I_OFFSET]] = c["offset_prior"]
             if modes:
@@ -1127,12 +1128,12 @@ def nominal_variance(anchor, c):
 
 
 @kernel()
-def forget_noise(anchors, c):
-    """Every anchor's learned range variance back to the prior (sigma^2 as if ``noise_prior_ranges``
-    ranges had shown it): the innovations before the range offset opened carried the offset."""
+def forget_noise(anchors, prior_ranges, sigma):
+    """Every anchor's learned range variance at its prior, sigma^2 as if ``prior_ranges`` ranges had
+    shown it: at the start, and when the range offset opens (the innovations before it carried it)."""
     for a in range(anchors.shape[0]):
-        anchors[a]["noise_alpha"] = 0.5 * c["noise_prior_ranges"]
-        anchors[a]["noise_beta"] = 0.5 * c["noise_prior_ranges"] * c["sigma"] * c["sigma"]
+        anchors[a]["noise_alpha"] = 0.5 * prior_ranges
+        anchors[a]["noise_beta"] = 0.5 * prior_ranges * sigma * sigma
 
 
 @kernel()
@@ -1190,7 +1191,7 @@ def watch(row, nis, used, c, index, f):
             st["side_open"] = False
     # Where the ranges are too sparse for an epoch's fix, the start's fix over the longer window is
     # the evidence that the ranges agree among themselves and so that the filter, not they, is off.
-    agree = consistent or (row[R_ENOUGH] == 0 and row[R_WIN_ENOUGH] > 0 and row[R_WIN_RMS] < c["init_window_rms"])
+    agree = consistent or (row[R_ENOUGH] == 0 and _window_fix_agrees(row, c))
     nis_lost = st["nis_count"] == window and agree and st["nis_above"] / window >= c["divergence_fraction"]
     st["unused"] = 0 if used else st["unused"] + 1
     spread = f.P[index[I_X], index[I_X]] + f.P[index[I_Y], index[I_Y]]
@@ -1198,7 +1199,7 @@ def watch(row, nis, used, c, index, f):
     short_lost = st["short_run"] >= SHORT_RUN
     if nis_lost or short_lost or st["fix_far"] >= window or st["unused"] >= window or spread > LOST_VARIANCE:
         st["initialised"], st["have_start"], st["n_fixes"] = False, False, 0
-        st["travelled"], st["turned"] = 0.0, 0.0
+        st["travelled"], st["turned"], st["dr_x"], st["dr_y"], st["n_align"] = 0.0, 0.0, 0.0, 0.0, 0
         st["t_wait"], st["t_moved"], st["side_open"] = np.nan, np.nan, True
         st["nis_count"], st["nis_head"], st["nis_above"], st["fix_far"], st["unused"] = 0, 0, 0, 0, 0
         st["short_run"] = 0
