@@ -400,7 +400,8 @@ class CalibratedDiffDrive(DiffDrive):
 SPEED_SD = 1.0
 
 
-def correlation_time(q: float, speed_var: float) -> float:
+@kernel(inline=True)
+def correlation_time(q, speed_var):
     """The velocity's correlation time tau [s] whose stationary variance q tau / 2 is ``speed_var``
     (infinite, a constant velocity, where there is no process noise)."""
     return 2.0 * speed_var / q if q > 0.0 else math.inf
@@ -440,7 +441,7 @@ def _predict_cv(x, P, u, dt, mp):
     n = int(mp[1])  # position dimensions; a state beyond 2n is the range offset (random walk mp[2])
     q = mp[0]
     m = x.shape[0]
-    g, d, qpp, qpv, qvv = velocity_decay(dt, 2.0 * mp[3] / q if q > 0.0 else math.inf)
+    g, d, qpp, qpv, qvv = velocity_decay(dt, correlation_time(q, mp[3]))
     for i in range(n):
         x[i] += g * x[n + i]
         x[n + i] *= d
@@ -491,7 +492,7 @@ class ConstantVelocity(MotionModel):
 
     def predict(self, x: np.ndarray, u: None, dt: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         n = self.dims
-        f, q = decay_blocks(dt, correlation_time(self.q, self.speed_sd**2))
+        f, q = decay_blocks(dt, correlation_time.py_func(self.q, self.speed_sd**2))
         F = np.eye(self.dim)
         F[: 2 * n, : 2 * n] = np.kron(f, np.eye(n))
         Q = np.zeros((self.dim, self.dim))
@@ -516,7 +517,7 @@ def _predict_cv_turn(x, P, u, dt, mp):
     # decay d at (vx, vx), (vy, vy) (velocity_decay; tau from q and the speed variance mp[3]), and dt
     # at (heading, turn rate), so F x and F P F^T are row then column updates, as _predict_cv's.
     m = x.shape[0]
-    g, d, qpp, qpv, qvv = velocity_decay(dt, 2.0 * mp[3] / mp[0] if mp[0] > 0.0 else math.inf)
+    g, d, qpp, qpv, qvv = velocity_decay(dt, correlation_time(mp[0], mp[3]))
     for i, j, gain, decay in ((0, 2, g, d), (1, 3, g, d), (4, 5, dt, 1.0)):
         x[i] += gain * x[j]
         x[j] *= decay
@@ -576,7 +577,7 @@ class ConstantTurnRate(MotionModel):
         return np.r_[0.0, 0.0, self.speed_sd**2, self.speed_sd**2, 0.0, 0.25, [0.0] * self.offset]
 
     def predict(self, x: np.ndarray, u: None, dt: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        f, q = decay_blocks(dt, correlation_time(self.q, self.speed_sd**2))
+        f, q = decay_blocks(dt, correlation_time.py_func(self.q, self.speed_sd**2))
         turn_f = np.array([[1.0, dt], [0.0, 1.0]])  # the turn rate does not decay
         turn_q = np.array([[dt**3 / 3, dt**2 / 2], [dt**2 / 2, dt]])
         F, Q = np.eye(self.dim), np.zeros((self.dim, self.dim))
