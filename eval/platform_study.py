@@ -135,15 +135,18 @@ def centre_tag_alone(rec: Recording) -> Recording:
     return replace(rec, ranges=rec.ranges.select(centre), tags=None, meta={**rec.meta, "tag_height": 0.35})
 
 
+def heading_errors(rec: Recording, res) -> np.ndarray:
+    """(n,) the run's heading errors [rad] in (-pi, pi] against the recording's ground-truth yaw."""
+    yaw = np.interp(res.t, rec.ground_truth.t, np.unwrap(rec.ground_truth.yaw))
+    return np.angle(np.exp(1j * (res.heading - yaw)))
+
+
 def tags_rows(seeds: list[int]) -> list[dict]:
     rows = []
     for seed in seeds:
         bare = replace(simulate_trajectory("nominal", seed, duration=60.0, tags=THREE_TAGS), odometry=None)
         res = localize(bare, "gating")
-        gt = bare.ground_truth
-        yaw = np.interp(res.t, gt.t, np.unwrap(gt.yaw))
-        late = res.t > res.t[0] + 5.0
-        heading = np.angle(np.exp(1j * (res.heading - yaw)))[late]
+        heading = heading_errors(bare, res)[res.t > res.t[0] + 5.0]
         one = centre_tag_alone(bare)
         rows.append({"seed": seed, "motion": res.motion.name, "ate": ate(res, bare),
                      "heading_rms_deg": float(np.degrees(np.sqrt(np.mean(heading**2)))),
@@ -156,9 +159,7 @@ def sparse_rows(seeds: list[int]) -> list[dict]:
     for seed in seeds:
         rec = simulate_trajectory("six-anchors", seed, duration=90.0, twr_rate_hz=1.0)
         res = localize(rec, "gating")
-        gt = rec.ground_truth
-        k = np.searchsorted(res.t, res.events["initialised_at"])
-        off = np.angle(np.exp(1j * (res.heading[k] - np.interp(res.t[k], gt.t, np.unwrap(gt.yaw)))))
+        off = heading_errors(rec, res)[np.searchsorted(res.t, res.events["initialised_at"])]
         rows.append({"seed": seed, "ate": ate(res, rec), "start_heading_deg": float(np.degrees(abs(off))),
                      "started": float(res.events["initialised_at"]),
                      "restarts": len(res.events["reinitialisations"])})  # fmt: skip

@@ -6,6 +6,7 @@ import numpy as np
 
 from data import ANCHORS, GROUND_TRUTH, ODOMETRY, RANGES, Recording, make_table
 from eval.cli import main
+from eval.platform_study import heading_errors as heading_errors  # the tests' heading errors are the study's
 
 
 def position_errors(rec: Recording, res) -> np.ndarray:
@@ -14,12 +15,6 @@ def position_errors(rec: Recording, res) -> np.ndarray:
     return np.column_stack(
         [res.position[:, 0] - np.interp(res.t, gt.t, gt.x), res.position[:, 1] - np.interp(res.t, gt.t, gt.y)]
     )
-
-
-def heading_errors(rec: Recording, res) -> np.ndarray:
-    """(n,) heading errors [rad] in (-pi, pi] of a run's states against the ground truth's yaw."""
-    yaw = np.interp(res.t, rec.ground_truth.t, np.unwrap(rec.ground_truth.yaw))
-    return np.angle(np.exp(1j * (res.heading - yaw)))
 
 
 def tiny_recording(n: int = 12) -> Recording:

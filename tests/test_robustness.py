@@ -174,10 +174,9 @@ def test_one_range_a_second_with_odometry_starts_from_the_path_the_ranges_fit(se
     rec = _six_anchors_one_range_a_second(seed, 90.0)
     res = localize(rec, "gating")
     assert res.motion.name == "odometry+offset" and res.events["reinitialisations"] == []
-    k = np.searchsorted(res.t, res.events["initialised_at"])
-    gt = rec.ground_truth
-    off = res.heading[k] - np.interp(res.t[k], gt.t, np.unwrap(gt.yaw))
-    assert abs(np.angle(np.exp(1j * off))) < 0.15
+    from tests.helpers import heading_errors
+
+    assert abs(heading_errors(rec, res)[np.searchsorted(res.t, res.events["initialised_at"])]) < 0.15
     _, err = mahalanobis(rec, res)
     assert np.sqrt(np.mean(err[res.t > 30.0] ** 2)) < 0.1
 
