@@ -7,6 +7,8 @@ so that a log of any length streams through a constant amount of memory. The loo
 Soup splits a tracker:
 
 - :func:`odometry_event`: hold the odometry input, predict, emit a state;
+- :func:`fix_scale`: the epoch fixes' own RMS scale, which bounds what a self-consistent fix is
+  where the told sigma is larger (:func:`_self_consistent`);
 - :func:`initiate`: before a start (and after a restart), start from self-consistent fixes - or,
   where the ranges are too sparse for an epoch's fix and odometry drives the heading, from the
   odometry's path fitted to them (:func:`align_heading`);
@@ -133,6 +135,10 @@ STATE_DTYPE = _aligned(
         ("nis_head", np.int64),
         ("nis_above", np.int64),
         ("fix_far", np.int64),
+        # The epoch fixes' own scale: the mean square RMS of the self-consistent ones, sigma^2 counting
+        # as one, over FIX_SCALE_FIXES at most (:func:`fix_scale`), and how many it holds.
+        ("fix_rms2", np.float64),
+        ("n_fix_rms", np.int64),
         ("unused", np.int64),  # ranges in a row not used
         ("short_run", np.int64),  # ranges in a row impossibly short
         # The range offset: open, the value it opens at, its evidence's first range (NaN: none).
@@ -174,6 +180,8 @@ FIX_FAR_D2 = -2.0 * np.log(1e-3)
 LOST_VARIANCE = 100.0
 # ... or whose last SHORT_RUN ranges were all impossibly short (``watch``).
 SHORT_RUN = 8
+# The epoch fixes' RMS scale (fix_scale) is a mean over at most this many self-consistent fixes.
+FIX_SCALE_FIXES = 50
 # The start from ranges too sparse for an epoch's fix (``align_heading``): how many ranges it holds,
 # how many it needs, from how many anchors, over how much odometry travel [m].
 ALIGN_RANGES, ALIGN_MIN, ALIGN_ANCHORS, ALIGN_TRAVEL = 40, 8, 3, 1.5
@@ -281,6 +289,7 @@ def new_filter(
     forget_noise.py_func(anchors, prior_ranges, sigma)
     state = np.zeros(1, STATE_DTYPE)
     state["t_now"] = -np.inf
+    state["fix_rms2"], state["n_fix_rms"] = sigma * sigma, 1
     state["initialised_at"] = state["offset_t0"] = state["t_wait"] = state["t_moved"] = np.nan
     state["steady"] = 0.5
     state["side_open"] = True
@@ -836,10 +845,32 @@ def _copy_state(x, P, to_x, to_P):
 
 
 @kernel()
-def _self_consistent(row, c):
+def _self_consistent(row, c, st):
     """Whether a range row's epoch fix is self-consistent: from three or more anchors, its RMS
-    residual below 3 sigma (a fix with one NLoS range in it is metres off)."""
-    return row[R_ENOUGH] > 0 and row[R_FIX_RMS] < 3 * c["sigma"]
+    residual below 3 sigma (a fix with one NLoS range in it is metres off) - or below 3 times twice
+    the self-consistent fixes' own RMS scale where that is smaller (:func:`fix_scale`): a sigma told
+    four times too large lets a fix with an NLoS range through (case C: 0.57 m RMS, 1 m off, under
+    3 x 20 cm), the fixes' residuals do not. (Twice: a fix's RMS over n ranges with p unknowns is
+    sqrt((n - p) / n) sigma, 0.58-0.87 sigma for 3-8 anchors, so a sigma told right keeps its bound.)"""
+    return row[R_ENOUGH] > 0 and row[R_FIX_RMS] < _consistent_rms(c, st)
+
+
+@kernel()
+def _consistent_rms(c, st):
+    return 3.0 * min(c["sigma"], 2.0 * math.sqrt(st["fix_rms2"]))
+
+
+@kernel()
+def fix_scale(row, c, st):
+    """One range row's epoch fix on the fixes' RMS scale: a self-consistent fix's squared RMS joins
+    their running mean (sigma^2 its first member, so the scale starts where the told sigma puts it;
+    a mean over the last FIX_SCALE_FIXES once it holds that many). Those beyond the bound are NLoS
+    or outliers and do not count."""
+    if not _self_consistent(row, c, st):
+        return
+    n = min(st["n_fix_rms"] + 1, FIX_SCALE_FIXES)
+    st["fix_rms2"] += (row[R_FIX_RMS] * row[R_FIX_RMS] - st["fix_rms2"]) / n
+    st["n_fix_rms"] = n
 
 
 @kernel()
@@ -868,7 +899,7 @@ def initiate(row, dt, scene, model, c, f, out):
     fx, fy, rms = row[R_FIX_X], row[R_FIX_Y], row[R_FIX_RMS]
     fz, fz_var = row[R_FIX_Z], row[R_FIX_Z_VAR]
     enough = row[R_ENOUGH] > 0
-    consistent = _self_consistent(row, c)
+    consistent = _self_consistent(row, c, st)
     loose = False
     if not enough and _window_fix_agrees(row, c):
         # Ranges too sparse for a fix in the epoch window (one anchor a second, round robin):
@@ -1183,7 +1214,7 @@ def watch(row, nis, used, c, index, f):
     # policy that down-weights (robust) keeps its NIS small however far off it is, and after a
     # burst of long ranges the ranges that would pull it back look impossibly short.
     # (An ambiguous fix says nothing against the state: its mirror image may be where the robot is.)
-    consistent = _self_consistent(row, c)
+    consistent = _self_consistent(row, c, st)
     if consistent and row[R_ENOUGH] < 2:
         far = _fix_distance2(f.x, f.P, index, row[R_FIX_X], row[R_FIX_Y], row[R_FIX_RMS]) > FIX_FAR_D2
         st["fix_far"] = st["fix_far"] + 1 if far else 0
@@ -1390,6 +1421,7 @@ def run_chunk(streams, scene, predict, model, stages, cfg, f, out):
         if is_odo:
             odometry_event(row, dt, predict, c, f, out)
         elif _known_range(row, f.events):
+            fix_scale(row, c, st)
             if st["initialised"]:
                 range_update(row, dt, scene, predict, model, stages, c, f, out)
             else:

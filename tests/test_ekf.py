@@ -251,6 +251,26 @@ def test_initialisation_waits_for_a_self_consistent_fix() -> None:
     assert np.sqrt(np.mean(err**2)) < 0.05
 
 
+def test_a_sigma_told_four_times_too_large_does_not_let_an_nlos_fix_start_the_filter() -> None:
+    """Case C, seed 0: from 1.1 s one anchor's ranges run 1.4-2.2 m long behind the metal column, and
+    the epoch fixes with them have 0.45-0.76 m RMS - under the start's 3 sigma when sigma is told
+    20 cm (four times the truth). The fixes' own RMS scale (kernel.fix_scale: ~2 cm before then)
+    bounds them instead, so the start waits for a clean fix as when told the truth: the first state
+    within 10 cm of the truth, and learning sigma, the ATE within 1.25 x the told-truth run's (a
+    start from the NLoS fix, 1 m off, gave 5.8 x; held at 4 sigma, 5.2 x told-true)."""
+    rec = simulate_trajectory("case-c", 0, duration=60.0)
+    true = float(np.sqrt(rec.meta["range_variance"]))
+
+    def ate(res):
+        return float(np.sqrt(np.mean(np.sum(position_errors(rec, res) ** 2, axis=1))))
+
+    told = localize(rec, "gating", config=Config(sigma=true, learn_noise=True))
+    wide = localize(rec, "gating", config=Config(sigma=4 * true, learn_noise=True))
+    assert np.hypot(*position_errors(rec, wide)[0]) < 0.1
+    assert wide.events["reinitialisations"] == []
+    assert ate(wide) <= 1.25 * ate(told)
+
+
 def test_faults_are_handled(nominal_runs) -> None:
     rec = nominal_runs[1]
     r, o = rec.ranges, rec.odometry
