@@ -199,6 +199,9 @@ SIDE_RECENT = 5.0
 # guard for the arithmetic only (Config.mode_rate bounds them first, at about ln(1 / (rate dt))):
 # clamped at ln 1000 - 8, anchor-line seed 2 stayed 1-2 s on the wrong side unmarked.
 MODE_CLIP, MODE_LOGIT = 9.0, 30.0
+# ... and a range the filter finds implausible counts at least the outliers' density: one in ten
+# ranges spread over 30 m (the Hanyang runs' firmware outliers lie 7-19 m short).
+MODE_OUTLIER = 0.1 / 30.0
 
 # What a range did with the model's range offset (diagnostics ``offset``): the model has none; the
 # offset is closed (held at 0, out of the filter); it opened at this range; it is open and the range
@@ -806,32 +809,36 @@ def combine_modes(f):
 
 
 @kernel(inline=True)
-def _mode_loglik(x, P, scene, index, tag, slot, z, bias, R, use, frozen, f):
+def _mode_loglik(x, P, scene, index, tag, slot, z, bias, R, use, frozen, plausible, f):
     """One mode's range: its own prediction and innovation, its update where ``use``; returns its
-    innovation's log-likelihood, y^2 clipped at MODE_CLIP S (an outlier counts as a bounded miss)."""
+    innovation's log-likelihood. A range the filter finds plausible counts y^2 clipped at MODE_CLIP S
+    (an outlier a bounded miss); one it does not, the Gaussian's density or the outliers' (MODE_OUTLIER
+    per metre), whichever is larger: a range both modes miss moves neither, as a bounded miss would
+    not (the narrower mode would win it), and one the other mode explains weighs for that mode."""
     h = range_model(x, scene.anchors[slot], index, tag, f.H)
     S = innovation_variance(P, f.H, f.PHt) + R
     y = z - h - bias
     if use:
         update(x, P, y, f.H, f.PHt, S, R, f.work, frozen)
-    return -0.5 * (math.log(S) + min(y * y / S, MODE_CLIP))
+    if plausible:
+        return -0.5 * (math.log(S) + min(y * y / S, MODE_CLIP))
+    return max(-0.5 * (math.log(2.0 * math.pi * S) + y * y / S), math.log(MODE_OUTLIER))
 
 
 @kernel(inline=True)
 def mode_update(f, scene, index, tag, slot, z, bias, R, plausible, use, frozen):
     """One range of the two process-noise modes (an interacting multiple model, Blom & Bar-Shalom
-    1988): each mode's update (:func:`update`, where ``use``) and, where ``plausible`` (neither
-    impossibly short nor implausibly long; used or not: a steady filter gates the very ranges that
-    show it moving), the steady mode's posterior probability from the two innovation likelihoods;
-    then x and P are their mixture. (A lost filter's ranges are all implausible: were they weighed,
-    each a bounded miss for both modes, the narrower steady mode would win them.)"""
+    1988): each mode's update (:func:`update`, where ``use``) and the steady mode's posterior
+    probability from the two innovation likelihoods (:func:`_mode_loglik`; used or not: a steady
+    filter gates the very ranges that show it moving, and after a gap in the ranges the steady mode's
+    velocity may have carried the filter so far that they look impossibly short); then x and P are
+    their mixture."""
     st = f.state[0]
-    ll_move = _mode_loglik(f.x_moving, f.P_moving, scene, index, tag, slot, z, bias, R, use, frozen, f)
-    ll_steady = _mode_loglik(f.x_steady, f.P_steady, scene, index, tag, slot, z, bias, R, use, frozen, f)
-    if plausible:
-        steady = st["steady"]
-        logit = math.log(steady / (1.0 - steady)) + ll_steady - ll_move
-        st["steady"] = 1.0 / (1.0 + math.exp(-min(max(logit, -MODE_LOGIT), MODE_LOGIT)))
+    ll_move = _mode_loglik(f.x_moving, f.P_moving, scene, index, tag, slot, z, bias, R, use, frozen, plausible, f)
+    ll_steady = _mode_loglik(f.x_steady, f.P_steady, scene, index, tag, slot, z, bias, R, use, frozen, plausible, f)
+    steady = st["steady"]
+    logit = math.log(steady / (1.0 - steady)) + ll_steady - ll_move
+    st["steady"] = 1.0 / (1.0 + math.exp(-min(max(logit, -MODE_LOGIT), MODE_LOGIT)))
     combine_modes(f)
 
 

@@ -111,14 +111,17 @@ def filterpy_replay(rec: Recording, run: Result) -> tuple[np.ndarray, np.ndarray
                 h, H = range_model(kf.x, anchors[int(d["anchor_id"][i])], motion, tag[2], tag[:2])
                 y = d["range"][i] - h - d["bias_correction"][i]
                 S = (H @ kf.P @ H.T).item() + d["R"][i]
-                loglik.append(-0.5 * (np.log(S) + min(y * y / S, kernel.MODE_CLIP)))
+                if d["plausible"][i]:
+                    loglik.append(-0.5 * (np.log(S) + min(y * y / S, kernel.MODE_CLIP)))
+                else:  # at least the outliers' density
+                    loglik.append(max(-0.5 * (np.log(2 * np.pi * S) + y * y / S), np.log(kernel.MODE_OUTLIER)))
                 if d["used"][i] and offset == kernel.OFFSET_HELD:
                     kf.update_holding(y, H, d["R"][i], o)
                 elif d["used"][i]:  # closed, its gain is 0 as it is
                     kf.update(y, H, d["R"][i])
                 if offset == kernel.OFFSET_OPENED:  # after the update, at the mean the run found
                     kf.x[o], kf.P[o, o] = run.x[k, o], RANGE_OFFSET.prior_sd**2
-            if len(kfs) == 2 and d["plausible"][i]:  # the mode probabilities weigh it, used or not
+            if len(kfs) == 2:  # the mode probabilities weigh every range, used or not
                 logit = np.log(steady / (1 - steady)) + loglik[1] - loglik[0]
                 steady = 1 / (1 + np.exp(-np.clip(logit, -kernel.MODE_LOGIT, kernel.MODE_LOGIT)))
         x, P = _mixture(kfs, steady)

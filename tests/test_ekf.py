@@ -107,14 +107,18 @@ def test_the_process_noise_modes_match_filterpy(motion: str) -> None:
     """Without odometry the default's process noise has two modes (an interacting multiple model):
     one filterpy filter per mode, the mixing, mode probabilities and mixture in numpy
     (``reference.filterpy_replay``) give the run's states to 1e-9 - with the offset opened and moved,
-    ranges gated away (the modes still weigh them). A robot that drives straight and turns needs
-    both modes; the odometry models have none."""
+    ranges gated away, and an 8 s gap in the ranges after which they come impossibly short (the modes
+    still weigh them all, those by the outliers' density where it is larger: with them left out the
+    replay is 0.1-1.8 m off the run). A robot that drives straight and turns needs both modes; the
+    odometry models have none."""
     rec = simulate_trajectory("case-b", 3, duration=40.0, tags=THREE_TAGS if motion.startswith("cvturn") else None)
-    rec = replace(rec, odometry=None, ranges=rec.ranges.with_columns(range=rec.ranges.range + 0.15))
+    r = rec.ranges
+    kept = np.flatnonzero((r.t < 20.0) | (r.t > 28.0))
+    rec = replace(rec, odometry=None, ranges=r.select(kept).with_columns(range=r.range[kept] + 0.15))
     res = localize(rec, "gating", config=Config(motion=motion))
     assert res.modes is not None and res.modes.steady.name == res.motion.name
     d = res.diagnostics
-    assert np.sum(d["used"] == 0) > 10
+    assert np.sum(d["used"] == 0) > 10 and np.sum(d["plausible"] == 0) > 10
     if motion == "cv2d+offset":  # (the others' start takes longer to settle: no offset opens in 40 s)
         assert {kernel.OFFSET_MOVED, kernel.OFFSET_HELD} <= set(d["offset"])
     assert d["steady"].min() < 0.1 and d["steady"].max() > 0.9

@@ -232,7 +232,9 @@ def test_impossibly_short_ranges_in_a_row_mean_the_filter_is_lost(hanyang_dir) -
     in the steady mode, which carries the walking tag 28 m on, and every range after the gap comes
     metres short. No NLoS shortens a range and firmware outliers come alone, so eight impossibly short
     ranges in a row are a lost filter (kernel.watch): it restarts 0.6 s after the gap, where it took
-    1.2 s by the unused-range rule (ATE 1.63 m then, 0.51 m told 5 cm)."""
+    1.2 s by the unused-range rule (ATE 1.63 m then, 0.51 m told 5 cm). Until it does, those ranges
+    weigh the modes (kernel.mode_update: each mode's likelihood, at least the outliers' density),
+    and the moving mode's wider prediction takes over: ATE 1.03 m when they did not, 0.74 m."""
     from data.importers import import_hanyang
     from eval.platform_study import ate
     from localization.ekf import Config
@@ -241,7 +243,7 @@ def test_impossibly_short_ranges_in_a_row_mean_the_filter_is_lost(hanyang_dir) -
     res = localize(rec, "gating", config=Config(sigma=0.08))
     after_gap = [t for t in res.events["reinitialisations"] if t > 240.0]
     assert after_gap and after_gap[0] < 242.5, res.events["reinitialisations"]
-    assert ate(res, rec) < 1.2
+    assert ate(res, rec) < 0.85
 
 
 def test_labyrinth_default_finds_its_range_offset(labyrinth_dir) -> None:
