@@ -135,8 +135,8 @@ STATE_DTYPE = _aligned(
         ("nis_head", np.int64),
         ("nis_above", np.int64),
         ("fix_far", np.int64),
-        # The epoch fixes' own scale: the mean square RMS of the self-consistent ones, sigma^2 counting
-        # as one, over FIX_SCALE_FIXES at most (:func:`fix_scale`), and how many it holds.
+        # The epoch fixes' own scale: the running mean square RMS of the self-consistent ones, sigma^2
+        # counting as one, each weighing at least 1 / FIX_SCALE_FIXES (:func:`fix_scale`); their count.
         ("fix_rms2", np.float64),
         ("n_fix_rms", np.int64),
         ("unused", np.int64),  # ranges in a row not used
@@ -180,7 +180,7 @@ FIX_FAR_D2 = -2.0 * np.log(1e-3)
 LOST_VARIANCE = 100.0
 # ... or whose last SHORT_RUN ranges were all impossibly short (``watch``).
 SHORT_RUN = 8
-# The epoch fixes' RMS scale (fix_scale) is a mean over at most this many self-consistent fixes.
+# The epoch fixes' RMS scale (fix_scale) remembers about this many self-consistent fixes.
 FIX_SCALE_FIXES = 50
 # The start from ranges too sparse for an epoch's fix (``align_heading``): how many ranges it holds,
 # how many it needs, from how many anchors, over how much odometry travel [m].
@@ -871,8 +871,8 @@ def _consistent_rms(c, st):
 def fix_scale(row, c, st):
     """One range row's epoch fix on the fixes' RMS scale: a self-consistent fix's squared RMS joins
     their running mean (sigma^2 its first member, so the scale starts where the told sigma puts it;
-    a mean over the last FIX_SCALE_FIXES once it holds that many). Those beyond the bound are NLoS
-    or outliers and do not count."""
+    each new fix weighs 1 / FIX_SCALE_FIXES once it holds that many, a memory of about as many
+    fixes). Those beyond the bound are NLoS or outliers and do not count."""
     if not _self_consistent(row, c, st):
         return
     n = min(st["n_fix_rms"] + 1, FIX_SCALE_FIXES)
