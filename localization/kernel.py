@@ -872,12 +872,16 @@ def fix_scale(row, c, st):
     """One range row's epoch fix on the fixes' RMS scale: a self-consistent fix's squared RMS joins
     their running mean (sigma^2 its first member, so the scale starts where the told sigma puts it;
     each new fix weighs 1 / FIX_SCALE_FIXES once it holds that many, a memory of about as many
-    fixes). Those beyond the bound are NLoS or outliers and do not count."""
+    fixes). Those beyond the bound are NLoS or outliers and do not count. Returns whether the fix
+    is self-consistent: the one place a row's is decided, for the start and the watch. (The same
+    after its own update: a fix under the bound moves the scale towards its RMS, never the bound
+    below it.)"""
     if not _self_consistent(row, c, st):
-        return
+        return False
     n = min(st["n_fix_rms"] + 1, FIX_SCALE_FIXES)
     st["fix_rms2"] += (row[R_FIX_RMS] * row[R_FIX_RMS] - st["fix_rms2"]) / n
     st["n_fix_rms"] = n
+    return True
 
 
 @kernel()
@@ -888,13 +892,14 @@ def _window_fix_agrees(row, c):
 
 
 @kernel()
-def initiate(row, dt, scene, model, c, f, out):
+def initiate(row, consistent, dt, scene, model, c, f, out):
     """One range before the filter started: start, as a restart does, only from a self-consistent
     fix (four ranges of which one is an NLoS range give a fix metres off, and a heading from it that
     never recovers). A model without a heading starts once ``len(f.fixes)`` such fixes agree
     (:func:`_agreed_start`); one with a heading takes the first fix and, after ``init_distance`` of
     odometry travel (of the fixes' own, for a model whose heading no odometry drives) or
-    ``init_timeout`` standing still, the chord to the current one."""
+    ``init_timeout`` standing still, the chord to the current one. ``consistent``: whether the row's
+    epoch fix is self-consistent (:func:`fix_scale` decides it)."""
     st = f.state[0]
     t = row[R_T]
     needs_heading = model.index[I_HEADING] >= 0
@@ -906,7 +911,6 @@ def initiate(row, dt, scene, model, c, f, out):
     fx, fy, rms = row[R_FIX_X], row[R_FIX_Y], row[R_FIX_RMS]
     fz, fz_var = row[R_FIX_Z], row[R_FIX_Z_VAR]
     enough = row[R_ENOUGH] > 0
-    consistent = _self_consistent(row, c, st)
     loose = False
     if not enough and _window_fix_agrees(row, c):
         # Ranges too sparse for a fix in the epoch window (one anchor a second, round robin):
@@ -1055,9 +1059,9 @@ def _product(A, B, out):
 
 
 @kernel()
-def range_update(row, dt, scene, predict, model, stages, c, f, out):
+def range_update(row, consistent, dt, scene, predict, model, stages, c, f, out):
     """One range of a started filter, ``dt`` after its time: predict to it, weigh and gate it,
-    update, record it, and :func:`watch` for a lost filter."""
+    update, record it, and :func:`watch` for a lost filter (``consistent``: its epoch fix's verdict)."""
     st = f.state[0]
     t = row[R_T]
     index = model.index
@@ -1142,7 +1146,7 @@ def range_update(row, dt, scene, predict, model, stages, c, f, out):
         turn_to_mirror(f, scene)
     if c["learn_noise"]:
         learn_noise(f.anchors[slot], y, S0, sigma2, c)
-    watch(row, nis, use, c, index, f)
+    watch(row, consistent, nis, use, c, index, f)
     dg = out.diag[out.filled[1]]
     dg["t"], dg["slot"], dg["range"], dg["predicted"], dg["innovation"] = t, slot, z, h, y
     dg["S"], dg["nis"], dg["R"], dg["score"] = S, nis, R, row[R_SCORE]
@@ -1196,7 +1200,7 @@ def learn_noise(anchor, y, S0, sigma2, c):
 
 
 @kernel()
-def watch(row, nis, used, c, index, f):
+def watch(row, consistent, nis, used, c, index, f):
     """The divergence rule, on every range, used or gated (a lost filter gates everything away), with
     the R the policy chose: the filter is lost when most of the last ``divergence_window`` NIS lie
     above the bound while the ranges give a self-consistent fix, or when that many such fixes in a
@@ -1205,7 +1209,8 @@ def watch(row, nis, used, c, index, f):
     filter that explains none of them is lost whatever the fixes say; as is one whose position
     variance passes ``LOST_VARIANCE``. Lost, it starts again from scratch, as at the beginning - a
     fix, and a heading from the next metres of motion: resetting only the position keeps a heading
-    that may be half a turn off (a robot carried and turned), and a covariance that believes it."""
+    that may be half a turn off (a robot carried and turned), and a covariance that believes it.
+    ``consistent``: whether the row's epoch fix is self-consistent (:func:`fix_scale` decides it)."""
     st = f.state[0]
     window, bound = c["divergence_window"], c["nis_bound"]
     # The last ``window`` NIS in a ring, with a running count of those above the bound.
@@ -1221,7 +1226,6 @@ def watch(row, nis, used, c, index, f):
     # policy that down-weights (robust) keeps its NIS small however far off it is, and after a
     # burst of long ranges the ranges that would pull it back look impossibly short.
     # (An ambiguous fix says nothing against the state: its mirror image may be where the robot is.)
-    consistent = _self_consistent(row, c, st)
     if consistent and row[R_ENOUGH] < 2:
         far = _fix_distance2(f.x, f.P, index, row[R_FIX_X], row[R_FIX_Y], row[R_FIX_RMS]) > FIX_FAR_D2
         st["fix_far"] = st["fix_far"] + 1 if far else 0
@@ -1428,9 +1432,9 @@ def run_chunk(streams, scene, predict, model, stages, cfg, f, out):
         if is_odo:
             odometry_event(row, dt, predict, c, f, out)
         elif _known_range(row, f.events):
-            fix_scale(row, c, st)
+            consistent = fix_scale(row, c, st)
             if st["initialised"]:
-                range_update(row, dt, scene, predict, model, stages, c, f, out)
+                range_update(row, consistent, dt, scene, predict, model, stages, c, f, out)
             else:
-                initiate(row, dt, scene, model, c, f, out)
+                initiate(row, consistent, dt, scene, model, c, f, out)
     return i, j
