@@ -49,6 +49,13 @@ def real(lo: float | None = None, hi: float | None = None, open_lo: bool = False
     return parse
 
 
+def sigma_band(text: str) -> float:
+    """``--sigma-band``: a factor of at least 1, or ``inf`` (the told sigma always stands)."""
+    if text.strip().lower() in ("inf", "infinity"):
+        return math.inf
+    return real(1.0, 1e6)(text)
+
+
 def _bound(v: float | None) -> str:
     return "-inf" if v is None else f"{v:g}"
 

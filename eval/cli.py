@@ -30,6 +30,7 @@ from eval.arguments import (
     registered_paths,
     rerun_args,
     seed_range,
+    sigma_band,
 )
 
 # -- data --------------------------------------------------------------------------------------------
@@ -249,10 +250,17 @@ def _localize_args(s: argparse.ArgumentParser) -> None:
     s.add_argument(
         "--sigma",
         type=real(0.0, 100.0, open_lo=True),
-        help="range std [m] (default: the recording's); with --learn-sigma, where each anchor's learned std starts",
+        help="range std [m] the run is told (default: the recording's): it goes on it while the log agrees "
+        "(--sigma-band), and each anchor's learned std starts there",
     )
     s.add_argument(
-        "--learn-sigma", action="store_true", help="learn each anchor's range std from the innovations as the run goes"
+        "--sigma-band",
+        type=sigma_band,
+        help="the told std stands while the std the anchors' innovations show agrees with it within this factor, "
+        "and the run goes on each anchor's learned std once it does not (default: the filter's; inf: always as told)",
+    )
+    s.add_argument(
+        "--learn-sigma", action="store_true", help="go on each anchor's learned range std from the first range"
     )
     s.add_argument(
         "--no-steady-mode",
@@ -310,7 +318,10 @@ def _localize(args: argparse.Namespace) -> None:
 
         det = EPSNoDe.load(args.model)
     policy = args.policy or (det.default_policy if det is not None else "gating")
-    config = Config(sigma=args.sigma, motion=args.motion, learn_noise=args.learn_sigma, q_modes=not args.no_steady_mode)
+    band = {} if args.sigma_band is None else {"sigma_band": args.sigma_band}
+    config = Config(
+        sigma=args.sigma, motion=args.motion, learn_noise=args.learn_sigma, q_modes=not args.no_steady_mode, **band
+    )
     mode, target = _rerun_mode(args)
     follow = Follow(idle_s=args.idle) if args.follow else None
     view = None
@@ -339,6 +350,7 @@ def _localize(args: argparse.Namespace) -> None:
     )
     skipped = {k: ev[k] for k in SKIPPED_EVENTS if ev[k]}
     print(msg + (f"; skipped {skipped}" if skipped else ""))
+    print(f"range sigma: {s.sigma_verdict}")
     if s.estimated:
         print("estimated: " + estimated_text(s.estimated))
     if s.ate is not None:

@@ -4,19 +4,23 @@
 
 For each scenario (``nominal``, ``case-c`` and a generated tuning room) and seed, one simulated
 trajectory; the default filter (``gating``, the ``auto`` motion model) runs told ``f`` x the
-recording's true sigma for every ``f`` in :data:`FACTORS`, with each anchor's noise learned from the
-log (``Config.learn_noise``, ``--learn-sigma``) and held as told (the default). Per scenario, factor and way, the
-table gives the ATE over the same way's ATE told the true sigma (median and worst over seeds) and
-the share of time the 2-D NEES is in its 95 % band (median). Then the real logs of
-``../shared/data`` (where present: Labyrinth and the four Hanyang runs), told their own sigma,
-both ways, with each anchor's learned sigma at the end and how its ranges less the true distances
-scatter and grow with the distance. Writes ``DIR/noise.json`` and ``DIR/noise.md``.
+recording's true sigma for every ``f`` in :data:`FACTORS`, each of :data:`WAYS`: the default (the
+told sigma while the log agrees with it within ``Config.sigma_band``, the learned one once it does
+not), each anchor's noise learned from the first range (``Config.learn_noise``, ``--learn-sigma``)
+and held as told (``sigma_band`` inf). Per scenario, factor and way, the table gives the ATE over the
+same way's ATE told the true sigma (median and worst over seeds), the share of time the 2-D NEES is
+in its 95 % band (median) and, for the default, in how many seeds the log overruled the told sigma.
+Then the real logs of ``../shared/data`` (where present: Labyrinth and the four Hanyang runs), told
+their own sigma, each way, with the default's verdict, each anchor's learned sigma at the end and
+how its ranges less the true distances scatter and grow with the distance. Writes
+``DIR/noise.json`` and ``DIR/noise.md``.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import math
 from pathlib import Path
 
 import numpy as np
@@ -40,15 +44,20 @@ REAL = {"labyrinth": ("labyrinth", "labyrinth")} | {
 }
 SCENARIOS = ("nominal", "case-c", "generate:1003")  # a tuning room (rooms-tuning.toml: 1000-1009)
 POLICY = "gating"
+# Each way's settings beside the told sigma: the default, learned from the first range, held as told.
+WAYS = {"default": {}, "learned": {"learn_noise": True}, "as told": {"sigma_band": math.inf}}
 
 
-def one_run(rec, sigma: float, learn: bool) -> dict:
-    res = run(rec, POLICY, config=Config(sigma=sigma, learn_noise=learn))
+def one_run(rec, sigma: float, way: str) -> dict:
+    res = run(rec, POLICY, config=Config(sigma=sigma, **WAYS[way]))
     traj = Trajectory(res.t, res.position[:, :2], res.heading, res.position_cov)
     dg = res.diagnostics
     m = run_metrics(rec, traj, dg["nis"][dg["used"] == 1])
     last = [dg["sigma"][dg["anchor_id"] == i][-1] for i in rec.anchor_ids if np.any(dg["anchor_id"] == i)]
-    return {"ate": m["ate"]["rmse"], "nees_in_band": m["consistency"]["nees_in_band"], "sigma_end": last}
+    return {
+        "ate": m["ate"]["rmse"], "nees_in_band": m["consistency"]["nees_in_band"], "sigma_end": last,
+        "verdict": res.sigma_verdict, "overruled": not res.sigma_verdict.startswith("as told"),
+    }  # fmt: skip
 
 
 def range_error_profile(rec) -> dict:
@@ -71,12 +80,11 @@ def study(seeds: list[int], duration: float) -> list[dict]:
         for seed in seeds:
             rec = simulate_trajectory(scenario, seed, duration=duration)
             true = range_sigma(rec.meta)
-            for learn in (True, False):
+            for way in WAYS:
                 for f in FACTORS:
-                    rows.append({"scenario": scenario, "seed": seed, "factor": f, "learned": learn}
-                                | one_run(rec, f * true, learn))  # fmt: skip
-                    print(f"{scenario} seed {seed} x{f} {'learned' if learn else 'as told'}: "
-                          f"ATE {rows[-1]['ate']:.3f} m", flush=True)  # fmt: skip
+                    rows.append({"scenario": scenario, "seed": seed, "factor": f, "way": way}
+                                | one_run(rec, f * true, way))  # fmt: skip
+                    print(f"{scenario} seed {seed} x{f} {way}: ATE {rows[-1]['ate']:.3f} m", flush=True)
     return rows
 
 
@@ -90,42 +98,49 @@ def real_logs() -> list[dict]:
             continue
         rec = IMPORTERS[importer](SHARED / where)
         profile = range_error_profile(rec)
-        for learn in (True, False):
-            rows.append({"recording": name, "learned": learn} | one_run(rec, range_sigma(rec.meta), learn) | profile)
+        for way in WAYS:
+            rows.append({"recording": name, "way": way} | one_run(rec, range_sigma(rec.meta), way) | profile)
     return rows
 
 
 def real_table(rows: list[dict]) -> str:
     out = [
-        "| recording | learned: ATE [m] | NEES in band | as told: ATE [m] | NEES in band"
-        " | learned sigma, each anchor [cm] | ranges less the truth: scatter [cm] | and their slope [cm/m] |",
-        "|---|---|---|---|---|---|---|---|",
-    ]
+        "| recording | " + " | ".join(f"{w}: ATE [m] | NEES in band" for w in WAYS)
+        + " | the default's range sigma | learned sigma, each anchor [cm] | ranges less the truth: scatter [cm]"
+        " | and their slope [cm/m] |",
+        "|---|" + "---|---|" * len(WAYS) + "---|---|---|---|",
+    ]  # fmt: skip
     for name in dict.fromkeys(r["recording"] for r in rows):
-        ways = {r["learned"]: r for r in rows if r["recording"] == name}
-        cells = [f"{r['ate']:.3f} | {r['nees_in_band']:.2f}" for r in (ways[True], ways[False])]
-        cells += [" / ".join(f"{100 * v:.1f}" for v in ways[True][k]) for k in ("sigma_end", "truth_sd", "truth_slope")]
+        ways = {r["way"]: r for r in rows if r["recording"] == name}
+        cells = [f"{ways[w]['ate']:.3f} | {ways[w]['nees_in_band']:.2f}" for w in WAYS]
+        cells.append(ways["default"]["verdict"])
+        for k in ("sigma_end", "truth_sd", "truth_slope"):
+            cells.append(" / ".join(f"{100 * v:.1f}" for v in ways["learned"][k]))
         out.append(f"| {name} | " + " | ".join(cells) + " |")
     return "\n".join(out) + "\n"
 
 
 def table(rows: list[dict]) -> str:
-    """One line per scenario and factor: both ways' ATE ratio to told-true, and NEES in band."""
+    """One line per scenario and factor: each way's ATE ratio to told-true and NEES in band, and in how
+    many seeds the default went on the learned sigma."""
     out = [
-        "| scenario | told / true sigma | learned: ATE / told true (median, worst) | learned: NEES in band"
-        " | as told: ATE / told true (median, worst) | as told: NEES in band |",
-        "|---|---|---|---|---|---|",
-    ]
+        "| scenario | told / true sigma | "
+        + " | ".join(f"{w}: ATE / told true (median, worst) | NEES in band" for w in WAYS)
+        + " | default: seeds overruled |",
+        "|---|---|" + "---|---|" * len(WAYS) + "---|",
+    ]  # fmt: skip
     for scenario in dict.fromkeys(r["scenario"] for r in rows):
         for f in FACTORS:
             cells = []
-            for learn in (True, False):
-                same = [r for r in rows if (r["scenario"], r["learned"]) == (scenario, learn)]
+            for way in WAYS:
+                same = [r for r in rows if (r["scenario"], r["way"]) == (scenario, way)]
                 mine = [r for r in same if r["factor"] == f]
                 ref = {r["seed"]: r["ate"] for r in same if r["factor"] == 1.0}
                 ratio = np.array([r["ate"] / ref[r["seed"]] for r in mine])
                 band = np.median([r["nees_in_band"] for r in mine])
                 cells += [f"{np.median(ratio):.3f}, {ratio.max():.3f}", f"{band:.2f}"]
+            mine = [r for r in rows if (r["scenario"], r["way"], r["factor"]) == (scenario, "default", f)]
+            cells.append(f"{sum(r['overruled'] for r in mine)} of {len(mine)}")
             out.append(f"| {scenario} | {f:g} | " + " | ".join(cells) + " |")
     return "\n".join(out) + "\n"
 

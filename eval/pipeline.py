@@ -87,7 +87,8 @@ class StreamSummary:
     motion_reason: str = ""  # why the motion model (``Run.motion_reason``: auto's rule, or "as asked")
     warnings: list[str] = field(default_factory=list)  # what the user must know of the run (``Run.warnings``)
     start: np.ndarray | None = None  # the first state's x, y, heading and t
-    sigma: float = float("nan")  # the range std the run assumed [m]
+    sigma: float = float("nan")  # the range std the run was told [m]
+    sigma_verdict: str = ""  # which range std the run went on and why (``Localizer.sigma_verdict``)
 
 
 def localize_files(
@@ -188,6 +189,7 @@ def localize_files(
         estimated=r.localizer.estimates(),
         start=start,
         sigma=r.sigma,
+        sigma_verdict=r.localizer.sigma_verdict(),
         motion_reason=r.motion_reason,
         warnings=list(r.warnings),
     )

@@ -92,10 +92,18 @@ class Config:
     offset_span: float = 3.0
     offset_settled: float = 0.01
     offset_outlier: float = 9.0
-    # learn_noise: each anchor's range variance is learned from the innovations (kernel.learn_noise),
-    # starting from sigma^2 as if noise_prior_ranges ranges had shown it, over a window of noise_window
-    # ranges, each innovation clipped at noise_clip sqrt(S). Off, R's nominal part is sigma^2. Off by
-    # default: on real logs it costs accuracy (Labyrinth 0.093 -> 0.108 m; eval/docs/results.md).
+    # Each anchor's range variance is learned from the innovations (kernel.learn_noise), starting
+    # from sigma^2 as if noise_prior_ranges ranges had shown it, over a window of noise_window ranges,
+    # each innovation clipped at noise_clip sqrt(S). The run goes on the told sigma while the log
+    # agrees with it (kernel.sigma_verdict: the learned white std no larger than sigma_band x told,
+    # the long-run std no smaller than told / sigma_band_large; before the start, the
+    # epoch fixes' scale no larger: kernel.fix_verdict), and on the learned variances once it does
+    # not; sigma_band inf: always as told. learn_noise: on the learned ones from the first range
+    # (on real logs that costs: Labyrinth 0.093 -> 0.108 m). sigma_band 1.3 chosen on the noise
+    # study's seeds 0-2 (the told sigma 0.25-4 x the recording's; the logs' readings at each) and the
+    # real logs (eval/docs/results.md).
+    sigma_band: float = 1.3
+    sigma_band_large: float = 1.5
     learn_noise: bool = False
     noise_prior_ranges: float = 10.0
     noise_window: float = 100.0
@@ -141,7 +149,8 @@ class Result:
     diagnostics: dict[str, np.ndarray]
     events: dict = field(default_factory=dict)
     kind: np.ndarray | None = None  # per state: 0 after an odometry prediction, 1 after a range update
-    sigma: float = float("nan")  # the range std the filter assumed [m] (the nominal R is its square)
+    sigma: float = float("nan")  # the range std the filter was told [m]
+    sigma_verdict: str = ""  # which range std it went on, and why (``Localizer.sigma_verdict``)
     # Each start of the filter: (t, x, P) before its first range (a start after the first is a
     # re-initialisation); where the process noise has two modes, what they are.
     starts: list = field(default_factory=list)
@@ -231,6 +240,8 @@ class Localizer:
             "sigma": sigma,
             "offset_prior": RANGE_OFFSET.prior_sd**2,
             "noise_forget": 1.0 - 1.0 / max(cfg.noise_window, 1.0),
+            # (the noise is learned wherever the told sigma may be overruled)
+            "learn_noise": cfg.learn_noise or bool(np.isfinite(cfg.sigma_band)),
             "heading_from_fixes": motion.heading_from_fixes,
             # A fix from several tags' ranges lands anywhere among them (the largest lever arm squared).
             "tag_spread2": float(np.max(np.sum(self.tags[:, :2] ** 2, axis=1))),
@@ -251,7 +262,7 @@ class Localizer:
         self.scene = compiled.Scene(self.anchors, self.tags, grid, var, geo, J, b)
         self.filter = compiled.new_filter(
             motion.dim, len(self.anchors), cfg.divergence_window, cfg.init_fixes, sigma, cfg.noise_prior_ranges,
-            self._model, cfg.steady_q,
+            self._model, cfg.steady_q, cfg.learn_noise,
         )  # fmt: skip
         # Each start: its time, state and covariance (a start after the first is a re-initialisation).
         self.starts: list[tuple[float, np.ndarray, np.ndarray]] = []
@@ -309,14 +320,39 @@ class Localizer:
         return {"steady mode probability": (float(self._state["steady"]), float("nan"))}
 
     def learned_sigmas(self) -> dict[str, tuple[float, float]]:
-        """Each anchor's range std learned so far, and its sd (from the inverse-gamma posterior's
-        effective count of ranges, 2 alpha: sd(sigma) ~ sigma / sqrt(4 alpha)); none if not learned."""
+        """Each anchor's range std learned so far (whether the run went on it or not: :meth:`sigma_verdict`),
+        and its sd (from the inverse-gamma posterior's effective count of ranges, 2 alpha: sd(sigma) ~
+        sigma / sqrt(4 alpha)); none if not learned (``sigma_band`` inf)."""
         if not self._cfg["learn_noise"][0]:
             return {}
         a = self.filter.anchors
         sigma = np.sqrt(a["noise_beta"] / a["noise_alpha"])
         sd = sigma / np.sqrt(4.0 * a["noise_alpha"])
         return {f"sigma {i} [m]": (float(v), float(e)) for i, v, e in zip(self.anchor_ids, sigma, sd, strict=True)}
+
+    def sigma_verdict(self) -> str:
+        """Which range sigma the run went on and why, in one line (``Config.sigma_band``)."""
+        told = float(self._cfg["sigma"][0])
+        verdict, since = int(self._state["sigma_verdict"]), float(self._state["t_sigma_verdict"])
+        if not self._cfg["learn_noise"][0]:
+            return f"as told, {100 * told:.1f} cm (sigma_band inf)"
+        a = self.filter.anchors
+        white, long_run = compiled.pooled_sigma.py_func(a, False), compiled.pooled_sigma.py_func(a, True)
+        seen = f"the log's: white {100 * white:.1f} cm, long-run {100 * long_run:.1f} cm"
+        if verdict == compiled.SIGMA_TOLD:
+            band, large = float(self._cfg["sigma_band"][0]), float(self._cfg["sigma_band_large"][0])
+            return f"as told, {100 * told:.1f} cm ({seen}; within {band:g} x, / {large:g})"
+        if verdict == compiled.SIGMA_LEARNED:
+            return f"learned from the first range (--learn-sigma; {seen})"
+        read = 100 * float(self._state["sigma_verdict_read"])
+        band, large = float(self._cfg["sigma_band"][0]), float(self._cfg["sigma_band_large"][0])
+        reading = {
+            compiled.SIGMA_TOO_SMALL: f"too small: the white std read {read:.1f} cm, over {band:g} x it",
+            compiled.SIGMA_FIXES_TOO_SMALL: f"too small: the epoch fixes' scale read {read:.1f} cm, over {band:g} x it",
+            compiled.SIGMA_TOO_LARGE: f"too large: the long-run std read {read:.1f} cm, under it / {large:g}",
+        }[verdict]
+        why = f"the told {100 * told:.1f} cm {reading}"
+        return f"learned from t={since:.2f} s, {why} (at the end, {seen})"
 
     @property
     def events(self) -> dict:
@@ -470,7 +506,7 @@ class Run:
         modes = NoiseModes(self.motion.scaled_noise(self.cfg.steady_q), self.cfg.mode_rate)
         return Result(
             t, x, P, position, heading, self.motion, diagnostics, self.events, kind, self.sigma,
-            list(self.localizer.starts), modes if self.localizer.has_modes else None,
+            self.localizer.sigma_verdict(), list(self.localizer.starts), modes if self.localizer.has_modes else None,
         )  # fmt: skip
 
 

@@ -18,8 +18,9 @@ Soup splits a tracker:
   (:func:`offset_range`);
 - :func:`mix_modes` and :func:`mode_update`: where the process noise has two modes (moving and
   steady), the interacting multiple model's mixing, per-mode updates and mode probabilities;
-- :func:`nominal_variance` and :func:`learn_noise`: each anchor's range variance, as told or
-  learned from its innovations;
+- :func:`nominal_variance`, :func:`learn_noise` and :func:`sigma_verdict`: each anchor's range
+  variance, learned from its innovations, and whether the run goes on the told sigma or on the
+  learned one (:func:`fix_verdict` before the start, from the epoch fixes);
 - :func:`watch`: detect a lost filter and send it back to :func:`initiate`.
 
 The motion model comes in as its compiled prediction (``localization.models.predict_signature``)
@@ -139,6 +140,11 @@ STATE_DTYPE = _aligned(
         # counting as one, each weighing at least 1 / FIX_SCALE_FIXES (:func:`fix_scale`); their count.
         ("fix_rms2", np.float64),
         ("n_fix_rms", np.int64),
+        # Whether the run goes on the told sigma or the learned one (a ``SIGMA_*`` code: sigma_verdict,
+        # fix_verdict), since when, and the std that decided it.
+        ("sigma_verdict", np.int64),
+        ("t_sigma_verdict", np.float64),
+        ("sigma_verdict_read", np.float64),
         ("unused", np.int64),  # ranges in a row not used
         ("short_run", np.int64),  # ranges in a row impossibly short
         # The range offset: open, the value it opens at, its evidence's first range (NaN: none).
@@ -152,9 +158,14 @@ STATE_DTYPE = _aligned(
     ]
 )
 # Per anchor: its range variance learned from the innovations (:func:`learn_noise`: the inverse-gamma
-# posterior's shape and scale), and the closed range offset's evidence (:func:`offset_range`: the
-# count, sum and sum of squares of its inlying innovations).
-ANCHOR_DTYPE = _aligned(_records("noise_alpha", "noise_beta", "offset_n", "offset_sum", "offset_sumsq"))
+# posterior's shape and scale), how its inlying innovations correlate from one range to the next (the
+# last one normalised, NaN: none; the forgetting sums of its squares and of its products with the
+# previous), and the closed range offset's evidence (:func:`offset_range`: the count, sum and sum of
+# squares of its inlying innovations).
+ANCHOR_DTYPE = _aligned(
+    _records("noise_alpha", "noise_beta", "noise_last", "noise_c0", "noise_c1")
+    + _records("offset_n", "offset_sum", "offset_sumsq")
+)
 # The rows skipped, by why; then what else the filter counts (turns to the mirror image, side_evidence).
 SKIPPED_EVENTS = (
     *"unknown_anchor nonfinite_range time_backwards nonfinite_odometry impossible_short_range".split(),
@@ -167,7 +178,7 @@ CONFIG_DTYPE = _aligned(
     _records(*"init_distance init_timeout divergence_fraction nis_bound sigma init_spread short_sigmas".split())
     + _records(*"short_floor init_window_rms offset_open offset_span offset_settled offset_outlier".split())
     + _records("long_sigmas", "long_floor")
-    + _records("offset_prior", "noise_forget", "noise_clip", "noise_prior_ranges")
+    + _records("offset_prior", "noise_forget", "noise_clip", "noise_prior_ranges", "sigma_band", "sigma_band_large")
     + _records("init_sure_wait", "tag_spread2", "mode_rate")
     + [("divergence_window", np.int64), ("learn_noise", np.bool_), ("heading_from_fixes", np.bool_)]
     + [("q_modes", np.bool_)]
@@ -182,6 +193,17 @@ LOST_VARIANCE = 100.0
 SHORT_RUN = 8
 # The epoch fixes' RMS scale (fix_scale) remembers about this many self-consistent fixes.
 FIX_SCALE_FIXES = 50
+# The run's range sigma (``sigma_verdict``): as told; learned because the innovations show the told
+# one too small or too large, or the epoch fixes before the start too small (``fix_verdict``); or
+# learned from the start (``Config.learn_noise``).
+SIGMA_TOLD, SIGMA_TOO_SMALL, SIGMA_TOO_LARGE, SIGMA_LEARNED, SIGMA_FIXES_TOO_SMALL = 0, 1, 2, 3, 4
+# An innovation inlies for the correlation (:func:`learn_noise`) within INLIER sqrt(S); the
+# correlation starts at 0 as if CORRELATION_PRIOR pairs had shown it, and reads at most RHO_MAX (a
+# long-run variance of at most 9 white ones).
+INLIER, CORRELATION_PRIOR, RHO_MAX = 2.0, 10.0, 0.8
+# Before the start, the fixes overrule a told sigma too small (:func:`fix_verdict`) once the scale
+# holds this many of them.
+VERDICT_FIXES = 5
 # The start from ranges too sparse for an epoch's fix (``align_heading``): how many ranges it holds,
 # how many it needs, from how many anchors, over how much odometry travel [m].
 ALIGN_RANGES, ALIGN_MIN, ALIGN_ANCHORS, ALIGN_TRAVEL = 40, 8, 3, 1.5
@@ -284,15 +306,19 @@ def new_filter(
     prior_ranges: float,
     model: Model,
     steady_q: float = 1.0,
+    learned: bool = False,
 ) -> Filter:
     """A filter that has seen nothing: standing still, with some doubt about the odometry input,
-    each anchor's range variance sigma^2 as if ``prior_ranges`` ranges had shown it, and the model's
-    process noise as told (and ``steady_q`` of it in the steady mode)."""
+    each anchor's range variance sigma^2 as if ``prior_ranges`` ranges had shown it (the run on the
+    told sigma, or on the learned one from the start where ``learned``), and the model's process
+    noise as told (and ``steady_q`` of it in the steady mode)."""
     anchors = np.zeros(n_anchors, ANCHOR_DTYPE)
     forget_noise.py_func(anchors, prior_ranges, sigma)
     state = np.zeros(1, STATE_DTYPE)
     state["t_now"] = -np.inf
     state["fix_rms2"], state["n_fix_rms"] = sigma * sigma, 1
+    state["sigma_verdict"] = SIGMA_LEARNED if learned else SIGMA_TOLD
+    state["t_sigma_verdict"] = -np.inf if learned else np.nan
     state["initialised_at"] = state["offset_t0"] = state["t_wait"] = state["t_moved"] = np.nan
     state["steady"] = 0.5
     state["side_open"] = True
@@ -1082,7 +1108,7 @@ def range_update(row, consistent, dt, scene, predict, model, stages, c, f, out):
     S0 = innovation_variance(f.P, f.H, f.PHt)
     y0 = z - h
     bias = row[R_BIAS]
-    sigma2 = nominal_variance(f.anchors[slot], c)
+    sigma2 = nominal_variance(f.anchors[slot], c, st["sigma_verdict"])
     # A nominal range's variance: the anchor's sigma^2, and with ``map-var`` the map's variance at
     # the tag's place (its whole bias spread where the survey never went).
     nominal = sigma2
@@ -1122,7 +1148,10 @@ def range_update(row, consistent, dt, scene, predict, model, stages, c, f, out):
     # The mirror image's evidence from the ranges the filter takes (an NLoS range it gates away can
     # favour either side); a turn to it follows this range's update.
     twin = scene.mirror_J.shape[0] > 0
-    turn = twin and use and side_evidence(f, scene, index, scene.tags[tag], scene.anchors[slot], y, S0 + nominal)
+    # (weighed against the told sigma, as the offset is: a learned R smaller than it would make the
+    # side sure on fewer ranges, and anchor-line seed 6 sure of the wrong one)
+    told = nominal - sigma2 + c["sigma"] * c["sigma"]
+    turn = twin and use and side_evidence(f, scene, index, scene.tags[tag], scene.anchors[slot], y, S0 + told)
     if use:
         # (The offset's evidence is weighed against the told sigma: a learned R holds the offset too.)
         offset = offset_range(f, index, slot, c, t, y, S0, c["sigma"] * c["sigma"])
@@ -1145,7 +1174,12 @@ def range_update(row, consistent, dt, scene, predict, model, stages, c, f, out):
     if turn:
         turn_to_mirror(f, scene)
     if c["learn_noise"]:
-        learn_noise(f.anchors[slot], y, S0, sigma2, c)
+        # (Told too large, the gate is wider than the ranges: what it refuses is NLoS, whose
+        # persistent excess would inflate the long-run variance the run now goes on.)
+        if use or st["sigma_verdict"] != SIGMA_TOO_LARGE:
+            learn_noise(f.anchors[slot], y, S0, c)
+        if st["sigma_verdict"] == SIGMA_TOLD:
+            sigma_verdict(f, c, t, modes)
     watch(row, consistent, nis, use, c, index, f)
     dg = out.diag[out.filled[1]]
     dg["t"], dg["slot"], dg["range"], dg["predicted"], dg["innovation"] = t, slot, z, h, y
@@ -1162,41 +1196,131 @@ def range_update(row, consistent, dt, scene, predict, model, stages, c, f, out):
 
 
 @kernel()
-def nominal_variance(anchor, c):
-    """The range variance of a nominal range of this anchor: learned (:func:`learn_noise`) or as told."""
-    if c["learn_noise"]:
-        return anchor["noise_beta"] / anchor["noise_alpha"]
-    return c["sigma"] * c["sigma"]
+def nominal_variance(anchor, c, verdict):
+    """The range variance of a nominal range of this anchor: as told, or learned (:func:`learn_noise`)
+    once the log has overruled the told sigma (``verdict``: :func:`sigma_verdict`) - as far from the
+    told one as the log demands, no further: the nearer of its two readings, the white variance where
+    the told sigma is too small (the long-run one is larger still), the long-run one where it is too
+    large (the white one is smaller still)."""
+    if verdict == SIGMA_TOLD:
+        return c["sigma"] * c["sigma"]
+    white = anchor["noise_beta"] / anchor["noise_alpha"]
+    return white * long_run_factor(anchor) if verdict == SIGMA_TOO_LARGE else white
 
 
 @kernel()
 def forget_noise(anchors, prior_ranges, sigma):
     """Every anchor's learned range variance at its prior, sigma^2 as if ``prior_ranges`` ranges had
-    shown it: at the start, and when the range offset opens (the innovations before it carried it)."""
+    shown it, and its innovations' correlation at 0: at the start, and when the range offset opens
+    (the innovations before it carried it)."""
     for a in range(anchors.shape[0]):
         anchors[a]["noise_alpha"] = 0.5 * prior_ranges
         anchors[a]["noise_beta"] = 0.5 * prior_ranges * sigma * sigma
+        anchors[a]["noise_last"], anchors[a]["noise_c0"], anchors[a]["noise_c1"] = np.nan, CORRELATION_PRIOR, 0.0
 
 
 @kernel()
-def learn_noise(anchor, y, S0, sigma2, c):
+def learn_noise(anchor, y, S0, c):
     """One range's evidence on its anchor's range variance R: the variational-Bayes adaptive Kalman
     filter's step for a scalar measurement (Sarkka & Nummenmaa 2009, one iteration). R's posterior
     is inverse-gamma (alpha, beta), R = beta / alpha; each range first forgets (alpha and beta times
     ``noise_forget``, a window of 1 / (1 - forget) ranges), then adds half a range's worth: alpha +=
     1/2, beta += (e^2 + H P+ H^T) / 2, with e = y R / S the post-fit residual and H P+ H^T = S0 R / S
-    under the nominal R (S = S0 + R). The innovation is first clipped at ``noise_clip`` sqrt(S): an
-    NLoS range or a gross outlier moves R by a bounded step, where its square would set R alone.
-    Every range teaches, used or not - a gate that believes R too small rejects the very ranges that
-    would show it.
+    under the learned R (S = S0 + R) - whether the run goes on it or on the told sigma: the estimate
+    is the one a filter on the learned R would make, so that a told sigma can be judged against it
+    (:func:`sigma_verdict`). The innovation is first clipped at ``noise_clip`` sqrt(S): an NLoS range
+    or a gross outlier moves R by a bounded step, where its square would set R alone. Every range
+    teaches, used or not - a gate that believes R too small rejects the very ranges that would show it.
+
+    Then how the anchor's innovations correlate from one range to the next: of consecutive inlying
+    ones (within INLIER sqrt(S), normalised by it; NLoS excursions are not the ranges' scatter), the
+    forgetting sums of u^2 and u u_prev, from CORRELATION_PRIOR pairs of no correlation
+    (:func:`long_run_factor` reads them).
     """
-    S = S0 + sigma2
+    R = anchor["noise_beta"] / anchor["noise_alpha"]
+    S = S0 + R
     bound = c["noise_clip"] * c["noise_clip"] * S
     y2 = min(y * y, bound)
-    k = sigma2 / S
+    k = R / S
     forget = c["noise_forget"]
     anchor["noise_alpha"] = forget * anchor["noise_alpha"] + 0.5
     anchor["noise_beta"] = forget * anchor["noise_beta"] + 0.5 * (y2 * k * k + S0 * k)
+    u = y / math.sqrt(S)
+    if abs(u) > INLIER:
+        anchor["noise_last"] = np.nan
+        return
+    if not math.isnan(anchor["noise_last"]):
+        anchor["noise_c0"] = forget * anchor["noise_c0"] + u * u
+        anchor["noise_c1"] = forget * anchor["noise_c1"] + u * anchor["noise_last"]
+    anchor["noise_last"] = u
+
+
+@kernel()
+def long_run_factor(anchor):
+    """The anchor's long-run range variance over its white one, (1 + rho) / (1 - rho), with rho the
+    lag-one correlation of its inlying innovations (0 to RHO_MAX): errors that persist from range to
+    range (multipath along a path, a slowly moving bias) do not average away as white ones do."""
+    rho = min(max(anchor["noise_c1"] / anchor["noise_c0"], 0.0), RHO_MAX)
+    return (1.0 + rho) / (1.0 - rho)
+
+
+@kernel()
+def pooled_sigma(anchors, long_run):
+    """The anchors' learned range std, pooled (the geometric mean): white, or long-run (each white
+    variance times its :func:`long_run_factor`)."""
+    total = 0.0
+    for a in range(anchors.shape[0]):
+        v = anchors[a]["noise_beta"] / anchors[a]["noise_alpha"]
+        if long_run:
+            v *= long_run_factor(anchors[a])
+        total += math.log(v)
+    return math.exp(0.5 * total / anchors.shape[0])
+
+
+@kernel()
+def sigma_verdict(f, c, t, modes):
+    """Whether the log has overruled the told sigma, after one more range: the run goes on as told
+    while the anchors' learned std agrees with it - the white std no larger than ``sigma_band`` x
+    told, and the long-run std no smaller than told / ``sigma_band_large`` (two one-sided tests, each
+    on the reading the other failure cannot fake: persistent errors make the long-run std the larger,
+    and a told sigma is only too large if even that is smaller; the second demands more, as a sigma
+    told too large costs accuracy by degrees where one too small locks the gate out). Beyond, the run
+    goes on the learned variances for good; where the told sigma was too small, the covariance built
+    on it is scaled by (learned / told)^2, as a posterior fed by ranges scales with their variance."""
+    st = f.state[0]
+    band, sigma = c["sigma_band"], c["sigma"]
+    white = pooled_sigma(f.anchors, False)
+    if white > band * sigma:
+        st["sigma_verdict"], st["t_sigma_verdict"], st["sigma_verdict_read"] = SIGMA_TOO_SMALL, t, white
+        k = (white / sigma) ** 2
+        for i in range(f.P.shape[0]):
+            for j in range(f.P.shape[1]):
+                f.P[i, j] *= k
+                if modes:
+                    f.P_moving[i, j] *= k
+                    f.P_steady[i, j] *= k
+        return
+    long_run = pooled_sigma(f.anchors, True)
+    if long_run * c["sigma_band_large"] < sigma:
+        st["sigma_verdict"], st["t_sigma_verdict"], st["sigma_verdict_read"] = SIGMA_TOO_LARGE, t, long_run
+
+
+@kernel()
+def fix_verdict(anchors, c, st, t):
+    """Before the start, the epoch fixes' evidence on a told sigma too small (no innovations yet):
+    once their RMS scale (:func:`fix_scale`) holds VERDICT_FIXES fixes, a scale beyond ``sigma_band``
+    x told overrules it, and each anchor's learned variance starts there - twice the fixes' mean
+    square RMS, n / (n - p) for four anchors in the plane (more anchors read it up to 1.4 x high:
+    towards the safer, wider sigma). A told sigma too small starts a filter that believes it, and
+    its gate then refuses the ranges that would show it."""
+    if st["n_fix_rms"] < VERDICT_FIXES:
+        return
+    s2 = 2.0 * st["fix_rms2"]
+    if s2 > (c["sigma_band"] * c["sigma"]) ** 2:
+        st["sigma_verdict"], st["t_sigma_verdict"] = SIGMA_FIXES_TOO_SMALL, t
+        st["sigma_verdict_read"] = math.sqrt(s2)
+        for a in range(anchors.shape[0]):
+            anchors[a]["noise_beta"] = anchors[a]["noise_alpha"] * s2
 
 
 @kernel()
@@ -1436,5 +1560,7 @@ def run_chunk(streams, scene, predict, model, stages, cfg, f, out):
             if st["initialised"]:
                 range_update(row, consistent, dt, scene, predict, model, stages, c, f, out)
             else:
+                if consistent and c["learn_noise"] and st["sigma_verdict"] == SIGMA_TOLD:
+                    fix_verdict(f.anchors, c, st, t)
                 initiate(row, consistent, dt, scene, model, c, f, out)
     return i, j

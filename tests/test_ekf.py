@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import replace
 
 import numpy as np
@@ -728,7 +729,7 @@ def test_each_anchors_sigma_is_learned_from_the_log_whatever_it_was_told() -> No
     """Told a quarter or four times the recording's sigma, the filter learns each anchor's range
     variance from its innovations (``learn_noise``, kernel.learn_noise): the learned sigmas end
     within 25 % of those learned when told the truth, and the ATE within 15 % of that run's. Held as
-    told (the default), R is sigma^2 exactly, and four times too wide costs accuracy."""
+    told (``sigma_band`` inf), R is sigma^2 exactly, and four times too wide costs accuracy."""
     rec = simulate_trajectory("nominal", 2, duration=60.0)
     true = float(np.sqrt(rec.meta["range_variance"]))
 
@@ -743,9 +744,63 @@ def test_each_anchors_sigma_is_learned_from_the_log_whatever_it_was_told() -> No
         assert ate(res) <= 1.15 * ate(told), f
         end = res.diagnostics["sigma"][-200:]
         assert np.all(np.abs(end / told.diagnostics["sigma"][-200:] - 1) < 0.25), f
-    held = localize(rec, "gating", config=Config(sigma=4 * true))
+    held = localize(rec, "gating", config=Config(sigma=4 * true, sigma_band=math.inf))
     assert np.all(held.diagnostics["R"] == (4 * true) ** 2) and np.all(held.diagnostics["sigma"] == 4 * true)
     assert ate(held) > ate(learned[4.0])
+
+
+@pytest.mark.parametrize("factor", [0.25, 4.0])
+def test_the_log_overrules_a_told_sigma_four_times_off_and_the_run_goes_on_what_it_learned(factor) -> None:
+    """The default (``Config.sigma_band``): told a quarter of the recording's sigma, the epoch fixes
+    overrule it before the start (kernel.fix_verdict; a filter started on it believes ranges the
+    gate then refuses), told four times it, the innovations' long-run std does (kernel.sigma_verdict);
+    either way R is then each anchor's learned variance, the ATE within 1.15 x the run told the
+    truth (1.03 and 1.00 x here; held as told 1.96 and 1.64 x), and the verdict says which and why."""
+    rec = simulate_trajectory("generate:1003", 1, duration=60.0)
+    true = float(np.sqrt(rec.meta["range_variance"]))
+
+    def ate(res):
+        return float(np.sqrt(np.mean(np.sum(position_errors(rec, res) ** 2, axis=1))))
+
+    told = localize(rec, "gating", config=Config(sigma=true))
+    res = localize(rec, "gating", config=Config(sigma=factor * true))
+    held = localize(rec, "gating", config=Config(sigma=factor * true, sigma_band=math.inf))
+    why = "too small" if factor < 1 else "too large"
+    assert res.sigma_verdict.startswith("learned from t=") and why in res.sigma_verdict, res.sigma_verdict
+    assert not np.any(res.diagnostics["sigma"][-100:] == factor * true)
+    assert ate(res) <= 1.15 * ate(told) < ate(held)
+
+
+def test_a_told_sigma_within_the_band_stands_exactly() -> None:
+    """Told the recording's own sigma, a generated room's log agrees within the band (its white std
+    smaller, its multipath persisting from range to range: the long-run std near the told): R is
+    sigma^2 exactly and every state is the held run's (``sigma_band`` inf), bit for bit."""
+    rec = simulate_trajectory("generate:1003", 1, duration=60.0)
+    res = localize(rec, "gating")
+    held = localize(rec, "gating", config=Config(sigma_band=math.inf))
+    assert res.sigma_verdict.startswith("as told") and held.sigma_verdict.endswith("(sigma_band inf)")
+    assert np.array_equal(res.x, held.x) and np.array_equal(res.P, held.P)
+
+
+@given(rho=st.floats(0.0, 0.75), seed=st.integers(0, 2**32 - 1))
+@settings(max_examples=25, deadline=None)
+def test_the_long_run_factor_reads_the_innovations_lag_one_correlation(rho: float, seed: int) -> None:
+    """kernel.learn_noise's correlation sums on an AR(1) sequence of innovations (S0 = 0, so S is the
+    learned variance): long_run_factor reads (1 + rho) / (1 - rho) within the sampling error of a
+    ~100-range window, and 1 for white innovations (rho = 0, the factor's floor)."""
+    rng = np.random.default_rng(seed)
+    anchors = np.zeros(1, kernel.ANCHOR_DTYPE)
+    kernel.forget_noise.py_func(anchors, 10.0, 0.05)
+    c = np.zeros(1, kernel.CONFIG_DTYPE)[0]
+    c["noise_forget"], c["noise_clip"] = 1.0 - 1.0 / 100.0, 3.0
+    e = 0.0
+    for _ in range(3000):
+        e = rho * e + np.sqrt(1.0 - rho * rho) * rng.normal(0.0, 0.05)
+        kernel.learn_noise.py_func(anchors[0], e, 0.0, c)
+    got = kernel.long_run_factor.py_func(anchors[0])
+    r = anchors[0]["noise_c1"] / anchors[0]["noise_c0"]
+    assert abs(r - rho) < 0.3, (r, rho)
+    assert got >= 1.0 and abs(np.log(got) - np.log((1 + max(r, 0.0)) / (1 - max(r, 0.0)))) < 1e-9
 
 
 @pytest.mark.parametrize("seed", [2, 3])

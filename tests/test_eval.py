@@ -407,6 +407,23 @@ def test_localize_learns_each_anchors_sigma_and_shows_it(tmp_path: Path, capsys)
     assert all(f"/rec/gating/series/sigma/anchor_{a}" in counts for a in (1, 2, 3, 4))
 
 
+def test_localize_says_which_range_sigma_it_went_on_and_why(tmp_path: Path, capsys) -> None:
+    """Told a quarter of the simulator's sigma, the run says the log overruled it (``range sigma:``
+    learned, the told one too small); with ``--sigma-band inf`` it holds it and says so; a band below 1
+    is refused before any work (exit 2, the option named)."""
+    simulate_trajectory("nominal", 4, duration=20.0).save(tmp_path / "rec")
+    rc, out, err = run_cli(capsys, "localize", tmp_path / "rec", "--sigma", "0.0125", "--out", tmp_path / "a")
+    assert rc == 0, err
+    line = next(x for x in out.splitlines() if x.startswith("range sigma: "))
+    assert line.startswith("range sigma: learned from t=") and "1.2 cm too small" in line, line
+    args = ["--sigma", "0.0125", "--sigma-band", "inf", "--out", tmp_path / "b"]
+    rc, out, err = run_cli(capsys, "localize", tmp_path / "rec", *args)
+    assert rc == 0 and "range sigma: as told, 1.2 cm (sigma_band inf)" in out, out + err
+    rc, out, err = run_cli(capsys, "localize", tmp_path / "rec", "--sigma-band", "0.5", "--out", tmp_path / "c")
+    assert rc == 2 and "--sigma-band" in err and "0.5 is outside [1, " in err, err
+    assert not (tmp_path / "c").exists()
+
+
 def test_localize_says_and_shows_the_steady_mode_of_a_tag_that_stands(tmp_path: Path, capsys) -> None:
     """A tag on a stand, no odometry: the estimated line gives the steady mode's probability at the
     end (near 1), ``diagnostics.csv`` has it per range, and the viewer gets its panel; an odometry

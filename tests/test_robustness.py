@@ -227,6 +227,26 @@ def test_hanyang_outdoor_runs_without_an_imu(hanyang_dir, tmp_path, capsys) -> N
         assert all(a <= 2 * ate[None] for a in ate.values()), (run, ate)
 
 
+def test_hanyangs_persistent_range_errors_keep_the_told_sigma(hanyang_dir) -> None:
+    """Hanyang's `los-a1`: its ranges' white std (2.6 cm pooled) is half the default 5 cm - what a
+    simulator told twice its sigma reads - but its innovations correlate from range to range, and
+    their long-run std (7 cm) is not below 5 cm / 1.3: the told sigma stands, every state the held
+    run's, bit for bit. Learned from the first range, the smaller sigma costs it (0.72 -> 0.79 m)."""
+    import math
+
+    from data.importers import import_hanyang
+    from eval.platform_study import ate
+    from localization.ekf import Config
+
+    rec = import_hanyang(hanyang_dir / "LOS/Trajectory_A/Case_1")
+    res = localize(rec, "gating")
+    held = localize(rec, "gating", config=Config(sigma_band=math.inf))
+    learned = localize(rec, "gating", config=Config(learn_noise=True))
+    assert res.sigma_verdict.startswith("as told, 5.0 cm"), res.sigma_verdict
+    assert np.array_equal(res.x, held.x)
+    assert ate(res, rec) < 0.748 < ate(learned, rec)
+
+
 def test_impossibly_short_ranges_in_a_row_mean_the_filter_is_lost(hanyang_dir) -> None:
     """Hanyang's `los-a2` has a 21.9 s gap in its ranges at 219.8 s; told 8 cm, the filter crosses it
     in the steady mode, which carries the walking tag 28 m on, and every range after the gap comes
