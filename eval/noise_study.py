@@ -4,14 +4,15 @@
 
 For each scenario (``nominal``, ``case-c`` and a generated tuning room) and seed, one simulated
 trajectory; the default filter (``gating``, the ``auto`` motion model) runs told ``f`` x the
-recording's true sigma for every ``f`` in :data:`FACTORS`, each of :data:`WAYS`: the default (the
-told sigma while the log agrees with it within ``Config.sigma_band``, the learned one once it does
-not), each anchor's noise learned from the first range (``Config.learn_noise``, ``--learn-sigma``)
-and held as told (``sigma_band`` inf). Per scenario, factor and way, the table gives the ATE over the
-same way's ATE told the true sigma (median and worst over seeds), the share of time the 2-D NEES is
-in its 95 % band (median) and, for the default, in how many seeds the log overruled the told sigma.
+recording's true sigma for every ``f`` in :data:`FACTORS`, each of :data:`WAYS`: the told sigma
+while the log agrees with it within ``Config.sigma_band`` 1.3, the learned one once it does not
+(``--sigma-band 1.3``); each anchor's noise learned from the first range (``Config.learn_noise``,
+``--learn-sigma``); and held as told (``sigma_band`` inf, the default). Per scenario, factor and
+way, the table gives the ATE over the same way's ATE told the true sigma (median and worst over
+seeds), the share of time the 2-D NEES is in its 95 % band (median) and, with the band, in how many
+seeds the log overruled the told sigma.
 Then the real logs of ``../shared/data`` (where present: Labyrinth and the four Hanyang runs), told
-their own sigma, each way, with the default's verdict, each anchor's learned sigma at the end and
+their own sigma, each way, with the band's verdict, each anchor's learned sigma at the end and
 how its ranges less the true distances scatter and grow with the distance. Writes
 ``DIR/noise.json`` and ``DIR/noise.md``.
 """
@@ -44,8 +45,8 @@ REAL = {"labyrinth": ("labyrinth", "labyrinth")} | {
 }
 SCENARIOS = ("nominal", "case-c", "generate:1003")  # a tuning room (rooms-tuning.toml: 1000-1009)
 POLICY = "gating"
-# Each way's settings beside the told sigma: the default, learned from the first range, held as told.
-WAYS = {"default": {}, "learned": {"learn_noise": True}, "as told": {"sigma_band": math.inf}}
+# Each way's settings beside the told sigma: the band, learned from the first range, held as told (the default).
+WAYS = {"band 1.3": {"sigma_band": 1.3}, "learned": {"learn_noise": True}, "as told": {"sigma_band": math.inf}}
 
 
 def one_run(rec, sigma: float, way: str) -> dict:
@@ -106,14 +107,14 @@ def real_logs() -> list[dict]:
 def real_table(rows: list[dict]) -> str:
     out = [
         "| recording | " + " | ".join(f"{w}: ATE [m] | NEES in band" for w in WAYS)
-        + " | the default's range sigma | learned sigma, each anchor [cm] | ranges less the truth: scatter [cm]"
+        + " | band 1.3: range sigma | learned sigma, each anchor [cm] | ranges less the truth: scatter [cm]"
         " | and their slope [cm/m] |",
         "|---|" + "---|---|" * len(WAYS) + "---|---|---|---|",
     ]  # fmt: skip
     for name in dict.fromkeys(r["recording"] for r in rows):
         ways = {r["way"]: r for r in rows if r["recording"] == name}
         cells = [f"{ways[w]['ate']:.3f} | {ways[w]['nees_in_band']:.2f}" for w in WAYS]
-        cells.append(ways["default"]["verdict"])
+        cells.append(ways["band 1.3"]["verdict"])
         for k in ("sigma_end", "truth_sd", "truth_slope"):
             cells.append(" / ".join(f"{100 * v:.1f}" for v in ways["learned"][k]))
         out.append(f"| {name} | " + " | ".join(cells) + " |")
@@ -122,11 +123,11 @@ def real_table(rows: list[dict]) -> str:
 
 def table(rows: list[dict]) -> str:
     """One line per scenario and factor: each way's ATE ratio to told-true and NEES in band, and in how
-    many seeds the default went on the learned sigma."""
+    many seeds the band 1.3 went on the learned sigma."""
     out = [
         "| scenario | told / true sigma | "
         + " | ".join(f"{w}: ATE / told true (median, worst) | NEES in band" for w in WAYS)
-        + " | default: seeds overruled |",
+        + " | band 1.3: seeds overruled |",
         "|---|---|" + "---|---|" * len(WAYS) + "---|",
     ]  # fmt: skip
     for scenario in dict.fromkeys(r["scenario"] for r in rows):
@@ -139,7 +140,7 @@ def table(rows: list[dict]) -> str:
                 ratio = np.array([r["ate"] / ref[r["seed"]] for r in mine])
                 band = np.median([r["nees_in_band"] for r in mine])
                 cells += [f"{np.median(ratio):.3f}, {ratio.max():.3f}", f"{band:.2f}"]
-            mine = [r for r in rows if (r["scenario"], r["way"], r["factor"]) == (scenario, "default", f)]
+            mine = [r for r in rows if (r["scenario"], r["way"], r["factor"]) == (scenario, "band 1.3", f)]
             cells.append(f"{sum(r['overruled'] for r in mine)} of {len(mine)}")
             out.append(f"| {scenario} | {f:g} | " + " | ".join(cells) + " |")
     return "\n".join(out) + "\n"

@@ -21,6 +21,7 @@ Faults are handled, counted in ``Result.events`` and never crash the run:
 
 from __future__ import annotations
 
+import math
 from collections.abc import Iterable, Iterator, Mapping
 from dataclasses import dataclass, field
 
@@ -98,11 +99,12 @@ class Config:
     # agrees with it (kernel.sigma_verdict: the learned white std no larger than sigma_band x told,
     # the long-run std no smaller than told / sigma_band_large; before the start, the
     # epoch fixes' scale no larger: kernel.fix_verdict), and on the learned variances once it does
-    # not; sigma_band inf: always as told. learn_noise: on the learned ones from the first range
-    # (on real logs that costs: Labyrinth 0.093 -> 0.108 m). sigma_band 1.3 chosen on the noise
-    # study's seeds 0-2 (the told sigma 0.25-4 x the recording's; the logs' readings at each) and the
-    # real logs (eval/docs/results.md).
-    sigma_band: float = 1.3
+    # not; sigma_band inf (the default): always as told. learn_noise: on the learned ones from the
+    # first range (on real logs that costs: Labyrinth 0.093 -> 0.108 m). 1.3 and 1.5 were chosen on
+    # the noise study's seeds 0-2 and the real logs, and meet issue 30's mis-told-sigma bars, but
+    # with them the suite's kidnap, burst and oracle tests fail; so it stays a choice
+    # (--sigma-band 1.3; eval/docs/results.md).
+    sigma_band: float = math.inf
     sigma_band_large: float = 1.5
     learn_noise: bool = False
     noise_prior_ranges: float = 10.0

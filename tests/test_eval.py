@@ -408,15 +408,16 @@ def test_localize_learns_each_anchors_sigma_and_shows_it(tmp_path: Path, capsys)
 
 
 def test_localize_says_which_range_sigma_it_went_on_and_why(tmp_path: Path, capsys) -> None:
-    """Told a quarter of the simulator's sigma, the run says the log overruled it (``range sigma:``
-    learned, the told one too small); with ``--sigma-band inf`` it holds it and says so; a band below 1
-    is refused before any work (exit 2, the option named)."""
+    """Told a quarter of the simulator's sigma, with ``--sigma-band 1.3`` the run says the log overruled
+    it (``range sigma:`` learned, the told one too small); by default (inf) it holds it and says so; a
+    band below 1 is refused before any work (exit 2, the option named)."""
     simulate_trajectory("nominal", 4, duration=20.0).save(tmp_path / "rec")
-    rc, out, err = run_cli(capsys, "localize", tmp_path / "rec", "--sigma", "0.0125", "--out", tmp_path / "a")
+    args = ["--sigma", "0.0125", "--sigma-band", "1.3", "--out", tmp_path / "a"]
+    rc, out, err = run_cli(capsys, "localize", tmp_path / "rec", *args)
     assert rc == 0, err
     line = next(x for x in out.splitlines() if x.startswith("range sigma: "))
     assert line.startswith("range sigma: learned from t=") and "1.2 cm too small" in line, line
-    args = ["--sigma", "0.0125", "--sigma-band", "inf", "--out", tmp_path / "b"]
+    args = ["--sigma", "0.0125", "--out", tmp_path / "b"]
     rc, out, err = run_cli(capsys, "localize", tmp_path / "rec", *args)
     assert rc == 0 and "range sigma: as told, 1.2 cm (sigma_band inf)" in out, out + err
     rc, out, err = run_cli(capsys, "localize", tmp_path / "rec", "--sigma-band", "0.5", "--out", tmp_path / "c")
@@ -578,17 +579,19 @@ def test_the_noise_studys_range_error_profile_finds_a_range_scale_error() -> Non
 
 def test_the_noise_studys_table_reads_each_way_against_its_own_told_true_run() -> None:
     """eval.noise_study's table: per scenario and factor, each way's ATE over the same way's ATE
-    told the truth, seed by seed (median, worst), and the median NEES in band; known answers."""
+    told the truth, seed by seed (median, worst), the median NEES in band, and in how many seeds the
+    band overruled the told sigma; known answers."""
     from eval.noise_study import FACTORS, table
 
     rows = [
-        {"scenario": "s", "seed": seed, "factor": f, "learned": learn, "ate": ate, "nees_in_band": band}
+        {"scenario": "s", "seed": seed, "factor": f, "way": way, "ate": ate, "nees_in_band": band,
+         "overruled": way == "band 1.3" and f != 1.0 and seed == 0}
         for seed, base in ((0, 0.1), (1, 0.2))
-        for learn, scale in ((True, 1.0), (False, 3.0))
+        for way, scale in (("band 1.3", 0.5), ("learned", 1.0), ("as told", 3.0))
         for f in FACTORS
         for ate, band in [((base * (1.0 + (f != 1.0) * (seed + 1) * 0.1 * scale)), 0.9 - 0.1 * seed)]
-    ]
+    ]  # fmt: skip
     lines = {line.split(" | ")[1]: line for line in table(rows).splitlines() if line.startswith("| s |")}
-    assert lines["1"] == "| s | 1 | 1.000, 1.000 | 0.85 | 1.000, 1.000 | 0.85 |"
-    # seed 0: 1.1 (learned) and 1.3 (as told); seed 1: 1.2 and 1.6
-    assert lines["4"] == "| s | 4 | 1.150, 1.200 | 0.85 | 1.450, 1.600 | 0.85 |"
+    assert lines["1"] == "| s | 1 | 1.000, 1.000 | 0.85 | 1.000, 1.000 | 0.85 | 1.000, 1.000 | 0.85 | 0 of 2 |"
+    # seed 0: 1.05 (band), 1.1 (learned) and 1.3 (as told); seed 1: 1.1, 1.2 and 1.6
+    assert lines["4"] == "| s | 4 | 1.075, 1.100 | 0.85 | 1.150, 1.200 | 0.85 | 1.450, 1.600 | 0.85 | 1 of 2 |"

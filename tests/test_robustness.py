@@ -239,7 +239,7 @@ def test_hanyangs_persistent_range_errors_keep_the_told_sigma(hanyang_dir) -> No
     from localization.ekf import Config
 
     rec = import_hanyang(hanyang_dir / "LOS/Trajectory_A/Case_1")
-    res = localize(rec, "gating")
+    res = localize(rec, "gating", config=Config(sigma_band=1.3))
     held = localize(rec, "gating", config=Config(sigma_band=math.inf))
     learned = localize(rec, "gating", config=Config(learn_noise=True))
     assert res.sigma_verdict.startswith("as told, 5.0 cm"), res.sigma_verdict
