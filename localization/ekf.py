@@ -339,7 +339,8 @@ class Localizer:
         if not self._cfg["learn_noise"][0]:
             return f"as told, {100 * told:.1f} cm (sigma_band inf)"
         a = self.filter.anchors
-        white, long_run = compiled.pooled_sigma.py_func(a, False), compiled.pooled_sigma.py_func(a, True)
+        # (interpreted, as the loop of a short log is: the compiled one would load numba for two numbers)
+        white, long_run = compiled.pooled_sigma.python(a, False), compiled.pooled_sigma.python(a, True)
         seen = f"the log's: white {100 * white:.1f} cm, long-run {100 * long_run:.1f} cm"
         if verdict == compiled.SIGMA_TOLD:
             band, large = float(self._cfg["sigma_band"][0]), float(self._cfg["sigma_band_large"][0])

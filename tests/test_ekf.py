@@ -709,19 +709,23 @@ def test_the_interpreted_loop_gives_the_compiled_loops_bits(case: str, monkeypat
         _assert_same_bits(python, native)
 
 
-def test_a_short_log_runs_without_numba(tmp_path) -> None:
-    """A log of a few hundred events is filtered without importing numba (its load costs ~1 s)."""
+@pytest.mark.parametrize("band", ["inf", "1.3"])
+def test_a_short_log_runs_without_numba(tmp_path, band: str) -> None:
+    """A log of a few hundred events is filtered without importing numba (its load costs ~1 s) - and
+    with the range sigma's verdict (``sigma_band`` 1.3), whose one-line report reads its readings
+    interpreted too."""
     import subprocess
     import sys
 
     simulate_trajectory("nominal", 3, duration=8.0).save(tmp_path / "rec")
     code = (
-        "import sys; from data import load_recording; from localization.ekf import localize\n"
-        f"res = localize(load_recording({str(tmp_path / 'rec')!r}), 'gating')\n"
-        "print(len(res.t), 'numba' in sys.modules)"
+        "import sys; from data import load_recording; from localization.ekf import Config, localize\n"
+        f"rec = load_recording({str(tmp_path / 'rec')!r})\n"
+        f"res = localize(rec, 'gating', config=Config(sigma_band=float({band!r})))\n"
+        "print(len(res.t), 'numba' in sys.modules, res.sigma_verdict.endswith('(sigma_band inf)'))"
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.split()
-    assert int(out[0]) > 100 and out[1] == "False"
+    assert int(out[0]) > 100 and out[1] == "False" and out[2] == str(band == "inf")
 
 
 def test_each_anchors_sigma_is_learned_from_the_log_whatever_it_was_told() -> None:
