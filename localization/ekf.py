@@ -342,13 +342,12 @@ class Localizer:
         # (interpreted, as the loop of a short log is: the compiled one would load numba for two numbers)
         white, long_run = compiled.pooled_sigma.python(a, False), compiled.pooled_sigma.python(a, True)
         seen = f"the log's: white {100 * white:.1f} cm, long-run {100 * long_run:.1f} cm"
+        band, large = float(self._cfg["sigma_band"][0]), float(self._cfg["sigma_band_large"][0])
         if verdict == compiled.SIGMA_TOLD:
-            band, large = float(self._cfg["sigma_band"][0]), float(self._cfg["sigma_band_large"][0])
             return f"as told, {100 * told:.1f} cm ({seen}; within {band:g} x, / {large:g})"
         if verdict == compiled.SIGMA_LEARNED:
             return f"learned from the first range (--learn-sigma; {seen})"
         read = 100 * float(self._state["sigma_verdict_read"])
-        band, large = float(self._cfg["sigma_band"][0]), float(self._cfg["sigma_band_large"][0])
         reading = {
             compiled.SIGMA_TOO_SMALL: f"too small: the white std read {read:.1f} cm, over {band:g} x it",
             compiled.SIGMA_FIXES_TOO_SMALL: f"too small: the epoch fixes' scale read {read:.1f} cm, over {band:g} x it",

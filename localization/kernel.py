@@ -1111,12 +1111,13 @@ def range_update(row, consistent, dt, scene, predict, model, stages, c, f, out):
     sigma2 = nominal_variance(f.anchors[slot], c, st["sigma_verdict"])
     # A nominal range's variance: the anchor's sigma^2, and with ``map-var`` the map's variance at
     # the tag's place (its whole bias spread where the survey never went).
-    nominal = sigma2
+    map_var = 0.0
     if scene.radio_map.shape[1] > 0:
         px, py = tag_xy(f.x, index, scene.tags[tag])
         bias += map_value(scene.radio_map, scene.map_geo, slot, px, py)
         if scene.map_var.shape[1] > 0:
-            nominal += map_value(scene.map_var, scene.map_geo, slot, px, py)
+            map_var = map_value(scene.map_var, scene.map_geo, slot, px, py)
+    nominal = sigma2 + map_var
     R, use, gate_nis, gate_thr = run_stages(stages, y0, S0, nominal + row[R_EXTRA_VAR], bias, nominal)
     y = y0 - bias
     S = S0 + R
@@ -1150,7 +1151,7 @@ def range_update(row, consistent, dt, scene, predict, model, stages, c, f, out):
     twin = scene.mirror_J.shape[0] > 0
     # (weighed against the told sigma, as the offset is: a learned R smaller than it would make the
     # side sure on fewer ranges, and anchor-line seed 6 sure of the wrong one)
-    told = nominal - sigma2 + c["sigma"] * c["sigma"]
+    told = c["sigma"] * c["sigma"] + map_var
     turn = twin and use and side_evidence(f, scene, index, scene.tags[tag], scene.anchors[slot], y, S0 + told)
     if use:
         # (The offset's evidence is weighed against the told sigma: a learned R holds the offset too.)
