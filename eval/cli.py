@@ -257,7 +257,7 @@ def _localize_args(s: argparse.ArgumentParser) -> None:
         "--sigma-band",
         type=sigma_band,
         help="the told std stands while the std the anchors' innovations show agrees with it within this factor, "
-        "and the run goes on each anchor's learned std once it does not (default inf: always as told; 1.3 measured)",
+        "and the run goes on each anchor's learned std once it does not (default 1.3; inf: always as told)",
     )
     s.add_argument(
         "--learn-sigma", action="store_true", help="go on each anchor's learned range std from the first range"

@@ -21,7 +21,6 @@ Faults are handled, counted in ``Result.events`` and never crash the run:
 
 from __future__ import annotations
 
-import math
 from collections.abc import Iterable, Iterator, Mapping
 from dataclasses import dataclass, field
 
@@ -95,16 +94,14 @@ class Config:
     offset_outlier: float = 9.0
     # Each anchor's range variance is learned from the innovations (kernel.learn_noise), starting
     # from sigma^2 as if noise_prior_ranges ranges had shown it, over a window of noise_window ranges,
-    # each innovation clipped at noise_clip sqrt(S). The run goes on the told sigma while the log
-    # agrees with it (kernel.sigma_verdict: the learned white std no larger than sigma_band x told,
-    # the long-run std no smaller than told / sigma_band_large; before the start, the
-    # epoch fixes' scale no larger: kernel.fix_verdict), and on the learned variances once it does
-    # not; sigma_band inf (the default): always as told. learn_noise: on the learned ones from the
+    # from the ranges within noise_clip sqrt(S) of the prediction (kernel.teaches). The run goes on
+    # the told sigma while the log agrees with it (kernel.sigma_verdict: the learned white std no
+    # larger than sigma_band x told, the long-run std no smaller than told / sigma_band_large; before
+    # the start, the epoch fixes' scale no larger: kernel.fix_verdict), and on the learned variances
+    # once it does not; sigma_band inf: always as told. learn_noise: on the learned ones from the
     # first range (on real logs that costs: Labyrinth 0.093 -> 0.108 m). 1.3 and 1.5 were chosen on
-    # the noise study's seeds 0-2 and the real logs, and meet issue 30's mis-told-sigma bars, but
-    # with them the suite's kidnap, burst and oracle tests fail; so it stays a choice
-    # (--sigma-band 1.3; eval/docs/results.md).
-    sigma_band: float = math.inf
+    # the noise study's seeds 0-2 and the real logs (eval/docs/method.md, results.md).
+    sigma_band: float = 1.3
     sigma_band_large: float = 1.5
     learn_noise: bool = False
     noise_prior_ranges: float = 10.0
@@ -157,6 +154,9 @@ class Result:
     # re-initialisation); where the process noise has two modes, what they are.
     starts: list = field(default_factory=list)
     modes: NoiseModes | None = None
+    # Where the told sigma was found too small after the start: the range (diagnostics row) after
+    # whose update the covariance built on it was scaled, and by what ((learned / told)^2).
+    p_scaled: tuple[int, float] | None = None
 
     @property
     def position_cov(self) -> np.ndarray:
@@ -331,6 +331,14 @@ class Localizer:
         sigma = np.sqrt(a["noise_beta"] / a["noise_alpha"])
         sd = sigma / np.sqrt(4.0 * a["noise_alpha"])
         return {f"sigma {i} [m]": (float(v), float(e)) for i, v, e in zip(self.anchor_ids, sigma, sd, strict=True)}
+
+    def p_scaled(self) -> tuple[int, float] | None:
+        """The range after whose update the verdict of too small scaled the covariance, and by what
+        (kernel.sigma_verdict); None if it did not."""
+        row = int(self._state["scaled_at_range"])
+        if row < 0:
+            return None
+        return row, (float(self._state["sigma_verdict_read"]) / float(self._cfg["sigma"][0])) ** 2
 
     def sigma_verdict(self) -> str:
         """Which range sigma the run went on and why, in one line (``Config.sigma_band``)."""
@@ -509,6 +517,7 @@ class Run:
         return Result(
             t, x, P, position, heading, self.motion, diagnostics, self.events, kind, self.sigma,
             self.localizer.sigma_verdict(), list(self.localizer.starts), modes if self.localizer.has_modes else None,
+            self.localizer.p_scaled(),
         )  # fmt: skip
 
 

@@ -145,6 +145,10 @@ STATE_DTYPE = _aligned(
         ("sigma_verdict", np.int64),
         ("t_sigma_verdict", np.float64),
         ("sigma_verdict_read", np.float64),
+        # The ranges processed so far (diagnostics rows), and the one after whose update the verdict
+        # of too small scaled the covariance (-1: none; ``Result.p_scaled``, the reference replays it).
+        ("n_ranges", np.int64),
+        ("scaled_at_range", np.int64),
         ("unused", np.int64),  # ranges in a row not used
         ("short_run", np.int64),  # ranges in a row impossibly short
         # The range offset: open, the value it opens at, its evidence's first range (NaN: none).
@@ -319,6 +323,7 @@ def new_filter(
     state["fix_rms2"], state["n_fix_rms"] = sigma * sigma, 1
     state["sigma_verdict"] = SIGMA_LEARNED if learned else SIGMA_TOLD
     state["t_sigma_verdict"] = -np.inf if learned else np.nan
+    state["scaled_at_range"] = -1
     state["initialised_at"] = state["offset_t0"] = state["t_wait"] = state["t_moved"] = np.nan
     state["steady"] = 0.5
     state["side_open"] = True
@@ -1175,9 +1180,8 @@ def range_update(row, consistent, dt, scene, predict, model, stages, c, f, out):
     if turn:
         turn_to_mirror(f, scene)
     if c["learn_noise"]:
-        # (Told too large, the gate is wider than the ranges: what it refuses is NLoS, whose
-        # persistent excess would inflate the long-run variance the run now goes on.)
-        if use or st["sigma_verdict"] != SIGMA_TOO_LARGE:
+        learned = f.anchors[slot]["noise_beta"] / f.anchors[slot]["noise_alpha"]
+        if teaches(st["sigma_verdict"], use, y, S0 + learned, c["noise_clip"]):
             learn_noise(f.anchors[slot], y, S0, c)
         if st["sigma_verdict"] == SIGMA_TOLD:
             sigma_verdict(f, c, t, modes)
@@ -1193,7 +1197,24 @@ def range_update(row, consistent, dt, scene, predict, model, stages, c, f, out):
     dg["steady"] = st["steady"] if modes else np.nan
     dg["plausible"] = 0.0 if short or long else 1.0
     out.filled[1] += 1
+    st["n_ranges"] += 1
     _emit(out, t, 1.0, f.x, f.P)
+
+
+@kernel()
+def teaches(verdict, use, y, S, clip):
+    """Whether a range is evidence on its anchor's range variance (:func:`learn_noise`): only one
+    within ``clip`` sqrt(S) of the prediction, S under the learned R - beyond it lies NLoS, a burst
+    or a lost filter, not the ranges' scatter. Clipped there and taught (as the variance learned
+    from the first range is, ``SIGMA_LEARNED``), a burst of ranges metres long ratchets R up range
+    by range (S with the R it has grown): a false verdict of too small, or a filter that believes no
+    range after the burst and drifts back for seconds. Truncated, R read from a told sigma too small
+    still climbs to the truth, from below: a normal's std within 1.5 of its own is 0.74, within 3 of
+    its own 0.99. Told too large, only a range the run uses teaches (what the gate refuses is NLoS,
+    whose persistent excess would inflate the long-run variance the run goes on)."""
+    if verdict == SIGMA_LEARNED:
+        return True
+    return (use or verdict != SIGMA_TOO_LARGE) and y * y <= clip * clip * S
 
 
 @kernel()
@@ -1230,8 +1251,8 @@ def learn_noise(anchor, y, S0, c):
     under the learned R (S = S0 + R) - whether the run goes on it or on the told sigma: the estimate
     is the one a filter on the learned R would make, so that a told sigma can be judged against it
     (:func:`sigma_verdict`). The innovation is first clipped at ``noise_clip`` sqrt(S): an NLoS range
-    or a gross outlier moves R by a bounded step, where its square would set R alone. Every range
-    teaches, used or not - a gate that believes R too small rejects the very ranges that would show it.
+    or a gross outlier moves R by a bounded step, where its square would set R alone. Which ranges
+    teach: :func:`teaches`.
 
     Then how the anchor's innovations correlate from one range to the next: of consecutive inlying
     ones (within INLIER sqrt(S), normalised by it; NLoS excursions are not the ranges' scatter), the
@@ -1293,6 +1314,7 @@ def sigma_verdict(f, c, t, modes):
     white = pooled_sigma(f.anchors, False)
     if white > band * sigma:
         st["sigma_verdict"], st["t_sigma_verdict"], st["sigma_verdict_read"] = SIGMA_TOO_SMALL, t, white
+        st["scaled_at_range"] = st["n_ranges"]
         k = (white / sigma) ** 2
         for i in range(f.P.shape[0]):
             for j in range(f.P.shape[1]):

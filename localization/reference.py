@@ -71,7 +71,8 @@ def filterpy_replay(rec: Recording, run: Result) -> tuple[np.ndarray, np.ndarray
     (``Result.starts``: a re-initialisation is a reset, not filter arithmetic). Where the process
     noise has two modes (``Result.modes``), it runs one filterpy filter per mode and the interacting
     multiple model's mixing, mode probabilities and mixture in numpy (``kernel.mix_modes``,
-    ``kernel.mode_update``).
+    ``kernel.mode_update``). Where the verdict on the told sigma scaled the covariance
+    (``Result.p_scaled``), so does the replay, after that range.
     """
     motion = run.motion
     models = [motion] if run.modes is None else [motion, run.modes.steady]
@@ -125,6 +126,11 @@ def filterpy_replay(rec: Recording, run: Result) -> tuple[np.ndarray, np.ndarray
                 logit = np.log(steady / (1 - steady)) + loglik[1] - loglik[0]
                 steady = 1 / (1 + np.exp(-np.clip(logit, -kernel.MODE_LOGIT, kernel.MODE_LOGIT)))
         x, P = _mixture(kfs, steady)
+        if run.kind[k] == 1 and run.p_scaled is not None and i == run.p_scaled[0]:
+            # The told sigma found too small: the covariance built on it scaled (kernel.sigma_verdict).
+            P = P * run.p_scaled[1]
+            for kf in kfs:
+                kf.P[...] *= run.p_scaled[1]
         xs.append(x)
         Ps.append(P)
     return np.array(xs), np.array(Ps)

@@ -70,7 +70,7 @@ def test_the_motion_model_runs_in_the_filter_and_has_no_heading(registered) -> N
 def test_the_policy_floors_r_in_a_chain(registered) -> None:
     rec = simulate_trajectory("nominal", 3, duration=10.0)
     d = localize(rec, "floor+gating").diagnostics
-    assert np.allclose(d["R"], 0.05**2 + 0.01)  # the recording's sigma^2 and the floor's 0.01
+    assert np.allclose(d["R"], d["sigma"] ** 2 + 0.01)  # the range variance the run went on, and the floor's 0.01
 
 
 def test_the_gate_rejects_what_it_says_compiled_and_interpreted_alike(registered, monkeypatch) -> None:
@@ -96,9 +96,10 @@ def test_the_score_weighs_ranges_from_the_command_line(registered, tmp_path: Pat
         rows = list(csv.DictReader(f))
     score = np.array([float(r["score"]) for r in rows])
     R = np.array([float(r["R"]) for r in rows])
+    sigma = np.array([float(r["sigma"]) for r in rows])
     has = np.isfinite(score)
     assert has.mean() > 0.9 and np.all(score[has] >= 0)
-    np.testing.assert_allclose(R[has], 0.05**2 + score[has] ** 2, rtol=1e-12)  # sigma^2 + err^2
+    np.testing.assert_allclose(R[has], sigma[has] ** 2 + score[has] ** 2, rtol=1e-12)  # sigma^2 + err^2
 
 
 def test_the_importer_imports_from_the_command_line(registered, tmp_path: Path, capsys) -> None:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import replace
 
 import numpy as np
@@ -430,7 +431,7 @@ def test_oracles_know_only_what_the_map_change_did(nominal_runs) -> None:
     i = np.array([row[(float(t), int(a))] for t, a in zip(d["t"], d["anchor_id"], strict=True)])
     np.testing.assert_array_equal(d["bias_correction"], np.where(r.los[i] == 0, r.bias[i], 0.0))
     w = localize(blocked, "oracle-r").diagnostics
-    np.testing.assert_allclose(w["R"], 0.05**2 + np.where(r.los[i] == 0, r.bias[i], 0.0) ** 2, rtol=1e-12)
+    np.testing.assert_allclose(w["R"], w["sigma"] ** 2 + np.where(r.los[i] == 0, r.bias[i], 0.0) ** 2, rtol=1e-12)
     no_flag = replace(blocked, ranges=make_table(RANGES, **{k: v for k, v in r.columns.items() if k != "los"}))
     with pytest.raises(UserError, match="'bias' and 'los'"):
         localize(no_flag, "oracle")
@@ -747,14 +748,14 @@ def test_each_anchors_sigma_is_learned_from_the_log_whatever_it_was_told() -> No
         assert ate(res) <= 1.15 * ate(told), f
         end = res.diagnostics["sigma"][-200:]
         assert np.all(np.abs(end / told.diagnostics["sigma"][-200:] - 1) < 0.25), f
-    held = localize(rec, "gating", config=Config(sigma=4 * true))
+    held = localize(rec, "gating", config=Config(sigma=4 * true, sigma_band=math.inf))
     assert np.all(held.diagnostics["R"] == (4 * true) ** 2) and np.all(held.diagnostics["sigma"] == 4 * true)
     assert ate(held) > ate(learned[4.0])
 
 
 @pytest.mark.parametrize("factor", [0.25, 4.0])
 def test_the_log_overrules_a_told_sigma_four_times_off_and_the_run_goes_on_what_it_learned(factor) -> None:
-    """``Config.sigma_band`` 1.3: told a quarter of the recording's sigma, the epoch fixes
+    """``Config.sigma_band`` 1.3 (the default): told a quarter of the recording's sigma, the epoch fixes
     overrule it before the start (kernel.fix_verdict; a filter started on it believes ranges the
     gate then refuses), told four times it, the innovations' long-run std does (kernel.sigma_verdict);
     either way R is then each anchor's learned variance, the ATE within 1.15 x the run told the
@@ -767,7 +768,7 @@ def test_the_log_overrules_a_told_sigma_four_times_off_and_the_run_goes_on_what_
 
     told = localize(rec, "gating", config=Config(sigma=true, sigma_band=1.3))
     res = localize(rec, "gating", config=Config(sigma=factor * true, sigma_band=1.3))
-    held = localize(rec, "gating", config=Config(sigma=factor * true))
+    held = localize(rec, "gating", config=Config(sigma=factor * true, sigma_band=math.inf))
     why = "too small" if factor < 1 else "too large"
     assert res.sigma_verdict.startswith("learned from t=") and why in res.sigma_verdict, res.sigma_verdict
     assert not np.any(res.diagnostics["sigma"][-100:] == factor * true)
@@ -777,10 +778,10 @@ def test_the_log_overrules_a_told_sigma_four_times_off_and_the_run_goes_on_what_
 def test_a_told_sigma_within_the_band_stands_exactly() -> None:
     """Told the recording's own sigma, a generated room's log agrees within the band (its white std
     smaller, its multipath persisting from range to range: the long-run std near the told): R is
-    sigma^2 exactly and every state is the held run's (``sigma_band`` inf, the default), bit for bit."""
+    sigma^2 exactly and every state is the held run's (``sigma_band`` inf), bit for bit."""
     rec = simulate_trajectory("generate:1003", 1, duration=60.0)
-    res = localize(rec, "gating", config=Config(sigma_band=1.3))
-    held = localize(rec, "gating")
+    res = localize(rec, "gating")
+    held = localize(rec, "gating", config=Config(sigma_band=math.inf))
     assert res.sigma_verdict.startswith("as told") and held.sigma_verdict.endswith("(sigma_band inf)")
     assert np.array_equal(res.x, held.x) and np.array_equal(res.P, held.P)
 

@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 from data.errors import UserError
+from data.recording import load_recording
 from data.sim import simulate_trajectory
 from eval import metrics
 from eval.ablation import summarize
@@ -136,7 +137,11 @@ def test_localize_reports_the_states_it_estimated(tmp_path: Path, capsys, labyri
     simulate_trajectory("nominal", 2000, duration=120.0).save(tmp_path / "rec")
     rc, out, _ = run_cli(capsys, "localize", tmp_path / "rec", "--motion", "odometry+calib", "--out", tmp_path / "cal")
     found = _estimated(out)
-    assert rc == 0 and sorted(found) == ["kappa [rad/m]", "turn scale error"]
+    states = sorted(k for k in found if not k.startswith("sigma "))
+    assert rc == 0 and states == ["kappa [rad/m]", "turn scale error"]
+    # and each anchor's range sigma as the log reads it (the told 5 cm too large for the simulator's)
+    sigmas = [found[f"sigma {i} [m]"][0] for i in load_recording(tmp_path / "rec").anchor_ids]
+    assert all(0.015 < s < 0.04 for s in sigmas), sigmas
     assert abs(found["kappa [rad/m]"][0] - 0.0588) < 0.01 and found["kappa [rad/m]"][1] < 0.01  # drawn: 0.0588
 
 
@@ -145,7 +150,8 @@ def test_localize_then_evaluate_cli(tmp_path: Path, capsys) -> None:
     rec.save(tmp_path / "rec")
     rc, out, _ = run_cli(capsys, "localize", tmp_path / "rec", "--policy", "gating", "--out", tmp_path / "run")
     assert rc == 0 and "ATE RMSE" in out
-    assert "estimated:" not in out  # the default model's range offset stayed closed: nothing estimated
+    # The default model's range offset stayed closed: only the anchors' range sigmas are estimated.
+    assert all(k.startswith("sigma ") for k in _estimated(out)), out
     assert sorted(p.name for p in (tmp_path / "run").iterdir()) == [
         "diagnostics.csv",
         "trajectory.csv",
@@ -408,16 +414,16 @@ def test_localize_learns_each_anchors_sigma_and_shows_it(tmp_path: Path, capsys)
 
 
 def test_localize_says_which_range_sigma_it_went_on_and_why(tmp_path: Path, capsys) -> None:
-    """Told a quarter of the simulator's sigma, with ``--sigma-band 1.3`` the run says the log overruled
-    it (``range sigma:`` learned, the told one too small); by default (inf) it holds it and says so; a
-    band below 1 is refused before any work (exit 2, the option named)."""
+    """Told a quarter of the simulator's sigma, by default (``--sigma-band 1.3``) the run says the log
+    overruled it (``range sigma:`` learned, the told one too small); with ``--sigma-band inf`` it
+    holds it and says so; a band below 1 is refused before any work (exit 2, the option named)."""
     simulate_trajectory("nominal", 4, duration=20.0).save(tmp_path / "rec")
-    args = ["--sigma", "0.0125", "--sigma-band", "1.3", "--out", tmp_path / "a"]
+    args = ["--sigma", "0.0125", "--out", tmp_path / "a"]
     rc, out, err = run_cli(capsys, "localize", tmp_path / "rec", *args)
     assert rc == 0, err
     line = next(x for x in out.splitlines() if x.startswith("range sigma: "))
     assert line.startswith("range sigma: learned from t=") and "1.2 cm too small" in line, line
-    args = ["--sigma", "0.0125", "--out", tmp_path / "b"]
+    args = ["--sigma", "0.0125", "--sigma-band", "inf", "--out", tmp_path / "b"]
     rc, out, err = run_cli(capsys, "localize", tmp_path / "rec", *args)
     assert rc == 0 and "range sigma: as told, 1.2 cm (sigma_band inf)" in out, out + err
     rc, out, err = run_cli(capsys, "localize", tmp_path / "rec", "--sigma-band", "0.5", "--out", tmp_path / "c")

@@ -80,7 +80,9 @@ def test_a_toy_policy_runs_from_the_command_line(registered, tmp_path, capsys) -
 
     with open(tmp_path / "a" / "diagnostics.csv") as f:
         rows = list(csv.DictReader(f))
-    assert np.allclose([float(r["R"]) for r in rows], 0.05**2 + 0.01)  # and the gate saw that R
+    # The toy adds 0.01 to the range variance the run went on (the told 5 cm, or the learned one once
+    # the log overruled it: the `sigma` column), and the gate saw that R.
+    assert np.allclose([float(r["R"]) for r in rows], [float(r["sigma"]) ** 2 + 0.01 for r in rows])
     with open(tmp_path / "c" / "trajectory.csv") as f:
         row = next(csv.DictReader(f))
     # No heading state: no heading and no heading covariance (not the state's last entry, y).

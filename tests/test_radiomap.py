@@ -124,9 +124,10 @@ def test_map_var_adds_the_maps_variance_to_r_where_the_map_corrects() -> None:
     # A map that knows nothing anywhere (density 0): its variance is the spread everywhere.
     m = RadioMap(ids, np.array([-10.0, -10.0]), 1.0, np.zeros(shape), np.zeros(shape), np.full(len(ids), 0.04))
     plain, wide = localize(rec, "map+fixed", radio_map=m), localize(rec, "map+map-var+fixed", radio_map=m)
-    sigma2 = plain.diagnostics["sigma"] ** 2
-    np.testing.assert_allclose(plain.diagnostics["R"], sigma2, rtol=1e-12)
-    np.testing.assert_allclose(wide.diagnostics["R"], sigma2 + 0.04, rtol=1e-12)
+    # (each against the range sigma its own run went on: the told one, or the learned one once the
+    # log overruled it, which learns from innovations whose S holds the map's variance)
+    np.testing.assert_allclose(plain.diagnostics["R"], plain.diagnostics["sigma"] ** 2, rtol=1e-12)
+    np.testing.assert_allclose(wide.diagnostics["R"], wide.diagnostics["sigma"] ** 2 + 0.04, rtol=1e-12)
     with pytest.raises(UserError, match="needs a radio map"):
         localize(rec, "map-var+fixed")
 

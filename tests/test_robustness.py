@@ -33,15 +33,36 @@ def mahalanobis(rec, res) -> tuple[np.ndarray, np.ndarray]:
     return np.sqrt(d2), np.linalg.norm(e, axis=1)
 
 
-def assert_recovers(rec, res, t_end: float, within: float = 5.0) -> None:
-    """Inside the 2-sigma ellipse at some state within ``within`` s of ``t_end``, and for the 5 s after
-    that at least 80 % of the time (a consistent filter: 86 %), with the error small."""
+def assert_recovers(rec, res, t_end: float, undisturbed, within: float = 5.0) -> None:
+    """Inside the 2-sigma ellipse at some state within ``within`` s of ``t_end``; for the rest of the
+    run inside it as often as the same filter on the undisturbed run (``undisturbed``: its recording
+    and result) over the same span, less 0.05; and for the 5 s after, the error small. (A consistent
+    filter is inside 86 % of the time, but its errors correlate over seconds: undisturbed, on the
+    learned range sigma, its 5 s windows on this run range 60-100 %, so a bar on one window would
+    fail a consistent filter, and pass one only as long as it is too wide.)"""
     d, err = mahalanobis(rec, res)
     first = (res.t >= t_end) & (res.t <= t_end + within)
     assert np.any(d[first] <= 2.0), f"not back inside 2 sigma within {within} s (best {d[first].min():.1f} sigma)"
-    after = (res.t > t_end + within) & (res.t <= t_end + within + 5.0)
-    assert np.mean(d[after] <= 2.0) >= 0.8, f"{np.mean(d[after] <= 2.0):.0%} inside 2 sigma after"
-    assert np.max(err[after]) < 0.3
+    d_ref, _ = mahalanobis(*undisturbed)
+    inside, inside_ref = (
+        np.mean(d[res.t > t_end + within] <= 2.0),
+        np.mean(d_ref[undisturbed[1].t > t_end + within] <= 2.0),
+    )
+    assert inside >= inside_ref - 0.05, f"{inside:.0%} inside 2 sigma after, undisturbed {inside_ref:.0%}"
+    assert np.max(err[(res.t > t_end + within) & (res.t <= t_end + within + 5.0)]) < 0.3
+
+
+@pytest.fixture(scope="module")
+def undisturbed(run):
+    """Per policy, the undisturbed run and its result (:func:`assert_recovers` compares with it)."""
+    cache = {}
+
+    def result(policy: str):
+        if policy not in cache:
+            cache[policy] = (run, localize(run, policy))
+        return cache[policy]
+
+    return result
 
 
 def _with(rec, ranges=None, odometry=None):
@@ -49,7 +70,7 @@ def _with(rec, ranges=None, odometry=None):
 
 
 @pytest.mark.parametrize("policy", POLICIES)
-def test_kidnap(run, policy: str) -> None:
+def test_kidnap(run, undisturbed, policy: str) -> None:
     """The robot is carried about 5 m while its wheels say it stands and no range comes."""
     gt = run.ground_truth
     path = np.r_[0.0, np.cumsum(np.hypot(np.diff(gt.x), np.diff(gt.y)))]
@@ -64,14 +85,14 @@ def test_kidnap(run, policy: str) -> None:
     res = localize(rec, policy)
     d, err = mahalanobis(rec, res)
     assert np.max(err[(res.t > t1) & (res.t <= t2)]) > 1.0  # it really was lost
-    assert_recovers(rec, res, t2)
+    assert_recovers(rec, res, t2, undisturbed(policy))
 
 
 @pytest.mark.parametrize("policy", POLICIES)
-def test_a_30_s_outage(run, policy: str) -> None:
+def test_a_30_s_outage(run, undisturbed, policy: str) -> None:
     r = run.ranges
     rec = _with(run, r.select(~((r.t > 30.0) & (r.t < 60.0))))
-    assert_recovers(rec, localize(rec, policy), 60.0)
+    assert_recovers(rec, localize(rec, policy), 60.0, undisturbed(policy))
 
 
 @pytest.mark.parametrize("policy", POLICIES)
@@ -135,14 +156,14 @@ def test_after_any_burst_every_policy_is_back_within_5_s(run, policy: str) -> No
 
 
 @pytest.mark.parametrize("policy", POLICIES)
-def test_a_20_s_burst_of_biased_ranges(run, policy: str) -> None:
+def test_a_20_s_burst_of_biased_ranges(run, undisturbed, policy: str) -> None:
     """For 20 s every range of two anchors comes 1-3 m long (a person leaning on them, a shelf moved)."""
     rng = np.random.default_rng(6)
     cols = {k: v.copy() for k, v in run.ranges.columns.items()}
     burst = (cols["t"] > 30.0) & (cols["t"] < 50.0) & np.isin(cols["anchor_id"], run.anchor_ids[:2])
     cols["range"][burst] += rng.uniform(1.0, 3.0, burst.sum())
     rec = _with(run, make_table(RANGES, **cols))
-    assert_recovers(rec, localize(rec, policy), 50.0)
+    assert_recovers(rec, localize(rec, policy), 50.0, undisturbed(policy))
 
 
 def _six_anchors_one_range_a_second(seed: int, duration: float):

@@ -6,6 +6,9 @@
                                             # ("gating@odometry+calib+offset"; else auto) and end
                                             # in " smoothed" (its Rauch-Tung-Striebel smoothing)
     smooth = false                          # true: every filter policy also runs " smoothed"
+    sigma_band = 1.3                        # the filter's range sigma's band (Config.sigma_band:
+                                            # the told sigma while the log agrees within it; inf:
+                                            # always as told)
     variants = ["rng", "ma"]                # detectors for the novelty policies
     duration = 120.0                        # simulated trajectory length [s]
     path = "lawnmower"
@@ -48,6 +51,7 @@ from data.errors import UserError
 from data.radiomap import BANDWIDTH
 from data.sim import PATHS, Scenario, load_scenario
 from data.tomlfile import TomlTable, read_toml
+from localization.ekf import Config
 from novelty import DEFAULT_CORRUPTION, VARIANTS
 
 
@@ -90,6 +94,7 @@ class AblationConfig:
     training: TrainingSpec | None = None
     models: dict[str, str] = field(default_factory=dict)
     smooth: bool = False  # every filter policy also smoothed (a " smoothed" policy of its own)
+    sigma_band: float = Config.sigma_band  # every filter run's (localization.ekf.Config.sigma_band)
     source: Path = Path(".")  # the folder relative paths are read from
 
     def method_names(self) -> list[str]:
@@ -144,12 +149,14 @@ class AblationConfig:
             doc["models"] = self.models
         if self.smooth:
             doc["smooth"] = True
+        if self.sigma_band != Config.sigma_band:
+            doc["sigma_band"] = self.sigma_band
         return tomli_w.dumps(doc)
 
 
 _KEYS = {
     "seeds", "policies", "variants", "scenarios", "rooms", "recordings", "duration", "path", "training", "models",
-    "smooth",
+    "smooth", "sigma_band",
 }  # fmt: skip
 
 
@@ -186,6 +193,7 @@ def parse_config(doc: dict, file: str, source: Path) -> AblationConfig:
         training=training,
         models={k: str(v) for k, v in top.get("models", {}).items()},
         smooth=top.flag("smooth", False),
+        sigma_band=top.number("sigma_band", Config.sigma_band),
         source=source,
     )
 
@@ -216,6 +224,10 @@ def check(cfg: AblationConfig, file: str = "config") -> None:
         raise UserError(f"{file}: 'seeds' must be a non-empty list of integers >= 0")
     if not 0 < cfg.duration <= 86_400:
         raise UserError(f"{file}: 'duration' must be in (0, 86400] s, not {cfg.duration:g}")
+    if not cfg.sigma_band >= 1.0:
+        raise UserError(
+            f"{file}: 'sigma_band' must be >= 1 (inf: the range sigma always as told), not {cfg.sigma_band:g}"
+        )
     for pol in cfg.method_names():
         try:
             method(pol)

@@ -32,6 +32,7 @@ class Inputs(Protocol):
 
     model: str  # the detector's file ('' for none)
     residual_scale: ScoreScale | None
+    sigma_band: float  # the filter's range sigma's band (localization.ekf.Config.sigma_band)
 
 
 @dataclass(frozen=True)
@@ -108,7 +109,9 @@ class FilterPolicy:
         from novelty.detector import EPSNoDe
 
         det = EPSNoDe.load(unit.model) if unit.model else None
-        res = run(rec, self.policy, det, Config(motion=self.motion), residual=unit.residual_scale)
+        res = run(
+            rec, self.policy, det, Config(motion=self.motion, sigma_band=unit.sigma_band), residual=unit.residual_scale
+        )
         return smooth(rec, res) if self.smoothed else res
 
     def run(self, rec: Recording, unit: Inputs) -> Outcome:

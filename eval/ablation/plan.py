@@ -8,7 +8,6 @@ import json
 from collections.abc import Callable, Iterator
 from dataclasses import asdict, astuple, dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING
 
 from tqdm import tqdm
 
@@ -17,11 +16,12 @@ from data.recording import ODOMETRY, RecordingFiles, load_recording
 from data.sim import simulate_trajectory
 from eval.ablation.config import AblationConfig, TrainingSpec
 from eval.ablation.methods import method
+from localization.ekf import Config
 
-if TYPE_CHECKING:
-    pass
-
-CACHE_VERSION = 9
+# Bumped when a run's result or a detector changes for the same inputs: a run's (Unit.key) when the
+# filter does, a detector's (its training key) when its training does.
+CACHE_VERSION = 10
+MODEL_CACHE_VERSION = 9
 TRAINING_PATHS = ("lawnmower", "loop", "random")
 
 
@@ -41,10 +41,12 @@ class Unit:
     simulated: bool
     scenario_source: str = ""  # the scenario's built-in name or file, as the config gave it ('' if real)
     room: str = ""  # the nominal map its detector and calibration come from ('' if real)
+    sigma_band: float = Config.sigma_band  # the filter's (AblationConfig.sigma_band)
 
     def key(self) -> str:
         scale = None if self.residual_scale is None else [round(v, 9) for v in astuple(self.residual_scale)]
-        text = json.dumps([CACHE_VERSION, self.recording_digest, self.policy, self.variant, self.model_digest, scale])
+        what = [CACHE_VERSION, self.recording_digest, self.policy, self.variant, self.model_digest, scale]
+        text = json.dumps([*what, repr(self.sigma_band)])
         return hashlib.sha256(text.encode()).hexdigest()[:20]
 
 
@@ -155,7 +157,7 @@ def detectors(cfg: AblationConfig, out: Path, nominal: str) -> tuple[dict[str, P
     paths = training_recordings(cfg, out, nominal)[:-1]
     jobs = []
     for v, seed in todo:
-        key = [CACHE_VERSION, [_digest_dir(p) for p in paths], tr.epochs, seed, tr.corruption, tr.map_bandwidth]
+        key = [MODEL_CACHE_VERSION, [_digest_dir(p) for p in paths], tr.epochs, seed, tr.corruption, tr.map_bandwidth]
         digest = hashlib.sha256(json.dumps(key).encode()).hexdigest()[:12]
         f = out / "models" / f"{v}-{digest}.pt"
         if not f.is_file():
@@ -234,6 +236,7 @@ def prepare(
                         it.simulated,
                         it.source,
                         room[nominal] if it.simulated else "",
+                        cfg.sigma_band,
                     )  # fmt: skip
                 )
     made = {
