@@ -6,8 +6,8 @@ For each scenario (``nominal``, ``case-c`` and a generated tuning room) and seed
 trajectory; the default filter (``gating``, the ``auto`` motion model) runs told ``f`` x the
 recording's true sigma for every ``f`` in :data:`FACTORS`, each of :data:`WAYS`: the told sigma
 while the log agrees with it within ``Config.sigma_band`` 1.3, the learned one once it does not
-(``--sigma-band 1.3``); each anchor's noise learned from the first range (``Config.learn_noise``,
-``--learn-sigma``); and held as told (``sigma_band`` inf, the default). Per scenario, factor and
+(the default); each anchor's noise learned from the first range (``Config.learn_noise``,
+``--learn-sigma``); and held as told (``--sigma-band inf``). Per scenario, factor and
 way, the table gives the ATE over the same way's ATE told the true sigma (median and worst over
 seeds), the share of time the 2-D NEES is in its 95 % band (median) and, with the band, in how many
 seeds the log overruled the told sigma.
@@ -45,7 +45,7 @@ REAL = {"labyrinth": ("labyrinth", "labyrinth")} | {
 }
 SCENARIOS = ("nominal", "case-c", "generate:1003")  # a tuning room (rooms-tuning.toml: 1000-1009)
 POLICY = "gating"
-# Each way's settings beside the told sigma: the band, learned from the first range, held as told (the default).
+# Each way's settings beside the told sigma: the band (the default), learned from the first range, held as told.
 WAYS = {"band 1.3": {"sigma_band": 1.3}, "learned": {"learn_noise": True}, "as told": {"sigma_band": math.inf}}
 
 

@@ -204,6 +204,10 @@ BAD_CONFIGS = {
         'policies = ["fixed"]\nsmooth = "yes"\n[[scenarios]]\nname = "nominal"\n',
         "'smooth' must be true or false, not 'yes'",
     ),
+    "a sigma band below 1": (
+        'policies = ["fixed"]\nsigma_band = 0.5\n[[scenarios]]\nname = "nominal"\n',
+        "a.toml: 'sigma_band' must be >= 1 (inf: the range sigma always as told), not 0.5",
+    ),
 }
 
 
@@ -240,6 +244,29 @@ def test_ablation_caches_and_is_reproducible(tmp_path: Path, capsys) -> None:
     assert strip == [line.rsplit(",", 1)[0] for line in first.splitlines()]
     rows = {line.split(",")[2]: float(line.split(",")[5]) for line in lines[1:]}
     assert rows["oracle"] <= rows["robust"] <= rows["fixed"]
+
+
+def test_an_ablations_sigma_band_reaches_the_filter_and_its_runs_cache(tmp_path: Path, capsys) -> None:
+    """``sigma_band = inf`` in a config runs every filter held at the told range sigma (the run
+    localize gives with ``Config(sigma_band=inf)``, not the default's), each run cached apart from
+    the default's: the same folder then holds both."""
+    import math
+
+    text = 'seeds = [0]\npolicies = ["gating"]\nduration = 20.0\n[[scenarios]]\nname = "nominal"\n'
+    (tmp_path / "held.toml").write_text("sigma_band = inf\n" + text)
+    (tmp_path / "band.toml").write_text(text)
+    ate = {}
+    for name in ("held", "band"):
+        rc, _, err = run_cli(capsys, "ablate", tmp_path / f"{name}.toml", "--out", tmp_path / "out", "--workers", "1")
+        assert rc == 0, err
+        row = (tmp_path / "out" / "results.csv").read_text().splitlines()[1]
+        ate[name] = float(row.split(",")[5])
+    assert len(list((tmp_path / "out" / "cache").iterdir())) == 2
+    rec = simulate_trajectory("nominal", 0, duration=20.0)
+    for name, band in (("held", math.inf), ("band", Config.sigma_band)):
+        e = position_errors(rec, localize(rec, "gating", config=Config(sigma_band=band)))
+        assert np.sqrt(np.mean(np.sum(e**2, axis=1))) == pytest.approx(ate[name], rel=1e-5), name  # (csv: 6 digits)
+    assert ate["held"] != ate["band"]  # the simulator's told 5 cm is twice its scatter: the band learns it
 
 
 def test_ablation_runs_motion_models_and_smoothed_variants(tmp_path: Path, capsys) -> None:
