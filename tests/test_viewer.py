@@ -131,9 +131,10 @@ def _panel_rows(img: np.ndarray, box: tuple[float, float, float, float], colours
 )
 def test_the_web_viewer_opens_on_the_novelty_run_with_its_panels_drawn(small_demo: Path, tmp_path: Path) -> None:
     """The demo's recording in the web viewer opens on case B and its novelty run, and its panels
-    (position error, range error, score, R, residual, NIS) draw their series within a minute and a
-    half. The screenshot is kept beside the test's files (and copied to $EPSNODE_SCREENSHOT if set:
-    the docs' figure)."""
+    (position error, range error, score, R, residual, NIS) draw their series within three minutes
+    (in the whole suite on two cores, the software rasteriser has taken more than 90 s). The
+    screenshot is kept beside the test's files (and copied to $EPSNODE_SCREENSHOT if set: the docs'
+    figure)."""
     webdriver = pytest.importorskip("selenium.webdriver", reason="selenium is not installed (pip install selenium)")
     import matplotlib.image
     from selenium.common.exceptions import TimeoutException
@@ -163,7 +164,7 @@ def test_the_web_viewer_opens_on_the_novelty_run_with_its_panels_drawn(small_dem
         # alone on a few). Each screenshot is a whole frame from the software rasteriser, which on
         # two cores slows the loading: look every 10 s.
         panels_box = (0.52, 0.15, 0.99, 0.74)
-        deadline = time.monotonic() + 90.0
+        deadline = time.monotonic() + 180.0
         img, rows = None, 0
         while True:
             time.sleep(10.0)
