@@ -1180,8 +1180,7 @@ def range_update(row, consistent, dt, scene, predict, model, stages, c, f, out):
     if turn:
         turn_to_mirror(f, scene)
     if c["learn_noise"]:
-        learned = f.anchors[slot]["noise_beta"] / f.anchors[slot]["noise_alpha"]
-        if teaches(st["sigma_verdict"], use, y, S0 + learned, c["noise_clip"]):
+        if teaches(f.anchors[slot], st["sigma_verdict"], use, y, S0, c["noise_clip"]):
             learn_noise(f.anchors[slot], y, S0, c)
         if st["sigma_verdict"] == SIGMA_TOLD:
             sigma_verdict(f, c, t, modes)
@@ -1202,9 +1201,9 @@ def range_update(row, consistent, dt, scene, predict, model, stages, c, f, out):
 
 
 @kernel()
-def teaches(verdict, use, y, S, clip):
+def teaches(anchor, verdict, use, y, S0, clip):
     """Whether a range is evidence on its anchor's range variance (:func:`learn_noise`): only one
-    within ``clip`` sqrt(S) of the prediction, S under the learned R - beyond it lies NLoS, a burst
+    within ``clip`` sqrt(S) of the prediction, S = S0 + the learned R - beyond it lies NLoS, a burst
     or a lost filter, not the ranges' scatter. Clipped there and taught (as the variance learned
     from the first range is, ``SIGMA_LEARNED``), a burst of ranges metres long ratchets R up range
     by range (S with the R it has grown): a false verdict of too small, or a filter that believes no
@@ -1214,6 +1213,7 @@ def teaches(verdict, use, y, S, clip):
     whose persistent excess would inflate the long-run variance the run goes on)."""
     if verdict == SIGMA_LEARNED:
         return True
+    S = S0 + anchor["noise_beta"] / anchor["noise_alpha"]
     return (use or verdict != SIGMA_TOO_LARGE) and y * y <= clip * clip * S
 
 
@@ -1250,9 +1250,10 @@ def learn_noise(anchor, y, S0, c):
     1/2, beta += (e^2 + H P+ H^T) / 2, with e = y R / S the post-fit residual and H P+ H^T = S0 R / S
     under the learned R (S = S0 + R) - whether the run goes on it or on the told sigma: the estimate
     is the one a filter on the learned R would make, so that a told sigma can be judged against it
-    (:func:`sigma_verdict`). The innovation is first clipped at ``noise_clip`` sqrt(S): an NLoS range
-    or a gross outlier moves R by a bounded step, where its square would set R alone. Which ranges
-    teach: :func:`teaches`.
+    (:func:`sigma_verdict`). Which ranges teach: :func:`teaches`, which takes none beyond ``noise_clip``
+    sqrt(S); learned from the first range (``SIGMA_LEARNED``) every range teaches, its innovation
+    clipped there first, so that an NLoS range or a gross outlier moves R by a bounded step, where
+    its square would set R alone.
 
     Then how the anchor's innovations correlate from one range to the next: of consecutive inlying
     ones (within INLIER sqrt(S), normalised by it; NLoS excursions are not the ranges' scatter), the

@@ -249,9 +249,9 @@ def test_hanyang_outdoor_runs_without_an_imu(hanyang_dir, tmp_path, capsys) -> N
 
 
 def test_hanyangs_persistent_range_errors_keep_the_told_sigma(hanyang_dir) -> None:
-    """Hanyang's `los-a1`: its ranges' white std (2.6 cm pooled) is half the default 5 cm - what a
+    """Hanyang's `los-a1`: its ranges' white std (2.4 cm pooled) is half the default 5 cm - what a
     simulator told twice its sigma reads - but its innovations correlate from range to range, and
-    their long-run std (7 cm) is not below 5 cm / 1.3: the told sigma stands, every state the held
+    their long-run std (6.4 cm) is not below 5 cm / 1.5: the told sigma stands, every state the held
     run's, bit for bit. Learned from the first range, the smaller sigma costs it (0.72 -> 0.79 m)."""
     import math
 
